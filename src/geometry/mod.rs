@@ -1,0 +1,12 @@
+//! Frames of reference, poses, the lab setup and per-frame projection geometry
+//! (FORMATS.md: "Frames of reference", "Pose", "Projection").
+
+mod pose;
+mod projection;
+mod setup;
+mod volume;
+
+pub use pose::{Pose, PoseJson};
+pub use projection::{Beam, BeamKind, ProjectionGeometry};
+pub use setup::{Detector, RobotSetup, Setup};
+pub use volume::{Volume, VolumeGrid};

@@ -1,0 +1,11 @@
+//! robct: robot-arm X-ray CT — trajectory planning for a Franka Emika Panda, simulated
+//! acquisition, per-frame pose calibration from a 50-sphere helix holder, and cone-beam
+//! reconstruction with the calibrated poses.
+//!
+//! Layers: [`geometry`] and [`io`] at the bottom; `recon`, `robot`, `holder`, `sim`, `calib`
+//! on top of them; `cli` turns command-line arguments into calls.
+
+pub mod error;
+pub mod geometry;
+
+pub use error::{Error, Result};
