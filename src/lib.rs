@@ -2,10 +2,12 @@
 //! acquisition, per-frame pose calibration from a 50-sphere helix holder, and cone-beam
 //! reconstruction with the calibrated poses.
 //!
-//! Layers: [`geometry`] and [`io`] at the bottom; `recon`, `robot`, `holder`, `sim`, `calib`
-//! on top of them; `cli` turns command-line arguments into calls.
+//! Layers: [`geometry`] and `io` at the bottom; `recon`, `robot`, `holder`, `sim`, `calib`
+//! on top of them; [`cli`] turns command-line arguments into calls.
 
+pub mod cli;
 pub mod error;
 pub mod geometry;
+pub mod progress;
 
 pub use error::{Error, Result};

@@ -1,1 +1,31 @@
-fn main() {}
+//! The `robct` command line: clap definitions and dispatch only.
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+/// Robot-arm X-ray CT: plan, scan (simulate), calibrate, reconstruct.
+#[derive(Parser)]
+#[command(name = "robct", version, about, long_about = None)]
+struct Cli {
+    /// No progress bars or informational messages.
+    #[arg(long, global = true)]
+    quiet: bool,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let ctx = robct::cli::Context { quiet: cli.quiet };
+    let result: anyhow::Result<ExitCode> = match cli.command {};
+    match result {
+        Ok(code) => code,
+        Err(err) => {
+            eprintln!("error: {err:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -138,7 +138,10 @@ impl Pose {
 impl PoseJson {
     /// Whether all six numbers are finite.
     pub fn is_finite(&self) -> bool {
-        self.rz_ry_rx_deg.iter().chain(self.t_mm.iter()).all(|x| x.is_finite())
+        self.rz_ry_rx_deg
+            .iter()
+            .chain(self.t_mm.iter())
+            .all(|x| x.is_finite())
     }
 }
 
