@@ -2,12 +2,14 @@
 //! acquisition, per-frame pose calibration from a 50-sphere helix holder, and cone-beam
 //! reconstruction with the calibrated poses.
 //!
-//! Layers: [`geometry`] and `io` at the bottom; `recon`, `robot`, `holder`, `sim`, `calib`
-//! on top of them; [`cli`] turns command-line arguments into calls.
+//! Layers: [`geometry`] and `io` at the bottom; `recon`, [`robot`], [`holder`], `sim`,
+//! `calib` on top of them; [`cli`] turns command-line arguments into calls.
 
 pub mod cli;
 pub mod error;
 pub mod geometry;
+pub mod holder;
 pub mod progress;
+pub mod robot;
 
 pub use error::{Error, Result};

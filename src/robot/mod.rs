@@ -1,0 +1,3 @@
+//! The robot: URDF model, kinematics, collision scene, planner.
+
+pub mod shapes;
