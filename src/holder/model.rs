@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 /// The PLA cylinder that carries the spheres (holder frame: axis w, centred on the origin).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Cylinder {
     /// Inner diameter (mm); the sample sits inside.
     pub inner_diameter_mm: f64,
