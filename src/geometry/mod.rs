@@ -1,11 +1,14 @@
 //! Frames of reference, poses, the lab setup and per-frame projection geometry
 //! (FORMATS.md: "Frames of reference", "Pose", "Projection").
 
+mod lab;
+mod obstacle;
 mod pose;
 mod projection;
 mod setup;
 mod volume;
 
+pub use obstacle::{Obstacle, ObstacleShape};
 pub use pose::{Pose, PoseJson};
 pub use projection::{Beam, BeamKind, ProjectionGeometry};
 pub use setup::{Detector, RobotSetup, Setup};

@@ -1,7 +1,7 @@
 //! The lab: detector, source-to-detector distance, robot placement, obstacles
 //! (FORMATS.md "setup.json").
 
-use super::{Pose, PoseJson};
+use super::{Obstacle, Pose, PoseJson};
 use crate::error::{Error, Result};
 use nalgebra::{Point3, Vector2};
 use serde::{Deserialize, Serialize};
@@ -43,9 +43,9 @@ pub struct Setup {
     /// joint readings but no pose.
     #[serde(default)]
     pub robot: Option<RobotSetup>,
-    /// Obstacles of the lab (robct's extension, see the README).
+    /// Obstacles of the lab (robct's extension, see `docs/setup.md`).
     #[serde(default)]
-    pub obstacles: Vec<serde_json::Value>,
+    pub obstacles: Vec<Obstacle>,
 }
 
 impl Detector {
@@ -120,8 +120,8 @@ impl Setup {
         Setup {
             sdd_mm: 2160.0,
             detector: Detector::paper(),
-            robot: None,
-            obstacles: Vec::new(),
+            robot: Some(RobotSetup::paper()),
+            obstacles: super::lab::paper_obstacles(),
         }
     }
 
@@ -165,10 +165,15 @@ impl Setup {
                 self.sdd_mm
             )));
         }
-        self.detector.validate(what)
+        self.detector.validate(what)?;
+        for (i, obstacle) in self.obstacles.iter().enumerate() {
+            obstacle.validate(what, i)?;
+        }
+        Ok(())
     }
 
-    /// Makes relative paths inside the setup (the robot's URDF) absolute against `dir`,
+    /// Makes relative paths inside the setup (the robot's URDF, obstacle meshes and point
+    /// clouds) absolute against `dir`,
     /// so that the setup can be copied into another file without breaking them.
     pub fn resolve_paths(&mut self, dir: &Path) {
         if let Some(robot) = &mut self.robot {
@@ -176,6 +181,15 @@ impl Setup {
                 let p = Path::new(urdf);
                 if p.is_relative() {
                     robot.urdf = Some(dir.join(p).display().to_string());
+                }
+            }
+        }
+        for obstacle in &mut self.obstacles {
+            if let super::ObstacleShape::Mesh { file, .. }
+            | super::ObstacleShape::PointCloud { file, .. } = &mut obstacle.shape
+            {
+                if Path::new(file.as_str()).is_relative() {
+                    *file = dir.join(file.as_str()).display().to_string();
                 }
             }
         }

@@ -1,0 +1,820 @@
+//! The collision scene: the lab's obstacles (boxes, cylinders, spheres, STL meshes, point
+//! clouds) and the robot's link shapes, queried in f64 with parry3d-f64 (f32 distances are
+//! off by up to 1.5 mm at lab scale).
+//!
+//! Frames and units: everything is placed in the source frame, in mm. A robot link shape
+//! ([`LinkShape`]) is placed by the pose of its link in the source frame (base pose ∘ FK).
+//!
+//! Rules:
+//! * robot vs. obstacle: a pair collides when its distance is below the scene's safety
+//!   margin `margin_mm`, unless the obstacle lists the shape's name in `allowed_links`;
+//! * robot vs. itself: shapes of links that the [`RobotBody`] does not exempt (adjacent
+//!   links, the allowed-collision list) collide when they touch (distance ≤ 0): Franka's
+//!   self-collision capsules already carry their 30 mm margin.
+
+use super::pointcloud::{read_points, PointGrid};
+use super::shapes::{LinkShape, Primitive};
+use crate::error::{Error, Result};
+use crate::geometry::{Obstacle, ObstacleShape, Pose, Setup};
+use nalgebra::{Isometry3, Point3};
+use parry3d_f64::bounding_volume::{Aabb, BoundingVolume};
+use parry3d_f64::math::{Pose as PPose, Rotation, Vector};
+use parry3d_f64::query;
+use parry3d_f64::shape::{Ball, Capsule, Cuboid, Cylinder, Segment, SharedShape, TriMesh};
+use std::path::Path;
+
+/// Converts a nalgebra isometry (mm) into parry's pose type, by components.
+pub fn to_parry(iso: &Isometry3<f64>) -> PPose {
+    let t = iso.translation.vector;
+    let q = iso.rotation.quaternion();
+    PPose::from_parts(
+        Vector::new(t.x, t.y, t.z),
+        Rotation::from_xyzw(q.i, q.j, q.k, q.w),
+    )
+}
+
+/// A parry vector from a nalgebra point.
+pub fn to_parry_point(p: &Point3<f64>) -> Vector {
+    Vector::new(p.x, p.y, p.z)
+}
+
+/// The closest pair found by a query: a robot shape and what it is close to.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Contact {
+    /// The robot shape's name (its link, e.g. "panda_link5" or "holder").
+    pub link: String,
+    /// The obstacle's name, or for self-collision the other robot shape's name.
+    pub other: String,
+    /// Distance in mm (0 when the shapes touch or overlap).
+    pub distance_mm: f64,
+}
+
+/// Minimum clearances of one robot configuration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Clearance {
+    /// The closest robot-shape/obstacle pair (allowed pairs excluded); `None` in an empty lab.
+    pub obstacle: Option<Contact>,
+    /// The closest checked pair of robot shapes; `None` when no pair is checked.
+    pub self_pair: Option<Contact>,
+}
+
+/// One robot collision shape, ready for parry.
+#[derive(Clone)]
+struct BodyShape {
+    link: usize,
+    name: String,
+    origin: PPose,
+    shape: SharedShape,
+    /// For a capsule: the local segment and radius, so capsule pairs use parry's exact
+    /// segment–segment distance instead of GJK.
+    capsule: Option<(Segment, f64)>,
+}
+
+/// The robot's collision geometry: link shapes and the shape pairs checked for
+/// self-collision.
+#[derive(Clone)]
+pub struct RobotBody {
+    shapes: Vec<BodyShape>,
+    self_pairs: Vec<(usize, usize)>,
+}
+
+/// The robot's shapes placed in the source frame for one configuration.
+#[derive(Debug, Clone)]
+pub struct PlacedBody {
+    /// World pose of each shape (source frame, mm).
+    pub poses: Vec<PPose>,
+    /// World bounding box of each shape.
+    pub aabbs: Vec<Aabb>,
+}
+
+fn primitive_shape(primitive: &Primitive, what: &str) -> Result<(SharedShape, PPose)> {
+    // parry's cylinder is along y; robct's primitives are along z.
+    let y_to_z = PPose::from_rotation(Rotation::from_rotation_x(std::f64::consts::FRAC_PI_2));
+    Ok(match primitive {
+        Primitive::Capsule {
+            half_length_mm,
+            radius_mm,
+        } => (
+            SharedShape::new(Capsule::new_z(*half_length_mm, *radius_mm)),
+            PPose::IDENTITY,
+        ),
+        Primitive::Cylinder {
+            half_height_mm,
+            radius_mm,
+        } => (
+            SharedShape::new(Cylinder::new(*half_height_mm, *radius_mm)),
+            y_to_z,
+        ),
+        Primitive::Sphere { radius_mm } => {
+            (SharedShape::new(Ball::new(*radius_mm)), PPose::IDENTITY)
+        }
+        Primitive::Cuboid { half_extents_mm } => (
+            SharedShape::new(Cuboid::new(Vector::new(
+                half_extents_mm.x,
+                half_extents_mm.y,
+                half_extents_mm.z,
+            ))),
+            PPose::IDENTITY,
+        ),
+        Primitive::Mesh {
+            vertices_mm,
+            triangles,
+        } => (trimesh(vertices_mm, triangles, what)?, PPose::IDENTITY),
+    })
+}
+
+fn trimesh(vertices_mm: &[[f64; 3]], triangles: &[[u32; 3]], what: &str) -> Result<SharedShape> {
+    let vertices = vertices_mm
+        .iter()
+        .map(|v| Vector::new(v[0], v[1], v[2]))
+        .collect();
+    TriMesh::new(vertices, triangles.to_vec())
+        .map(SharedShape::new)
+        .map_err(|e| Error::invalid(format!("{what}: not a usable triangle mesh: {e}")))
+}
+
+impl RobotBody {
+    /// Builds the body from link shapes. `skip_pair(link_a, link_b)` says which link pairs
+    /// are exempt from self-collision (adjacent links, the allowed-collision list); shapes
+    /// on the same link are never checked against each other.
+    pub fn new(
+        shapes: &[LinkShape],
+        skip_pair: impl Fn(usize, usize) -> bool,
+    ) -> Result<RobotBody> {
+        let mut body_shapes = Vec::with_capacity(shapes.len());
+        for s in shapes {
+            let (shape, local) = primitive_shape(&s.primitive, &s.name)?;
+            let capsule = match s.primitive {
+                Primitive::Capsule {
+                    half_length_mm,
+                    radius_mm,
+                } => Some((
+                    Segment::new(
+                        Vector::new(0.0, 0.0, -half_length_mm),
+                        Vector::new(0.0, 0.0, half_length_mm),
+                    ),
+                    radius_mm,
+                )),
+                _ => None,
+            };
+            body_shapes.push(BodyShape {
+                link: s.link,
+                name: s.name.clone(),
+                origin: to_parry(&s.origin) * local,
+                shape,
+                capsule,
+            });
+        }
+        let mut self_pairs = Vec::new();
+        for i in 0..body_shapes.len() {
+            for j in i + 1..body_shapes.len() {
+                let (a, b) = (body_shapes[i].link, body_shapes[j].link);
+                if a != b && !skip_pair(a, b) && !skip_pair(b, a) {
+                    self_pairs.push((i, j));
+                }
+            }
+        }
+        Ok(RobotBody {
+            shapes: body_shapes,
+            self_pairs,
+        })
+    }
+
+    /// Number of shapes.
+    pub fn len(&self) -> usize {
+        self.shapes.len()
+    }
+
+    /// Whether the body has no shapes.
+    pub fn is_empty(&self) -> bool {
+        self.shapes.is_empty()
+    }
+
+    /// Name of shape `i`.
+    pub fn shape_name(&self, i: usize) -> &str {
+        &self.shapes[i].name
+    }
+
+    /// Link index of shape `i`.
+    pub fn shape_link(&self, i: usize) -> usize {
+        self.shapes[i].link
+    }
+
+    /// The parry shape `i` (in its own local frame; see [`PlacedBody::poses`]).
+    pub fn shape(&self, i: usize) -> &SharedShape {
+        &self.shapes[i].shape
+    }
+
+    /// The self-collision pairs checked (shape indices).
+    pub fn self_pairs(&self) -> &[(usize, usize)] {
+        &self.self_pairs
+    }
+
+    /// Places every shape by its link's pose in the source frame (mm), indexed by link.
+    pub fn place(&self, link_poses_src: &[Isometry3<f64>]) -> PlacedBody {
+        let mut poses = Vec::with_capacity(self.shapes.len());
+        let mut aabbs = Vec::with_capacity(self.shapes.len());
+        for s in &self.shapes {
+            let pose = to_parry(&link_poses_src[s.link]) * s.origin;
+            aabbs.push(s.shape.compute_aabb(&pose));
+            poses.push(pose);
+        }
+        PlacedBody { poses, aabbs }
+    }
+
+    /// Distance (mm) between shapes `i` and `j` as placed (0 when overlapping).
+    fn pair_distance(&self, placed: &PlacedBody, i: usize, j: usize) -> f64 {
+        let (a, b) = (&self.shapes[i], &self.shapes[j]);
+        if let (Some((sa, ra)), Some((sb, rb))) = (&a.capsule, &b.capsule) {
+            let d = query::distance(&placed.poses[i], sa, &placed.poses[j], sb)
+                .expect("segment–segment distance is supported")
+                .distance;
+            return (d - ra - rb).max(0.0);
+        }
+        query::distance(&placed.poses[i], &*a.shape, &placed.poses[j], &*b.shape)
+            .expect("convex primitive distances are supported")
+            .distance
+    }
+
+    /// The first self-colliding pair (distance ≤ 0), if any.
+    pub fn self_collision(&self, placed: &PlacedBody) -> Option<Contact> {
+        for &(i, j) in &self.self_pairs {
+            if placed.aabbs[i].intersects(&placed.aabbs[j]) {
+                let d = self.pair_distance(placed, i, j);
+                if d <= 0.0 {
+                    return Some(self.contact(i, &self.shapes[j].name, d));
+                }
+            }
+        }
+        None
+    }
+
+    /// The closest checked self pair.
+    pub fn self_clearance(&self, placed: &PlacedBody) -> Option<Contact> {
+        let mut best: Option<Contact> = None;
+        for &(i, j) in &self.self_pairs {
+            let d = self.pair_distance(placed, i, j);
+            if best.as_ref().is_none_or(|b| d < b.distance_mm) {
+                best = Some(self.contact(i, &self.shapes[j].name, d));
+            }
+        }
+        best
+    }
+
+    fn contact(&self, i: usize, other: &str, distance_mm: f64) -> Contact {
+        Contact {
+            link: self.shapes[i].name.clone(),
+            other: other.to_string(),
+            distance_mm,
+        }
+    }
+}
+
+/// A solid obstacle ready for parry.
+struct Solid {
+    name: String,
+    shape: SharedShape,
+    pose: PPose,
+    aabb: Aabb,
+    allowed_links: Vec<String>,
+}
+
+/// A point-cloud obstacle: points in the source frame bucketed in a grid.
+struct Cloud {
+    name: String,
+    grid: PointGrid,
+    point_radius_mm: f64,
+    allowed_links: Vec<String>,
+}
+
+/// The lab's obstacles with a safety margin.
+pub struct Scene {
+    solids: Vec<Solid>,
+    clouds: Vec<Cloud>,
+    /// Robot–obstacle pairs closer than this (mm) collide.
+    pub margin_mm: f64,
+}
+
+impl Scene {
+    /// An empty scene.
+    pub fn empty(margin_mm: f64) -> Scene {
+        Scene {
+            solids: Vec::new(),
+            clouds: Vec::new(),
+            margin_mm,
+        }
+    }
+
+    /// The scene of a setup's obstacles (meshes and point clouds are read from their
+    /// files, which the setup has already resolved against its own folder).
+    pub fn from_setup(setup: &Setup, margin_mm: f64) -> Result<Scene> {
+        if !(margin_mm >= 0.0 && margin_mm.is_finite()) {
+            return Err(Error::invalid(format!(
+                "the safety margin must be ≥ 0 mm (got {margin_mm})"
+            )));
+        }
+        let mut scene = Scene::empty(margin_mm);
+        for obstacle in &setup.obstacles {
+            scene.add(obstacle)?;
+        }
+        Ok(scene)
+    }
+
+    /// Adds one obstacle (reading its file if it has one).
+    pub fn add(&mut self, obstacle: &Obstacle) -> Result<()> {
+        let pose = Pose::from_json(&obstacle.pose);
+        let world = to_parry(&pose.iso);
+        let allowed_links = obstacle.allowed_links.clone();
+        let name = obstacle.name.clone();
+        let shape = match &obstacle.shape {
+            ObstacleShape::Box { size_mm } => SharedShape::new(Cuboid::new(Vector::new(
+                size_mm[0] / 2.0,
+                size_mm[1] / 2.0,
+                size_mm[2] / 2.0,
+            ))),
+            ObstacleShape::Cylinder {
+                radius_mm,
+                height_mm,
+            } => {
+                let (shape, local) = primitive_shape(
+                    &Primitive::Cylinder {
+                        half_height_mm: height_mm / 2.0,
+                        radius_mm: *radius_mm,
+                    },
+                    &name,
+                )?;
+                return self.push_solid(name, shape, world * local, allowed_links);
+            }
+            ObstacleShape::Sphere { radius_mm } => SharedShape::new(Ball::new(*radius_mm)),
+            ObstacleShape::Mesh { file, scale_to_mm } => read_stl(Path::new(file), *scale_to_mm)?,
+            ObstacleShape::PointCloud {
+                file,
+                scale_to_mm,
+                point_radius_mm,
+            } => {
+                let points: Vec<Point3<f64>> = read_points(Path::new(file))?
+                    .into_iter()
+                    .map(|p| pose.apply(&Point3::from(p.coords * *scale_to_mm)))
+                    .collect();
+                self.add_cloud(&name, &points, *point_radius_mm, allowed_links);
+                return Ok(());
+            }
+        };
+        self.push_solid(name, shape, world, allowed_links)
+    }
+
+    fn push_solid(
+        &mut self,
+        name: String,
+        shape: SharedShape,
+        pose: PPose,
+        allowed_links: Vec<String>,
+    ) -> Result<()> {
+        let aabb = shape.compute_aabb(&pose);
+        self.solids.push(Solid {
+            name,
+            shape,
+            pose,
+            aabb,
+            allowed_links,
+        });
+        Ok(())
+    }
+
+    /// Adds a point cloud given in the source frame (mm).
+    pub fn add_cloud(
+        &mut self,
+        name: &str,
+        points_src_mm: &[Point3<f64>],
+        point_radius_mm: f64,
+        allowed_links: Vec<String>,
+    ) {
+        self.clouds.push(Cloud {
+            name: name.to_string(),
+            grid: PointGrid::new(points_src_mm, 25.0),
+            point_radius_mm,
+            allowed_links,
+        });
+    }
+
+    /// Names of the obstacles, solids first, then clouds.
+    pub fn obstacle_names(&self) -> Vec<&str> {
+        self.solids
+            .iter()
+            .map(|s| s.name.as_str())
+            .chain(self.clouds.iter().map(|c| c.name.as_str()))
+            .collect()
+    }
+
+    /// The first robot–obstacle pair closer than the margin, if any (allowed pairs skipped).
+    pub fn obstacle_collision(&self, body: &RobotBody, placed: &PlacedBody) -> Option<Contact> {
+        let margin = self.margin_mm;
+        for (i, s) in body.shapes.iter().enumerate() {
+            let aabb = placed.aabbs[i].loosened(margin);
+            for solid in &self.solids {
+                if !aabb.intersects(&solid.aabb) || solid.allowed_links.contains(&s.name) {
+                    continue;
+                }
+                let d = query::distance(&placed.poses[i], &*s.shape, &solid.pose, &*solid.shape)
+                    .expect("distances to lab primitives and meshes are supported")
+                    .distance;
+                if d < margin {
+                    return Some(body.contact(i, &solid.name, d));
+                }
+            }
+            for cloud in &self.clouds {
+                if cloud.allowed_links.contains(&s.name) {
+                    continue;
+                }
+                let reach = margin + cloud.point_radius_mm;
+                if let Some(d) = cloud_distance_below(
+                    cloud,
+                    s,
+                    &placed.poses[i],
+                    &aabb.loosened(cloud.point_radius_mm),
+                    reach,
+                ) {
+                    return Some(body.contact(i, &cloud.name, d));
+                }
+            }
+        }
+        None
+    }
+
+    /// Whether a placed robot is free of obstacle and self collisions; the first collision
+    /// found otherwise.
+    pub fn collision(&self, body: &RobotBody, placed: &PlacedBody) -> Option<Contact> {
+        self.obstacle_collision(body, placed)
+            .or_else(|| body.self_collision(placed))
+    }
+
+    /// Exact minimum clearances of a placed robot: to the obstacles and between its own
+    /// checked shapes.
+    pub fn clearance(&self, body: &RobotBody, placed: &PlacedBody) -> Clearance {
+        let mut best: Option<Contact> = None;
+        for (i, s) in body.shapes.iter().enumerate() {
+            for solid in &self.solids {
+                if solid.allowed_links.contains(&s.name) {
+                    continue;
+                }
+                let d = query::distance(&placed.poses[i], &*s.shape, &solid.pose, &*solid.shape)
+                    .expect("distances to lab primitives and meshes are supported")
+                    .distance;
+                if best.as_ref().is_none_or(|b| d < b.distance_mm) {
+                    best = Some(body.contact(i, &solid.name, d));
+                }
+            }
+        }
+        for (i, s) in body.shapes.iter().enumerate() {
+            for cloud in &self.clouds {
+                if cloud.allowed_links.contains(&s.name) {
+                    continue;
+                }
+                // Search only as far as the best distance so far (or the whole cloud).
+                let (lo, hi) = cloud.grid.bounds_mm();
+                let extent = (0..3).map(|k| hi[k] - lo[k]).fold(0.0, f64::max);
+                let aabb_gap = aabb_distance(&placed.aabbs[i], lo, hi);
+                let limit = best
+                    .as_ref()
+                    .map_or(aabb_gap + extent + 1.0, |b| b.distance_mm)
+                    + cloud.point_radius_mm;
+                if aabb_gap > limit {
+                    continue;
+                }
+                if let Some(d) = cloud_min_distance(
+                    cloud,
+                    s,
+                    &placed.poses[i],
+                    &placed.aabbs[i].loosened(limit),
+                    limit,
+                ) {
+                    if best.as_ref().is_none_or(|b| d < b.distance_mm) {
+                        best = Some(body.contact(i, &cloud.name, d));
+                    }
+                }
+            }
+        }
+        Clearance {
+            obstacle: best,
+            self_pair: body.self_clearance(placed),
+        }
+    }
+
+    /// The solid obstacles as (name, parry shape, world pose), for drawing.
+    pub fn solids(&self) -> impl Iterator<Item = (&str, &SharedShape, &PPose)> {
+        self.solids
+            .iter()
+            .map(|s| (s.name.as_str(), &s.shape, &s.pose))
+    }
+
+    /// The point clouds as (name, points in mm), for drawing.
+    pub fn clouds(&self) -> impl Iterator<Item = (&str, &[[f64; 3]])> {
+        self.clouds
+            .iter()
+            .map(|c| (c.name.as_str(), c.grid.points()))
+    }
+}
+
+/// Distance between an AABB and the box [lo, hi] (0 when they overlap).
+fn aabb_distance(a: &Aabb, lo: [f64; 3], hi: [f64; 3]) -> f64 {
+    let gap = |k: usize, amin: f64, amax: f64| (lo[k] - amax).max(amin - hi[k]).max(0.0);
+    let g = [
+        gap(0, a.mins.x, a.maxs.x),
+        gap(1, a.mins.y, a.maxs.y),
+        gap(2, a.mins.z, a.maxs.z),
+    ];
+    (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt()
+}
+
+/// Distance of a cloud point closer than `reach` (mm, surface of the point sphere
+/// included) to the shape, if any: the first one found.
+fn cloud_distance_below(
+    cloud: &Cloud,
+    s: &BodyShape,
+    pose: &PPose,
+    query: &Aabb,
+    reach: f64,
+) -> Option<f64> {
+    let mut hit = None;
+    let r = cloud.point_radius_mm;
+    cloud.grid.any_in_box(
+        [query.mins.x, query.mins.y, query.mins.z],
+        [query.maxs.x, query.maxs.y, query.maxs.z],
+        |cell| {
+            for p in cell {
+                let local = pose.inverse_transform_point(Vector::new(p[0], p[1], p[2]));
+                let d = s.shape.distance_to_local_point(local, true);
+                if d < reach {
+                    hit = Some((d - r).max(0.0));
+                    return true;
+                }
+            }
+            false
+        },
+    );
+    hit
+}
+
+/// The smallest distance (mm) from the shape to a cloud point within `limit`, if any.
+fn cloud_min_distance(
+    cloud: &Cloud,
+    s: &BodyShape,
+    pose: &PPose,
+    query: &Aabb,
+    limit: f64,
+) -> Option<f64> {
+    let mut best: Option<f64> = None;
+    let r = cloud.point_radius_mm;
+    cloud.grid.any_in_box(
+        [query.mins.x, query.mins.y, query.mins.z],
+        [query.maxs.x, query.maxs.y, query.maxs.z],
+        |cell| {
+            for p in cell {
+                let local = pose.inverse_transform_point(Vector::new(p[0], p[1], p[2]));
+                let d = (s.shape.distance_to_local_point(local, true) - r).max(0.0);
+                if d <= limit && best.is_none_or(|b| d < b) {
+                    best = Some(d);
+                }
+            }
+            false
+        },
+    );
+    best
+}
+
+/// Reads an STL file (ascii or binary) as a triangle mesh in mm.
+fn read_stl(path: &Path, scale_to_mm: f64) -> Result<SharedShape> {
+    let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut reader = std::io::BufReader::new(file);
+    let mesh = stl_io::read_stl(&mut reader)
+        .map_err(|e| Error::file(path, format!("not a readable STL file: {e}")))?;
+    if mesh.faces.is_empty() {
+        return Err(Error::file(path, "the STL file has no triangles"));
+    }
+    let vertices: Vec<[f64; 3]> = mesh
+        .vertices
+        .iter()
+        .map(|v| std::array::from_fn(|k| v.0[k] as f64 * scale_to_mm))
+        .collect();
+    let triangles: Vec<[u32; 3]> = mesh
+        .faces
+        .iter()
+        .map(|f| std::array::from_fn(|k| f.vertices[k] as u32))
+        .collect();
+    trimesh(&vertices, &triangles, &path.display().to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::PoseJson;
+    use nalgebra::Translation3;
+
+    /// One capsule link ("arm", link 0) along z: half length 100, radius 30.
+    fn capsule_body() -> RobotBody {
+        let shapes = vec![LinkShape {
+            link: 0,
+            name: "arm".into(),
+            origin: Isometry3::identity(),
+            primitive: Primitive::Capsule {
+                half_length_mm: 100.0,
+                radius_mm: 30.0,
+            },
+        }];
+        RobotBody::new(&shapes, |_, _| false).unwrap()
+    }
+
+    fn at(x: f64, y: f64, z: f64) -> Vec<Isometry3<f64>> {
+        vec![Isometry3::from_parts(
+            Translation3::new(x, y, z),
+            Default::default(),
+        )]
+    }
+
+    fn wall_scene(margin_mm: f64) -> Scene {
+        let mut scene = Scene::empty(margin_mm);
+        // A wall whose face is the plane x = 100.
+        scene
+            .add(&Obstacle::cuboid(
+                "wall",
+                [150.0, 0.0, 0.0],
+                [100.0, 1000.0, 1000.0],
+            ))
+            .unwrap();
+        scene
+    }
+
+    #[test]
+    fn box_clearance_is_exact_and_margin_decides_collision() {
+        let body = capsule_body();
+        let scene = wall_scene(10.0);
+        let placed = body.place(&at(50.0, 0.0, 0.0));
+        let c = scene.clearance(&body, &placed).obstacle.unwrap();
+        assert_eq!((c.link.as_str(), c.other.as_str()), ("arm", "wall"));
+        assert!((c.distance_mm - 20.0).abs() < 1e-9, "{}", c.distance_mm);
+        assert!(scene.collision(&body, &placed).is_none());
+        let placed = body.place(&at(62.0, 0.0, 0.0));
+        let hit = scene.collision(&body, &placed).unwrap();
+        assert!((hit.distance_mm - 8.0).abs() < 1e-9);
+        assert!(wall_scene(5.0).collision(&body, &placed).is_none());
+    }
+
+    #[test]
+    fn allowed_links_may_touch() {
+        let body = capsule_body();
+        let mut scene = Scene::empty(10.0);
+        let mut table = Obstacle::cuboid("table", [0.0, 0.0, -150.0], [500.0, 500.0, 100.0]);
+        table.allowed_links = vec!["arm".into()];
+        scene.add(&table).unwrap();
+        let placed = body.place(&at(0.0, 0.0, 0.0));
+        assert!(scene.collision(&body, &placed).is_none());
+        assert!(scene.clearance(&body, &placed).obstacle.is_none());
+    }
+
+    #[test]
+    fn cylinder_sphere_and_posed_obstacles_are_placed_in_the_source_frame() {
+        let body = capsule_body();
+        let mut scene = Scene::empty(0.0);
+        // A cylinder lying along source x (turned by Ry(90°)), centred at z = 300.
+        scene
+            .add(&Obstacle {
+                name: "pipe".into(),
+                pose: PoseJson {
+                    rz_ry_rx_deg: [0.0, 90.0, 0.0],
+                    t_mm: [0.0, 0.0, 300.0],
+                },
+                allowed_links: vec![],
+                shape: ObstacleShape::Cylinder {
+                    radius_mm: 50.0,
+                    height_mm: 400.0,
+                },
+            })
+            .unwrap();
+        scene
+            .add(&Obstacle {
+                name: "ball".into(),
+                pose: PoseJson {
+                    rz_ry_rx_deg: [0.0; 3],
+                    t_mm: [0.0, 400.0, 0.0],
+                },
+                allowed_links: vec![],
+                shape: ObstacleShape::Sphere { radius_mm: 100.0 },
+            })
+            .unwrap();
+        let placed = body.place(&at(0.0, 0.0, 0.0));
+        let c = scene.clearance(&body, &placed).obstacle.unwrap();
+        // Capsule tip at z = 130; the pipe's surface at z = 250: 120 mm. The ball: 400 −
+        // 100 − 30 = 270 mm.
+        assert_eq!(c.other, "pipe");
+        assert!((c.distance_mm - 120.0).abs() < 1e-6, "{}", c.distance_mm);
+    }
+
+    #[test]
+    fn point_cloud_wall_matches_brute_force_and_blocks() {
+        let body = capsule_body();
+        // 50 × 50 points on the plane x = 100, 10 mm apart.
+        let points: Vec<Point3<f64>> = (0..2500)
+            .map(|i| {
+                Point3::new(
+                    100.0,
+                    (i % 50) as f64 * 10.0 - 250.0,
+                    (i / 50) as f64 * 10.0 - 250.0,
+                )
+            })
+            .collect();
+        let mut scene = Scene::empty(10.0);
+        scene.add_cloud("camera", &points, 0.0, vec![]);
+        for x in [0.0, 40.0, 55.0, 65.0] {
+            let placed = body.place(&at(x, 3.0, 0.0));
+            let brute = points
+                .iter()
+                .map(|p| {
+                    let local = placed.poses[0].inverse_transform_point(to_parry_point(p));
+                    body.shapes[0].shape.distance_to_local_point(local, true)
+                })
+                .fold(f64::INFINITY, f64::min);
+            let c = scene.clearance(&body, &placed).obstacle.unwrap();
+            assert!(
+                (c.distance_mm - brute).abs() < 1e-9,
+                "x {x}: {} vs {brute}",
+                c.distance_mm
+            );
+            assert_eq!(
+                scene.collision(&body, &placed).is_some(),
+                brute < 10.0,
+                "x {x}"
+            );
+        }
+    }
+
+    #[test]
+    fn stl_mesh_obstacle_is_read_relative_to_its_setup() {
+        let dir = tempfile::tempdir().unwrap();
+        let stl = "solid block\n\
+            facet normal 0 0 -1\nouter loop\nvertex 0 0 0\nvertex 0 1 0\nvertex 1 0 0\nendloop\nendfacet\n\
+            facet normal 0 -1 0\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nvertex 0 0 1\nendloop\nendfacet\n\
+            facet normal -1 0 0\nouter loop\nvertex 0 0 0\nvertex 0 0 1\nvertex 0 1 0\nendloop\nendfacet\n\
+            facet normal 1 1 1\nouter loop\nvertex 1 0 0\nvertex 0 1 0\nvertex 0 0 1\nendloop\nendfacet\n\
+            endsolid block\n";
+        std::fs::write(dir.path().join("tetra.stl"), stl).unwrap();
+        let mut setup = Setup::paper();
+        setup.obstacles = vec![Obstacle {
+            name: "fixture".into(),
+            pose: PoseJson {
+                rz_ry_rx_deg: [0.0; 3],
+                t_mm: [200.0, 0.0, 0.0],
+            },
+            allowed_links: vec![],
+            shape: ObstacleShape::Mesh {
+                file: "tetra.stl".into(),
+                scale_to_mm: 100.0,
+            },
+        }];
+        let text = serde_json::to_string(&setup).unwrap();
+        let path = dir.path().join("setup.json");
+        let setup = Setup::from_json_str(&text, &path).unwrap();
+        let scene = Scene::from_setup(&setup, 0.0).unwrap();
+        let body = capsule_body();
+        let placed = body.place(&at(100.0, 50.0, 50.0));
+        let c = scene.clearance(&body, &placed).obstacle.unwrap();
+        // The mesh's face x = 200 is 70 mm from the capsule's side.
+        assert!((c.distance_mm - 70.0).abs() < 1e-6, "{}", c.distance_mm);
+        // A missing file is named.
+        let mut bad = setup.clone();
+        if let ObstacleShape::Mesh { file, .. } = &mut bad.obstacles[0].shape {
+            *file = dir.path().join("nope.stl").display().to_string();
+        }
+        let err = Scene::from_setup(&bad, 0.0).err().unwrap().to_string();
+        assert!(err.contains("nope.stl"), "{err}");
+    }
+
+    #[test]
+    fn self_collision_skips_exempt_pairs() {
+        let capsule = |link: usize, name: &str| LinkShape {
+            link,
+            name: name.into(),
+            origin: Isometry3::identity(),
+            primitive: Primitive::Capsule {
+                half_length_mm: 50.0,
+                radius_mm: 20.0,
+            },
+        };
+        let shapes = vec![capsule(0, "a"), capsule(1, "b"), capsule(2, "c")];
+        let body = RobotBody::new(&shapes, |a, b| a.abs_diff(b) == 1).unwrap();
+        assert_eq!(body.self_pairs(), &[(0, 2)]);
+        let poses = |xc: f64| {
+            vec![
+                Isometry3::translation(0.0, 0.0, 0.0),
+                Isometry3::translation(10.0, 0.0, 0.0),
+                Isometry3::translation(xc, 0.0, 0.0),
+            ]
+        };
+        let placed = body.place(&poses(60.0));
+        let c = body.self_clearance(&placed).unwrap();
+        assert!((c.distance_mm - 20.0).abs() < 1e-9);
+        assert!(body.self_collision(&placed).is_none());
+        let placed = body.place(&poses(30.0));
+        let hit = body.self_collision(&placed).unwrap();
+        assert_eq!((hit.link.as_str(), hit.other.as_str()), ("a", "c"));
+    }
+}
