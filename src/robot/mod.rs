@@ -1,7 +1,11 @@
 //! The robot: URDF model, kinematics, collision scene, planner.
 
+pub mod kinematics;
+pub mod model;
 pub mod occlusion;
 pub mod pointcloud;
 pub mod scene;
 pub mod shapes;
 pub mod trajectory;
+
+pub use model::{ChainJoint, JointLimits, JointVector, Link, RobotModel, Tip, DOF};
