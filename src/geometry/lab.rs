@@ -4,15 +4,15 @@
 //! row 0 of a frame is its top edge and an upright holder (w = −y, FORMATS.md's Rx(90°))
 //! stands upright on the image. The beam runs along +z at height y = 0; the object sits at
 //! the isocentre [0, 0, 400] (source–object 400 mm, object–detector 1760 mm). The Panda
-//! stands on a table beside the beam, at x = −500 mm, 600 mm below the beam, and holds the
-//! holder from below: the holder's grasped base points down towards the flange, its axis w
-//! up.
+//! stands on a table beside the beam, at x = −550 mm, 200 mm below the beam, and holds the
+//! holder from above: the holder's axis w points up, to the hand (the built-in URDF's
+//! convention), so the upright pose Rx(90°) of FORMATS.md has the hand above the sample.
 //!
 //! | obstacle | centre (mm) | size (mm) | notes |
 //! |---|---|---|---|
 //! | `source` | [0, 0, −160] | 220 × 220 × 300 | tube housing; its window at z = −10 |
 //! | `detector` | [0, 0, 2185] | 520 × 520 × 70 | flat panel; front face at z = 2150 |
-//! | `table` | [−500, 625, 400] | 800 × 50 × 800 | top at y = 600; the robot's base stands on it |
+//! | `table` | [−550, 225, 400] | 800 × 50 × 800 | top at y = 200; the robot's base stands on it |
 //! | `floor` | [0, 1400, 900] | 3200 × 100 × 3600 | top at y = 1350 |
 //! | `wall_robot_side` | [−1550, 300, 900] | 100 × 2400 × 3600 | inner face at x = −1500 |
 //! | `wall_far_side` | [1150, 300, 900] | 100 × 2400 × 3600 | inner face at x = 1100 |
@@ -22,18 +22,27 @@
 use super::{Obstacle, PoseJson, RobotSetup};
 
 /// Where the Panda's base frame sits in the built-in lab: base z up (source −y), base x
-/// towards the beam (source +x), 600 mm below the beam and 500 mm beside the isocentre.
+/// towards the beam (source +x), on a table 200 mm below the beam and 550 mm beside the
+/// isocentre, so the shoulder is above the beam and the arm reaches over to hold the holder
+/// from above.
 pub const PAPER_BASE_POSE: PoseJson = PoseJson {
     rz_ry_rx_deg: [0.0, 0.0, 90.0],
-    t_mm: [-500.0, 600.0, 400.0],
+    t_mm: [-550.0, 200.0, 400.0],
 };
 
-/// The built-in holder mount: the holder frame's w axis along the flange z axis, the
-/// holder centre 95 mm beyond the flange (the grasped base between them).
+/// The built-in holder mount: `assets/panda.urdf`'s (the Franka Hand turned −45° on the
+/// flange, the holder's w axis pointing back to the hand and tilted 45° from the flange
+/// axis) with the cylinder 30 mm further out along −w — a longer stem — so that the hand's
+/// margin-inflated capsules stay out of the beam cone at every angle of the circle (with
+/// the URDF's own stem the fingers' capsule enters the cone's far-side parallax sliver
+/// above the cylinder for about half of the turn).
 pub const PAPER_HOLDER_IN_FLANGE: PoseJson = PoseJson {
-    rz_ry_rx_deg: [0.0, 0.0, 0.0],
-    t_mm: [0.0, 0.0, 95.0],
+    rz_ry_rx_deg: [-45.0, 45.0, 180.0],
+    t_mm: [29.0, -29.0, 216.012_193_308_819_4],
 };
+
+/// How much longer (mm) the built-in setup's stem is than `assets/panda.urdf`'s.
+pub const PAPER_STEM_EXTENSION_MM: f64 = 30.0;
 
 impl RobotSetup {
     /// The built-in Panda (`urdf: null`) placed as in the paper-like lab.
@@ -48,7 +57,7 @@ impl RobotSetup {
 
 /// The obstacles of the built-in lab (see the module table).
 pub fn paper_obstacles() -> Vec<Obstacle> {
-    let mut table = Obstacle::cuboid("table", [-500.0, 625.0, 400.0], [800.0, 50.0, 800.0]);
+    let mut table = Obstacle::cuboid("table", [-550.0, 225.0, 400.0], [800.0, 50.0, 800.0]);
     table.allowed_links = vec!["panda_link0".to_string(), "panda_link1".to_string()];
     vec![
         Obstacle::cuboid("source", [0.0, 0.0, -160.0], [220.0, 220.0, 300.0]),

@@ -204,7 +204,7 @@ mod tests {
                 },
             },
         ];
-        let body = RobotBody::new(&shapes, |_, _| true).unwrap();
+        let body = RobotBody::new(&shapes, &[], |_, _| true).unwrap();
         let holder = upright_at(400.0);
         let cone = BeamCone::new(&holder, 20.0, 56.0, 2160.0).unwrap();
         let at = |x: f64, z: f64| vec![holder.iso, Isometry3::translation(x, 0.0, z)];

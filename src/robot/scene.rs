@@ -14,6 +14,7 @@
 
 use super::pointcloud::{read_points, PointGrid};
 use super::shapes::{LinkShape, Primitive};
+use super::RobotModel;
 use crate::error::{Error, Result};
 use crate::geometry::{Obstacle, ObstacleShape, Pose, Setup};
 use nalgebra::{Isometry3, Point3};
@@ -58,11 +59,18 @@ pub struct Clearance {
     pub self_pair: Option<Contact>,
 }
 
+/// Link pairs with at most this many moving joints between them are not checked for
+/// self-collision (see [`RobotBody::from_model`]).
+pub const SELF_EXEMPT_JOINTS: usize = 2;
+
 /// One robot collision shape, ready for parry.
 #[derive(Clone)]
 struct BodyShape {
     link: usize,
+    /// The link's name (what reports and `allowed_links` use).
     name: String,
+    /// The collision element's own name (also accepted in `allowed_links`).
+    shape_name: String,
     origin: PPose,
     shape: SharedShape,
     /// For a capsule: the local segment and radius, so capsule pairs use parry's exact
@@ -133,12 +141,54 @@ fn trimesh(vertices_mm: &[[f64; 3]], triangles: &[[u32; 3]], what: &str) -> Resu
         .map_err(|e| Error::invalid(format!("{what}: not a usable triangle mesh: {e}")))
 }
 
+impl BodyShape {
+    fn allowed_by(&self, allowed_links: &[String]) -> bool {
+        allowed_links
+            .iter()
+            .any(|l| *l == self.name || *l == self.shape_name)
+    }
+}
+
 impl RobotBody {
-    /// Builds the body from link shapes. `skip_pair(link_a, link_b)` says which link pairs
-    /// are exempt from self-collision (adjacent links, the allowed-collision list); shapes
-    /// on the same link are never checked against each other.
+    /// The collision body of a robot model. Exempt from self-collision (the allowed
+    /// list): link pairs separated by at most [`SELF_EXEMPT_JOINTS`] moving joints
+    /// (fixed joints do not count), as MoveIt's Panda configuration disables them — their
+    /// margin-inflated capsules overlap in ordinary configurations (link1/link3 at q2 = 0)
+    /// although the real links never meet.
+    pub fn from_model(model: &RobotModel) -> Result<RobotBody> {
+        let links = model.links();
+        let names: Vec<String> = links.iter().map(|l| l.name.clone()).collect();
+        let path_to_root = |mut at: usize| {
+            let mut path = vec![at];
+            while let Some(p) = links[at].parent {
+                path.push(p);
+                at = p;
+            }
+            path
+        };
+        let moving_joints_between = |a: usize, b: usize| {
+            let (pa, pb) = (path_to_root(a), path_to_root(b));
+            let common = pa.iter().find(|x| pb.contains(x)).copied();
+            let below = |path: &[usize]| {
+                path.iter()
+                    .take_while(|&&l| Some(l) != common)
+                    .filter(|&&l| links[l].chain_joint.is_some())
+                    .count()
+            };
+            below(&pa) + below(&pb)
+        };
+        RobotBody::new(model.shapes(), &names, |a, b| {
+            model.is_adjacent(a, b) || moving_joints_between(a, b) <= SELF_EXEMPT_JOINTS
+        })
+    }
+
+    /// Builds the body from link shapes; `link_names[shape.link]` names each shape's link.
+    /// `skip_pair(link_a, link_b)` says which link pairs are exempt from self-collision
+    /// (adjacent links, the allowed-collision list); shapes on the same link are never
+    /// checked against each other.
     pub fn new(
         shapes: &[LinkShape],
+        link_names: &[String],
         skip_pair: impl Fn(usize, usize) -> bool,
     ) -> Result<RobotBody> {
         let mut body_shapes = Vec::with_capacity(shapes.len());
@@ -159,7 +209,11 @@ impl RobotBody {
             };
             body_shapes.push(BodyShape {
                 link: s.link,
-                name: s.name.clone(),
+                name: link_names
+                    .get(s.link)
+                    .cloned()
+                    .unwrap_or_else(|| s.name.clone()),
+                shape_name: s.name.clone(),
                 origin: to_parry(&s.origin) * local,
                 shape,
                 capsule,
@@ -190,7 +244,7 @@ impl RobotBody {
         self.shapes.is_empty()
     }
 
-    /// Name of shape `i`.
+    /// Link name of shape `i`.
     pub fn shape_name(&self, i: usize) -> &str {
         &self.shapes[i].name
     }
@@ -412,7 +466,7 @@ impl Scene {
         for (i, s) in body.shapes.iter().enumerate() {
             let aabb = placed.aabbs[i].loosened(margin);
             for solid in &self.solids {
-                if !aabb.intersects(&solid.aabb) || solid.allowed_links.contains(&s.name) {
+                if !aabb.intersects(&solid.aabb) || s.allowed_by(&solid.allowed_links) {
                     continue;
                 }
                 let d = query::distance(&placed.poses[i], &*s.shape, &solid.pose, &*solid.shape)
@@ -423,7 +477,7 @@ impl Scene {
                 }
             }
             for cloud in &self.clouds {
-                if cloud.allowed_links.contains(&s.name) {
+                if s.allowed_by(&cloud.allowed_links) {
                     continue;
                 }
                 let reach = margin + cloud.point_radius_mm;
@@ -454,7 +508,7 @@ impl Scene {
         let mut best: Option<Contact> = None;
         for (i, s) in body.shapes.iter().enumerate() {
             for solid in &self.solids {
-                if solid.allowed_links.contains(&s.name) {
+                if s.allowed_by(&solid.allowed_links) {
                     continue;
                 }
                 let d = query::distance(&placed.poses[i], &*s.shape, &solid.pose, &*solid.shape)
@@ -467,7 +521,7 @@ impl Scene {
         }
         for (i, s) in body.shapes.iter().enumerate() {
             for cloud in &self.clouds {
-                if cloud.allowed_links.contains(&s.name) {
+                if s.allowed_by(&cloud.allowed_links) {
                     continue;
                 }
                 // Search only as far as the best distance so far (or the whole cloud).
@@ -621,7 +675,7 @@ mod tests {
                 radius_mm: 30.0,
             },
         }];
-        RobotBody::new(&shapes, |_, _| false).unwrap()
+        RobotBody::new(&shapes, &[], |_, _| false).unwrap()
     }
 
     fn at(x: f64, y: f64, z: f64) -> Vec<Isometry3<f64>> {
@@ -800,7 +854,7 @@ mod tests {
             },
         };
         let shapes = vec![capsule(0, "a"), capsule(1, "b"), capsule(2, "c")];
-        let body = RobotBody::new(&shapes, |a, b| a.abs_diff(b) == 1).unwrap();
+        let body = RobotBody::new(&shapes, &[], |a, b| a.abs_diff(b) == 1).unwrap();
         assert_eq!(body.self_pairs(), &[(0, 2)]);
         let poses = |xc: f64| {
             vec![

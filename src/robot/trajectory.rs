@@ -12,9 +12,9 @@
 //! * `orientations` — an explicit list `poses` of FORMATS.md poses in the source frame.
 //! * `sphere` — `count` viewing directions from a Fibonacci lattice over the full sphere.
 //!   A viewing direction d is the beam direction (+z of the source frame) seen in the
-//!   holder frame; the holder is turned so that d maps to +z and its grasp end (−w) leans
-//!   as far as possible towards `grasp_direction` (source frame, default [0, 1, 0]: down,
-//!   to the arm below). The directions are visited in latitude bands about w, alternating
+//!   holder frame; the holder is turned so that d maps to +z and its grasp end (+w, where
+//!   the hand holds it) leans as far as possible towards `grasp_direction` (source frame,
+//!   default [0, −1, 0]: up, to the hand above). The directions are visited in latitude bands about w, alternating
 //!   in azimuth (a boustrophedon), so consecutive views are neighbours and the holder's
 //!   turn about w goes back and forth instead of winding up.
 //!
@@ -43,7 +43,7 @@ fn default_range() -> f64 {
     360.0
 }
 fn default_grasp() -> [f64; 3] {
-    [0.0, 1.0, 0.0]
+    [0.0, -1.0, 0.0]
 }
 
 /// A `trajectory.json` as written (tagged by `kind`).
@@ -355,12 +355,12 @@ pub fn sphere_views(count: usize) -> Vec<Vector3<f64>> {
 }
 
 /// The holder pose at `isocentre` that sees viewing direction `d` (holder frame): `d` is
-/// turned onto the beam (+z) and the grasp end −w leans towards `grasp` (source frame).
+/// turned onto the beam (+z) and the grasp end +w leans towards `grasp` (source frame).
 pub fn view_pose(d: &Vector3<f64>, grasp: &Vector3<f64>, isocentre_mm: &Vector3<f64>) -> Pose {
     let d = d.normalize();
-    let minus_w = -Vector3::z();
-    // Holder-frame basis: e1 = d, e2 = the part of −w perpendicular to d.
-    let mut e2 = minus_w - d * d.dot(&minus_w);
+    let w = Vector3::z();
+    // Holder-frame basis: e1 = d, e2 = the part of w perpendicular to d.
+    let mut e2 = w - d * d.dot(&w);
     if e2.norm() < 1e-9 {
         e2 = Vector3::x() - d * d.x;
     }
@@ -449,15 +449,16 @@ mod tests {
     }
 
     #[test]
-    fn view_pose_puts_the_view_on_the_beam_and_the_grasp_down() {
+    fn view_pose_puts_the_view_on_the_beam_and_the_grasp_up() {
         let iso = Vector3::new(0.0, 0.0, 400.0);
         let d = Vector3::new(0.3, -0.5, 0.2).normalize();
-        let p = view_pose(&d, &Vector3::y(), &iso);
+        let up = -Vector3::y();
+        let p = view_pose(&d, &up, &iso);
         assert!((p.apply_vector(&d) - Vector3::z()).norm() < 1e-12);
-        let grasp = p.apply_vector(&-Vector3::z());
-        assert!(grasp.x.abs() < 1e-12 && grasp.y > 0.0, "{grasp}");
+        let grasp = p.apply_vector(&Vector3::z());
+        assert!(grasp.x.abs() < 1e-12 && grasp.y < 0.0, "{grasp}");
         // A view perpendicular to w is the paper's circle: holder upright.
-        let p = view_pose(&Vector3::x(), &Vector3::y(), &iso);
+        let p = view_pose(&Vector3::x(), &up, &iso);
         assert!((p.apply_vector(&Vector3::z()) + Vector3::y()).norm() < 1e-12);
     }
 
