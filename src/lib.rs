@@ -9,6 +9,7 @@ pub mod cli;
 pub mod error;
 pub mod geometry;
 pub mod holder;
+pub mod io;
 pub mod progress;
 pub mod robot;
 

@@ -81,7 +81,7 @@ impl Holder {
         {
             return Err(Error::file(path, format!("spheres_mm[{i}] is not finite")));
         }
-        if !(self.sphere_diameter_mm > 0.0) {
+        if self.sphere_diameter_mm.is_nan() || self.sphere_diameter_mm <= 0.0 {
             return Err(Error::file(path, "sphere_diameter_mm must be positive"));
         }
         let c = &self.cylinder;

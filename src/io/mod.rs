@@ -1,0 +1,38 @@
+//! Files: manifests (FORMATS.md), TIFF frames, MetaImage volumes, PNG previews, and
+//! the atomic write that keeps partial outputs from ever looking complete.
+
+mod atomic;
+pub mod frames;
+pub mod manifest;
+pub mod mhd;
+pub mod png;
+pub mod tiff;
+
+pub use atomic::{atomic_write, atomic_write_bytes, write_json};
+
+/// A single-channel image, row-major (`data[row * cols + col]`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Image {
+    /// Width in pixels.
+    pub cols: usize,
+    /// Height in pixels.
+    pub rows: usize,
+    /// Pixel values.
+    pub data: Vec<f32>,
+}
+
+impl Image {
+    /// An image of `cols × rows` zeros.
+    pub fn zeros(cols: usize, rows: usize) -> Self {
+        Image {
+            cols,
+            rows,
+            data: vec![0.0; cols * rows],
+        }
+    }
+
+    /// Value at (col, row).
+    pub fn at(&self, col: usize, row: usize) -> f32 {
+        self.data[row * self.cols + col]
+    }
+}
