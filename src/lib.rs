@@ -7,8 +7,10 @@
 
 pub mod cli;
 pub mod error;
+pub mod eval;
 pub mod geometry;
 pub mod holder;
+pub mod io;
 pub mod progress;
 pub mod robot;
 
