@@ -8,6 +8,7 @@ mod projection;
 mod setup;
 mod volume;
 
+pub use lab::{PAPER_BASE_POSE, PAPER_HOLDER_IN_FLANGE, PAPER_STEM_EXTENSION_MM};
 pub use obstacle::{Obstacle, ObstacleShape};
 pub use pose::{Pose, PoseJson};
 pub use projection::{Beam, BeamKind, ProjectionGeometry};

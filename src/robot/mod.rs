@@ -4,6 +4,7 @@ pub mod kinematics;
 pub mod model;
 pub mod occlusion;
 pub mod pointcloud;
+pub mod preview;
 pub mod scene;
 pub mod shapes;
 pub mod trajectory;

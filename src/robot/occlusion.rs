@@ -102,7 +102,7 @@ impl BeamCone {
 
 /// Andrew's monotone chain: the convex hull of 2-D points, counter-clockwise, without
 /// collinear points.
-fn convex_hull_2d(mut points: Vec<Point2<f64>>) -> Vec<Point2<f64>> {
+pub(crate) fn convex_hull_2d(mut points: Vec<Point2<f64>>) -> Vec<Point2<f64>> {
     points.sort_by(|a, b| a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y)));
     let cross = |o: &Point2<f64>, a: &Point2<f64>, b: &Point2<f64>| {
         (a.x - o.x) * (b.y - o.y) - (a.y - o.y) * (b.x - o.x)
