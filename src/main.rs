@@ -15,12 +15,17 @@ struct Cli {
 }
 
 #[derive(Subcommand)]
-enum Command {}
+enum Command {
+    /// Speed benchmarks (`--case ik`).
+    Bench(robct::cli::bench::Args),
+}
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let ctx = robct::cli::Context { quiet: cli.quiet };
-    let result: anyhow::Result<ExitCode> = match cli.command {};
+    let result: anyhow::Result<ExitCode> = match cli.command {
+        Command::Bench(args) => robct::cli::bench::run(&ctx, args),
+    };
     match result {
         Ok(code) => code,
         Err(err) => {

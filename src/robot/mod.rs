@@ -1,7 +1,11 @@
 //! The robot: URDF model, kinematics, collision scene, planner.
 
+pub mod bench;
+pub mod ik;
 pub mod kinematics;
 pub mod model;
 pub mod shapes;
 
+pub use ik::{neutral_q, IkFailure, IkOptions, IkSolution, IkSolver};
+pub use kinematics::Jacobian;
 pub use model::{ChainJoint, JointLimits, JointVector, Link, RobotModel, Tip, DOF};

@@ -1,0 +1,400 @@
+//! Inverse kinematics of a 6-DOF tip pose (holder or flange) for a 7-joint arm.
+//!
+//! Damped least squares (Levenberg–Marquardt) on the pose error, with the redundant 7th
+//! degree of freedom used in the Jacobian's null space to stay close to a seed (the previous
+//! waypoint's solution, so consecutive poses do not flip elbow or wrist) and away from the
+//! joint limits. Joints are clamped to their limits after every step (strict limits); an
+//! attempt that stalls restarts from a random in-limit configuration.
+//!
+//! One step, with the error `e = [(p* − p) / L; log(R* Rᵀ)]` (L = 1000 mm so that metres and
+//! radians weigh alike), the scaled Jacobian `J` and `A = J Jᵀ + λ² I`:
+//! `Δq = Jᵀ A⁻¹ e + (I − Jᵀ A⁻¹ J) g`, where `g` pulls towards the seed and the middle of
+//! the joint ranges and λ² = μ |e|² adapts like Levenberg–Marquardt's μ (smaller after a
+//! step that lowers the error, larger after one that does not, which is undone).
+//! Everything is fixed-size (6 × 7, 6 × 6): no allocation.
+
+use super::model::{JointVector, RobotModel, Tip, DOF};
+use nalgebra::{Isometry3, Matrix6, SMatrix, Vector3, Vector6};
+use rand::rngs::SmallRng;
+use rand::{RngExt, SeedableRng};
+
+/// Length (mm) that makes a position error weigh like an angle in radians.
+const LENGTH_SCALE_MM: f64 = 1000.0;
+
+/// Below this scaled error the null-space terms are switched off so that the last steps
+/// are plain Gauss–Newton and converge quadratically.
+const POLISH_ERROR: f64 = 1e-2;
+
+/// Tuning and tolerances of [`IkSolver`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IkOptions {
+    /// Largest accepted position error (mm). Default 1e-3 mm (1e-6 m).
+    pub position_tolerance_mm: f64,
+    /// Largest accepted orientation error (rad). Default 1e-6 rad.
+    pub orientation_tolerance_rad: f64,
+    /// Iterations per attempt before it counts as stalled.
+    pub max_iterations: usize,
+    /// Attempts from random seeds after the first (from the given seed) has stalled.
+    pub max_restarts: usize,
+    /// Null-space pull towards the seed, as a fraction of the joint offset per step.
+    pub seed_gain: f64,
+    /// Null-space push away from the joint limits: at a limit, this fraction of the joint's
+    /// half range per step (zero outside the outer 10 % of each half range).
+    pub limit_gain: f64,
+    /// Largest change of any joint in one step (rad).
+    pub max_step_rad: f64,
+    /// Seed of the random restarts (each solve starts the same sequence: reproducible).
+    pub rng_seed: u64,
+}
+
+impl Default for IkOptions {
+    fn default() -> Self {
+        IkOptions {
+            position_tolerance_mm: 1e-3,
+            orientation_tolerance_rad: 1e-6,
+            max_iterations: 60,
+            max_restarts: 40,
+            seed_gain: 0.1,
+            limit_gain: 0.1,
+            max_step_rad: 0.5,
+            rng_seed: 0x005e_ed1c,
+        }
+    }
+}
+
+/// A converged IK solution.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IkSolution {
+    /// The joint configuration (rad), inside the limits.
+    pub q: JointVector,
+    /// Remaining position error (mm).
+    pub position_error_mm: f64,
+    /// Remaining orientation error (rad).
+    pub orientation_error_rad: f64,
+    /// Iterations over all attempts.
+    pub iterations: usize,
+    /// Random restarts used (0: converged from the given seed).
+    pub restarts: usize,
+}
+
+/// IK did not reach the tolerances: the best configuration found and its errors.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IkFailure {
+    /// The configuration with the smallest error over all attempts (inside the limits).
+    pub best_q: JointVector,
+    /// Its position error (mm).
+    pub position_error_mm: f64,
+    /// Its orientation error (rad).
+    pub orientation_error_rad: f64,
+    /// Attempts made (1 + restarts).
+    pub attempts: usize,
+}
+
+impl std::fmt::Display for IkFailure {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "no joint solution within limits after {} attempts (best: {:.3} mm, {:.4}°)",
+            self.attempts,
+            self.position_error_mm,
+            self.orientation_error_rad.to_degrees()
+        )
+    }
+}
+
+impl std::error::Error for IkFailure {}
+
+/// Inverse kinematics of one tip frame of a model.
+#[derive(Debug, Clone)]
+pub struct IkSolver<'a> {
+    model: &'a RobotModel,
+    tip: Tip,
+    options: IkOptions,
+    lower: JointVector,
+    upper: JointVector,
+}
+
+/// The pose error: position (mm) and rotation vector (rad), both in the base frame.
+fn pose_error(target: &Isometry3<f64>, pose: &Isometry3<f64>) -> (Vector3<f64>, Vector3<f64>) {
+    let dp = target.translation.vector - pose.translation.vector;
+    let dr = (target.rotation * pose.rotation.inverse()).scaled_axis();
+    (dp, dr)
+}
+
+/// Fraction of each joint's half range next to either limit where the null space pushes
+/// the joint back towards the middle.
+const LIMIT_ZONE: f64 = 0.1;
+
+/// The push (rad, towards the middle when subtracted) of a joint at `q`: zero in the middle
+/// of the range, growing quadratically in the zone next to a limit to `half` at the limit.
+fn limit_push(q: f64, mid: f64, half: f64) -> f64 {
+    let s = (q - mid) / half;
+    let depth = ((s.abs() - (1.0 - LIMIT_ZONE)) / LIMIT_ZONE).max(0.0);
+    depth * depth * half * s.signum()
+}
+
+impl<'a> IkSolver<'a> {
+    /// A solver for `tip` of `model`.
+    pub fn new(model: &'a RobotModel, tip: Tip, options: IkOptions) -> Self {
+        IkSolver {
+            model,
+            tip,
+            options,
+            lower: model.lower_rad(),
+            upper: model.upper_rad(),
+        }
+    }
+
+    /// The options in use.
+    pub fn options(&self) -> &IkOptions {
+        &self.options
+    }
+
+    /// Solves `tip_pose(q) = target` (base frame, mm) starting from `seed`, preferring
+    /// solutions near `seed`.
+    pub fn solve(
+        &self,
+        target: &Isometry3<f64>,
+        seed: &JointVector,
+    ) -> Result<IkSolution, IkFailure> {
+        let seed = self.clamp(seed);
+        let mut best = (f64::INFINITY, seed, 0.0, 0.0);
+        let mut iterations = 0;
+        let mut rng = SmallRng::seed_from_u64(self.options.rng_seed);
+        for attempt in 0..=self.options.max_restarts {
+            let start = if attempt == 0 {
+                seed
+            } else {
+                JointVector::from_fn(|i, _| rng.random_range(self.lower[i]..=self.upper[i]))
+            };
+            match self.attempt(target, &start, &seed, &mut iterations) {
+                Ok((q, ep, er)) => {
+                    return Ok(IkSolution {
+                        q,
+                        position_error_mm: ep,
+                        orientation_error_rad: er,
+                        iterations,
+                        restarts: attempt,
+                    })
+                }
+                Err((q, ep, er)) => {
+                    let score = ep / LENGTH_SCALE_MM + er;
+                    if score < best.0 {
+                        best = (score, q, ep, er);
+                    }
+                }
+            }
+        }
+        Err(IkFailure {
+            best_q: best.1,
+            position_error_mm: best.2,
+            orientation_error_rad: best.3,
+            attempts: self.options.max_restarts + 1,
+        })
+    }
+
+    fn clamp(&self, q: &JointVector) -> JointVector {
+        JointVector::from_fn(|i, _| q[i].clamp(self.lower[i], self.upper[i]))
+    }
+
+    /// One damped-least-squares run from `start`. Ok: converged; Err: stalled. Both carry
+    /// (q, position error mm, orientation error rad) of the best iterate.
+    #[allow(clippy::type_complexity)]
+    fn attempt(
+        &self,
+        target: &Isometry3<f64>,
+        start: &JointVector,
+        seed: &JointVector,
+        iterations: &mut usize,
+    ) -> Result<(JointVector, f64, f64), (JointVector, f64, f64)> {
+        let o = &self.options;
+        let mut q = *start;
+        let mut mu: f64 = 1.0;
+        let mut accepted: Option<(JointVector, f64)> = None;
+        let mut best = (q, f64::INFINITY, f64::INFINITY);
+        let mid = (self.lower + self.upper) * 0.5;
+        let half = (self.upper - self.lower) * 0.5;
+        for _ in 0..o.max_iterations {
+            *iterations += 1;
+            let (pose, jac) = self.model.pose_and_jacobian(&q, self.tip);
+            let (dp, dr) = pose_error(target, &pose);
+            let (ep, er) = (dp.norm(), dr.norm());
+            if ep <= o.position_tolerance_mm && er <= o.orientation_tolerance_rad {
+                return Ok((q, ep, er));
+            }
+            let e = Vector6::new(
+                dp.x / LENGTH_SCALE_MM,
+                dp.y / LENGTH_SCALE_MM,
+                dp.z / LENGTH_SCALE_MM,
+                dr.x,
+                dr.y,
+                dr.z,
+            );
+            let err2 = e.norm_squared();
+            // Levenberg–Marquardt acceptance: undo a step that made things worse.
+            if let Some((q_prev, err2_prev)) = accepted {
+                if err2 >= err2_prev {
+                    q = q_prev;
+                    mu *= 8.0;
+                    if mu > 1e8 {
+                        break;
+                    }
+                    // Re-evaluate at the restored point next time round (cheap: 7 joints).
+                    accepted = None;
+                    continue;
+                }
+                mu = (mu * 0.25).max(1e-6);
+            }
+            if ep + er * LENGTH_SCALE_MM < best.1 + best.2 * LENGTH_SCALE_MM {
+                best = (q, ep, er);
+            }
+            accepted = Some((q, err2));
+
+            let mut js: SMatrix<f64, 6, DOF> = jac;
+            for j in 0..DOF {
+                for r in 0..3 {
+                    js[(r, j)] /= LENGTH_SCALE_MM;
+                }
+            }
+            let lambda2 = mu * err2 + 1e-12;
+            let g = if err2.sqrt() > POLISH_ERROR {
+                (seed - q) * o.seed_gain
+                    - JointVector::from_fn(|i, _| limit_push(q[i], mid[i], half[i])) * o.limit_gain
+            } else {
+                JointVector::zeros()
+            };
+            // A joint that sits on a limit and would be pushed past it is locked for this
+            // step (its column removed), so the step stays a least-squares step of the free
+            // joints instead of being spoiled by clamping.
+            let mut locked = [false; DOF];
+            let mut dq = JointVector::zeros();
+            for _ in 0..DOF {
+                let mut jm = js;
+                let mut gm = g;
+                for j in (0..DOF).filter(|&j| locked[j]) {
+                    jm.column_mut(j).fill(0.0);
+                    gm[j] = 0.0;
+                }
+                let a: Matrix6<f64> = jm * jm.transpose() + Matrix6::identity() * lambda2;
+                let Some(chol) = a.cholesky() else {
+                    return Err(best);
+                };
+                dq = jm.transpose() * chol.solve(&e);
+                dq += gm - jm.transpose() * chol.solve(&(jm * gm));
+                for j in (0..DOF).filter(|&j| locked[j]) {
+                    dq[j] = 0.0;
+                }
+                let mut newly_locked = false;
+                for j in 0..DOF {
+                    let at_lower = q[j] <= self.lower[j] && dq[j] < 0.0;
+                    let at_upper = q[j] >= self.upper[j] && dq[j] > 0.0;
+                    if !locked[j] && (at_lower || at_upper) {
+                        locked[j] = true;
+                        newly_locked = true;
+                    }
+                }
+                if !newly_locked {
+                    break;
+                }
+            }
+            let largest = dq.amax();
+            if largest > o.max_step_rad {
+                dq *= o.max_step_rad / largest;
+            }
+            q = self.clamp(&(q + dq));
+        }
+        Err(best)
+    }
+}
+
+/// Franka's "ready" configuration `(0, −π/4, 0, −3π/4, 0, π/2, π/4)`: a neutral seed in the
+/// middle of the workspace.
+pub fn neutral_q() -> JointVector {
+    use std::f64::consts::{FRAC_PI_2, FRAC_PI_4};
+    JointVector::from_column_slice(&[
+        0.0,
+        -FRAC_PI_4,
+        0.0,
+        -3.0 * FRAC_PI_4,
+        0.0,
+        FRAC_PI_2,
+        FRAC_PI_4,
+    ])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn random_q(model: &RobotModel, rng: &mut SmallRng) -> JointVector {
+        let (lo, hi) = (model.lower_rad(), model.upper_rad());
+        JointVector::from_fn(|i, _| rng.random_range(lo[i]..hi[i]))
+    }
+
+    fn check(model: &RobotModel, tip: Tip, target: &Isometry3<f64>, sol: &IkSolution) {
+        assert!(model.within_limits(&sol.q), "outside limits: {}", sol.q);
+        let pose = model.tip_pose(&sol.q, tip);
+        let (dp, dr) = pose_error(target, &pose);
+        assert!(dp.norm() <= 1e-3, "position {} mm", dp.norm());
+        assert!(dr.norm() <= 1e-6, "orientation {} rad", dr.norm());
+    }
+
+    #[test]
+    fn round_trip_on_random_reachable_poses() {
+        let model = RobotModel::builtin_panda();
+        let solver = IkSolver::new(&model, Tip::Holder, IkOptions::default());
+        let neutral = neutral_q();
+        let mut rng = SmallRng::seed_from_u64(42);
+        let n = 600;
+        let mut ok = 0;
+        for _ in 0..n {
+            let truth = random_q(&model, &mut rng);
+            let target = model.tip_pose(&truth, Tip::Holder);
+            if let Ok(sol) = solver.solve(&target, &neutral) {
+                check(&model, Tip::Holder, &target, &sol);
+                ok += 1;
+            }
+        }
+        let rate = ok as f64 / n as f64;
+        assert!(rate >= 0.995, "success rate {rate}");
+    }
+
+    #[test]
+    fn flange_round_trip_from_nearby_seed_stays_near_it() {
+        let model = RobotModel::builtin_panda();
+        let solver = IkSolver::new(&model, Tip::Flange, IkOptions::default());
+        let mut rng = SmallRng::seed_from_u64(3);
+        for _ in 0..200 {
+            let truth = random_q(&model, &mut rng);
+            let target = model.tip_pose(&truth, Tip::Flange);
+            let seed = model.lower_rad().sup(
+                &model
+                    .upper_rad()
+                    .inf(&(truth + JointVector::from_fn(|_, _| rng.random_range(-0.05..0.05)))),
+            );
+            let sol = solver
+                .solve(&target, &seed)
+                .expect("converges from a nearby seed");
+            check(&model, Tip::Flange, &target, &sol);
+            assert_eq!(sol.restarts, 0);
+            // The same branch: no elbow or wrist flip.
+            assert!((sol.q - truth).amax() < 0.3, "{} vs {}", sol.q, truth);
+        }
+    }
+
+    #[test]
+    fn unreachable_pose_fails_with_best_effort() {
+        let model = RobotModel::builtin_panda();
+        let options = IkOptions {
+            max_restarts: 3,
+            ..IkOptions::default()
+        };
+        let solver = IkSolver::new(&model, Tip::Holder, options);
+        let far = Isometry3::translation(3000.0, 0.0, 500.0);
+        let err = solver.solve(&far, &neutral_q()).unwrap_err();
+        assert!(err.position_error_mm > 1000.0);
+        assert!(model.within_limits(&err.best_q));
+        assert_eq!(err.attempts, 4);
+        assert!(err.to_string().contains("no joint solution"));
+    }
+}
