@@ -6,7 +6,7 @@
      flange; TCP 0.1034 m along hand z) and the CT sample holder as one fixed link "holder":
      the grasped base (block between the fingertips plus a stem) and the 40 mm x 56 mm
      cylinder. The holder frame (u, v, w) has its origin at the cylinder centre and w along the
-     cylinder axis, pointing back towards the hand; w is tilted by 45 degrees from the
+     cylinder axis, pointing back towards the hand; w is tilted by 30 degrees from the
      flange axis (about the hand's y axis, the finger closing direction) so that a circle about
      w does not rest on joint 7 alone (joint 7 spans only 332 degrees).
      Units: metres, radians, rad/s, rad/s^2, rad/s^3, N m. -->
@@ -180,7 +180,7 @@
       <geometry><cylinder radius="0.02" length="0.056"/></geometry>
     </collision>
     <collision name="holder_base">
-      <origin xyz="0.0288499566724112 0 0.0568499566724112" rpy="3.14159265358979 0.785398163397448 0"/>
+      <origin xyz="0.0204 0 0.0633338364744051" rpy="3.14159265358979 0.523598775598299 0"/>
       <geometry><box size="0.03 0.02 0.0816"/></geometry>
     </collision>
   </link>
@@ -246,6 +246,6 @@
   <joint name="holder_joint" type="fixed">
     <parent link="panda_hand"/>
     <child link="holder"/>
-    <origin xyz="0.0197989898732233 0 0.194798989873223" rpy="3.14159265358979 0.785398163397448 0"/>
+    <origin xyz="0.014 0 0.199248711305964" rpy="3.14159265358979 0.523598775598299 0"/>
   </joint>
 </robot>

@@ -272,6 +272,6 @@ mod tests {
         assert!(centre.z > 150.0, "{centre}");
         let w = mount * Vector3::z();
         assert!(w.z < 0.0 && w.z > -1.0 + 1e-3, "w = {w}");
-        assert!((w.angle(&-Vector3::z()) - PI / 4.0).abs() < 1e-9);
+        assert!((w.angle(&-Vector3::z()) - PI / 6.0).abs() < 1e-9);
     }
 }
