@@ -1,5 +1,7 @@
 //! The robot: URDF model, kinematics, collision scene, planner.
 
+pub mod bench;
+pub mod ik;
 pub mod kinematics;
 pub mod model;
 pub mod occlusion;
@@ -9,4 +11,6 @@ pub mod scene;
 pub mod shapes;
 pub mod trajectory;
 
+pub use ik::{neutral_q, IkFailure, IkOptions, IkSolution, IkSolver};
+pub use kinematics::Jacobian;
 pub use model::{ChainJoint, JointLimits, JointVector, Link, RobotModel, Tip, DOF};
