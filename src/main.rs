@@ -18,6 +18,8 @@ struct Cli {
 enum Command {
     /// Speed benchmarks (`--case ik`).
     Bench(robct::cli::bench::Args),
+    /// Plan a trajectory: IK, collision and beam checks, joint paths, timing -> plan.json.
+    Plan(robct::cli::plan::PlanArgs),
 }
 
 fn main() -> ExitCode {
@@ -25,6 +27,7 @@ fn main() -> ExitCode {
     let ctx = robct::cli::Context { quiet: cli.quiet };
     let result: anyhow::Result<ExitCode> = match cli.command {
         Command::Bench(args) => robct::cli::bench::run(&ctx, args),
+        Command::Plan(args) => robct::cli::plan::run(&ctx, args),
     };
     match result {
         Ok(code) => code,

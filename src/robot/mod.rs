@@ -6,6 +6,7 @@ pub mod kinematics;
 pub mod model;
 pub mod occlusion;
 pub mod path;
+pub mod planner;
 pub mod pointcloud;
 pub mod preview;
 pub mod rrt;

@@ -94,10 +94,7 @@ fn silhouette_points(shape: &dyn Shape, pose: &PPose) -> Vec<Vector> {
         let aabb = shape.compute_local_aabb();
         aabb.vertices().to_vec()
     };
-    local
-        .into_iter()
-        .map(|p| pose.transform_point(p))
-        .collect()
+    local.into_iter().map(|p| pose.transform_point(p)).collect()
 }
 
 /// Maps source-frame mm to panel pixels.
@@ -115,7 +112,14 @@ impl Frame {
     }
 }
 
-fn draw_outline(img: &mut RgbImage, frame: &Frame, view: View, pts: &[Vector], fill: Option<[u8; 3]>, line: [u8; 3]) {
+fn draw_outline(
+    img: &mut RgbImage,
+    frame: &Frame,
+    view: View,
+    pts: &[Vector],
+    fill: Option<[u8; 3]>,
+    line: [u8; 3],
+) {
     let hull = convex_hull_2d(pts.iter().map(|p| view.project(*p)).collect());
     if hull.len() < 3 {
         return;
@@ -140,7 +144,13 @@ fn draw_outline(img: &mut RgbImage, frame: &Frame, view: View, pts: &[Vector], f
 
 /// Renders the two views: `arms` are the arm's placements at the drawn waypoints, `cones`
 /// the beam cones to outline (usually that of the first waypoint).
-pub fn render(scene: &Scene, body: &RobotBody, arms: &[PlacedBody], cones: &[BeamCone], sdd_mm: f64) -> RgbImage {
+pub fn render(
+    scene: &Scene,
+    body: &RobotBody,
+    arms: &[PlacedBody],
+    cones: &[BeamCone],
+    sdd_mm: f64,
+) -> RgbImage {
     // The region of interest: source, detector plane and the arm, plus a border.
     let mut lo = Vector::new(-150.0, -250.0, -350.0);
     let mut hi = Vector::new(150.0, 250.0, sdd_mm + 150.0);
@@ -170,13 +180,22 @@ pub fn render(scene: &Scene, body: &RobotBody, arms: &[PlacedBody], cones: &[Bea
         // Each panel is drawn on its own canvas, so shapes are clipped at its edges.
         let mut img = RgbImage::from_pixel(PANEL_PX.0, PANEL_PX.1, Rgb([255, 255, 255]));
         for (name, shape, pose) in scene.solids() {
+            // Walls and other large obstacles are outlined only: seen face-on they would
+            // cover the whole panel.
             let (fill, line) = match name {
-                "source" => ([250, 200, 200], [180, 0, 0]),
-                "detector" => ([200, 210, 250], [0, 40, 180]),
-                "table" => ([225, 205, 175], [120, 80, 30]),
-                _ => ([235, 235, 235], [150, 150, 150]),
+                "source" => (Some([250, 200, 200]), [180, 0, 0]),
+                "detector" => (Some([200, 210, 250]), [0, 40, 180]),
+                "table" => (Some([225, 205, 175]), [120, 80, 30]),
+                _ => (None, [150, 150, 150]),
             };
-            draw_outline(&mut img, frame, view, &silhouette_points(&**shape, pose), Some(fill), line);
+            draw_outline(
+                &mut img,
+                frame,
+                view,
+                &silhouette_points(&**shape, pose),
+                fill,
+                line,
+            );
         }
         for (_, points) in scene.clouds() {
             // Every point would be slow and unreadable for 50k; a stride keeps the shape.
@@ -190,7 +209,11 @@ pub fn render(scene: &Scene, body: &RobotBody, arms: &[PlacedBody], cones: &[Bea
         }
         for cone in cones {
             let mut pts = vec![Vector::ZERO];
-            pts.extend(cone.footprint_mm.iter().map(|p| Vector::new(p.x, p.y, sdd_mm)));
+            pts.extend(
+                cone.footprint_mm
+                    .iter()
+                    .map(|p| Vector::new(p.x, p.y, sdd_mm)),
+            );
             draw_outline(&mut img, frame, view, &pts, None, [230, 170, 0]);
         }
         for (k, placed) in arms.iter().enumerate() {
@@ -206,6 +229,42 @@ pub fn render(scene: &Scene, body: &RobotBody, arms: &[PlacedBody], cones: &[Bea
         image::imageops::replace(&mut out, &img, panel * PANEL_PX.0 as i64, 0);
     }
     // Panel separator.
-    draw_line_segment_mut(&mut out, (w as f32, 0.0), (w as f32, h as f32), Rgb([0, 0, 0]));
+    draw_line_segment_mut(
+        &mut out,
+        (w as f32, 0.0),
+        (w as f32, h as f32),
+        Rgb([0, 0, 0]),
+    );
     out
+}
+
+/// The preview of a plan: the arm at up to four evenly spaced waypoints and the beam cone
+/// of the first.
+pub fn plan_preview(
+    plan: &super::planner::Plan,
+    robot: &super::planner::PlacedRobot,
+    scene: &Scene,
+    holder_cylinder_mm: (f64, f64),
+) -> crate::Result<RgbImage> {
+    let n = plan.waypoints.len();
+    let mut picks: Vec<usize> = (0..4.min(n)).map(|k| k * n / 4.min(n).max(1)).collect();
+    picks.dedup();
+    let arms: Vec<PlacedBody> = picks
+        .iter()
+        .map(|&k| robot.place(&super::JointVector::from(plan.waypoints[k].joints_rad)))
+        .collect();
+    let first = crate::geometry::Pose::from_json(&plan.waypoints[0].pose);
+    let cone = BeamCone::new(
+        &first,
+        holder_cylinder_mm.0 / 2.0,
+        holder_cylinder_mm.1,
+        plan.setup.sdd_mm,
+    )?;
+    Ok(render(
+        scene,
+        &robot.body,
+        &arms,
+        &[cone],
+        plan.setup.sdd_mm,
+    ))
 }

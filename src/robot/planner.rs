@@ -1,0 +1,587 @@
+//! The planner: trajectory waypoints → IK (each seeded by the previous solution) → collision
+//! and beam-occlusion checks → joint-space paths between waypoints (straight segments
+//! checked every 2 mm of robot motion, RRT-Connect where they are blocked) → timing.
+//!
+//! Frames: target and forward-kinematics poses are holder poses in the source frame (mm);
+//! the robot works in its base frame, placed by the setup's `base_pose`.
+//!
+//! A waypoint whose seeded IK fails but that a random restart reaches is a
+//! **reconfiguration**: the arm moves between two acquisitions through a joint path that
+//! may turn the holder away and back (a circle needs one where the wrist runs out of
+//! range). Such segments are marked in the plan, never hidden.
+
+use super::occlusion::BeamCone;
+use super::scene::{Clearance, PlacedBody, RobotBody, Scene};
+use super::trajectory::Trajectory;
+use super::{
+    model::{PANDA_FLANGE_LINK, PANDA_HOLDER_LINK},
+    neutral_q, rrt_connect, IkFailure, IkOptions, IkSolver, JointVector, RobotModel, RrtOptions,
+    SegmentChecker, Tip, DOF,
+};
+use crate::error::{Error, Result};
+use crate::geometry::{Pose, PoseJson, Setup};
+use crate::holder::Holder;
+use nalgebra::Isometry3;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Settings of [`plan`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlanOptions {
+    /// Robot–obstacle safety margin (mm).
+    pub margin_mm: f64,
+    /// Drop waypoints that cannot be planned (and say which) instead of failing.
+    pub skip_unreachable: bool,
+    /// Largest robot motion (mm) between two collision checks along a path.
+    pub check_step_mm: f64,
+    /// Fraction of the joint velocity limits used by the timing (libfranka's rate limiter
+    /// needs headroom below the table values).
+    pub velocity_scale: f64,
+    /// Fraction of the joint acceleration limits used by the timing.
+    pub acceleration_scale: f64,
+    /// Outer diameter and height (mm) of the holder cylinder whose beam cone links must
+    /// not enter.
+    pub holder_cylinder_mm: (f64, f64),
+}
+
+impl Default for PlanOptions {
+    fn default() -> Self {
+        let holder = Holder::builtin();
+        PlanOptions {
+            margin_mm: 10.0,
+            skip_unreachable: false,
+            check_step_mm: super::DEFAULT_MAX_STEP_MM,
+            velocity_scale: 0.5,
+            acceleration_scale: 0.3,
+            holder_cylinder_mm: (holder.cylinder.outer_diameter_mm, holder.cylinder.height_mm),
+        }
+    }
+}
+
+/// One planned waypoint (`plan.json` `waypoints[]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlannedWaypoint {
+    /// Index of the waypoint in the trajectory.
+    pub index: usize,
+    /// Joint angles (rad), joint 1 first.
+    pub joints_rad: [f64; DOF],
+    /// The trajectory's target holder pose (source frame).
+    pub target: PoseJson,
+    /// The forward-kinematics holder pose of `joints_rad` (source frame).
+    pub pose: PoseJson,
+    /// Smallest distance (mm) from any robot link to any obstacle.
+    pub clearance_mm: f64,
+    /// The link of that smallest distance.
+    pub clearance_link: String,
+    /// The obstacle of that smallest distance.
+    pub clearance_obstacle: String,
+    /// Smallest distance (mm) between checked pairs of the robot's own links.
+    pub self_clearance_mm: f64,
+}
+
+/// One joint-space configuration of a segment with its time.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TimedPoint {
+    /// Time since the start of the plan (s).
+    pub t_s: f64,
+    /// Joint angles (rad).
+    pub joints_rad: [f64; DOF],
+}
+
+/// The motion between two consecutive planned waypoints (`plan.json` `segments[]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Segment {
+    /// Trajectory index of the waypoint the segment leaves.
+    pub from_index: usize,
+    /// Trajectory index of the waypoint it reaches.
+    pub to_index: usize,
+    /// "direct" (the straight joint path) or "rrt" (RRT-Connect, shortcut).
+    pub kind: String,
+    /// Whether the IK had to leave the previous solution's branch (see the module docs).
+    pub reconfiguration: bool,
+    /// Start time (s since the start of the plan).
+    pub start_s: f64,
+    /// Duration (s).
+    pub duration_s: f64,
+    /// The path's corner configurations with their times; the arm moves along straight
+    /// joint-space lines between them, stopping at each (a trapezoidal speed profile per
+    /// line, synchronised over the joints).
+    pub points: Vec<TimedPoint>,
+}
+
+/// A waypoint left out of the plan and why (`plan.json` `dropped[]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Rejection {
+    /// Trajectory index.
+    pub index: usize,
+    /// What is wrong with it.
+    pub reason: String,
+}
+
+/// The summary `robct plan` prints and `plan.json` carries.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlanSummary {
+    /// Waypoints in the trajectory.
+    pub trajectory_waypoints: usize,
+    /// Waypoints planned.
+    pub planned_waypoints: usize,
+    /// Smallest robot–obstacle clearance over the waypoints (mm).
+    pub min_clearance_mm: f64,
+    /// Where it is: "link / obstacle" at waypoint `min_clearance_index`.
+    pub min_clearance_between: String,
+    /// Trajectory index of that waypoint.
+    pub min_clearance_index: usize,
+    /// Total motion time (s).
+    pub motion_time_s: f64,
+    /// Segments planned by RRT-Connect.
+    pub rrt_segments: usize,
+    /// Segments that reconfigure the arm.
+    pub reconfigurations: usize,
+}
+
+/// `plan.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Plan {
+    /// Format tag: "robct-plan".
+    pub format: String,
+    /// The lab used (relative paths resolved).
+    pub setup: Setup,
+    /// The trajectory planned.
+    pub trajectory: Trajectory,
+    /// Robot–obstacle safety margin used (mm).
+    pub margin_mm: f64,
+    /// Totals.
+    pub summary: PlanSummary,
+    /// Waypoints in acquisition order.
+    pub waypoints: Vec<PlannedWaypoint>,
+    /// Motions between consecutive waypoints.
+    pub segments: Vec<Segment>,
+    /// Waypoints left out with `--skip-unreachable`.
+    #[serde(default)]
+    pub dropped: Vec<Rejection>,
+}
+
+/// The robot of a setup: model (built-in or the setup's URDF, holder re-mounted per
+/// `holder_in_flange`), base pose, collision body.
+pub struct PlacedRobot {
+    /// The kinematic model.
+    pub model: RobotModel,
+    /// Base frame → source frame (mm).
+    pub base: Pose,
+    /// Collision shapes.
+    pub body: RobotBody,
+}
+
+impl PlacedRobot {
+    /// The robot a setup describes; an error if it has none.
+    pub fn from_setup(setup: &Setup) -> Result<PlacedRobot> {
+        let robot = setup.robot.as_ref().ok_or_else(|| {
+            Error::invalid("the setup has no `robot` section: planning needs one")
+        })?;
+        let mut model = match &robot.urdf {
+            None => RobotModel::builtin_panda(),
+            Some(path) => RobotModel::load(Path::new(path), PANDA_FLANGE_LINK, PANDA_HOLDER_LINK)?,
+        };
+        model.set_holder_in_flange(&Pose::from_json(&robot.holder_in_flange).iso);
+        let body = RobotBody::from_model(&model)?;
+        Ok(PlacedRobot {
+            model,
+            base: Pose::from_json(&robot.base_pose),
+            body,
+        })
+    }
+
+    /// Link poses in the source frame (mm) for joints `q`, written into `buf`.
+    pub fn link_poses_src(&self, q: &JointVector, buf: &mut Vec<Isometry3<f64>>) {
+        buf.resize(self.model.links().len(), Isometry3::identity());
+        self.model.link_poses_into(q, buf);
+        for pose in buf.iter_mut() {
+            *pose = self.base.iso * *pose;
+        }
+    }
+
+    /// The collision shapes placed for joints `q`.
+    pub fn place(&self, q: &JointVector) -> PlacedBody {
+        let mut buf = Vec::new();
+        self.link_poses_src(q, &mut buf);
+        self.body.place(&buf)
+    }
+
+    /// The holder pose in the source frame for joints `q`.
+    pub fn holder_pose(&self, q: &JointVector) -> Pose {
+        self.base.compose(&self.model.holder_pose(q))
+    }
+}
+
+/// What is wrong with one configuration, if anything: collision or beam occlusion.
+fn waypoint_problem(
+    robot: &PlacedRobot,
+    scene: &Scene,
+    cone: &BeamCone,
+    placed: &PlacedBody,
+) -> Option<String> {
+    if let Some(c) = scene.obstacle_collision(&robot.body, placed) {
+        return Some(format!(
+            "collision: {} is {:.1} mm from {} (margin {} mm)",
+            c.link, c.distance_mm, c.other, scene.margin_mm
+        ));
+    }
+    if let Some(c) = robot.body.self_collision(placed) {
+        return Some(format!("self-collision: {} touches {}", c.link, c.other));
+    }
+    let occluding = cone.occluding_shapes(&robot.body, placed, robot.model.holder_link());
+    if !occluding.is_empty() {
+        return Some(format!(
+            "beam occluded by {} (inside the X-ray cone of the holder)",
+            occluding.join(", ")
+        ));
+    }
+    None
+}
+
+fn ik_reason(model: &RobotModel, failure: &IkFailure) -> String {
+    let (lo, hi) = (model.lower_rad(), model.upper_rad());
+    let at_limit: Vec<String> = (0..DOF)
+        .filter(|&j| {
+            let q = failure.best_q[j];
+            (q - lo[j]).abs() < 1e-6 || (hi[j] - q).abs() < 1e-6
+        })
+        .map(|j| format!("joint {}", j + 1))
+        .collect();
+    if at_limit.is_empty() || failure.position_error_mm > 50.0 {
+        format!("unreachable: {failure}")
+    } else {
+        format!(
+            "joint-limited ({} at a limit): {failure}",
+            at_limit.join(", ")
+        )
+    }
+}
+
+/// One waypoint after IK and checks.
+struct Solved {
+    index: usize,
+    q: JointVector,
+    target: Pose,
+    reconfiguration: bool,
+}
+
+/// IK along the waypoints from `start_seed`; returns solutions and rejections. With
+/// `check`, each solution is collision- and occlusion-checked.
+fn chain(
+    robot: &PlacedRobot,
+    scene: &Scene,
+    solver: &IkSolver,
+    targets: &[Pose],
+    start_seed: &JointVector,
+    options: &PlanOptions,
+    sdd_mm: f64,
+    check_beam: bool,
+) -> (Vec<Solved>, Vec<Rejection>) {
+    let base_inv = robot.base.inverse();
+    let mut seed = *start_seed;
+    let mut solved = Vec::with_capacity(targets.len());
+    let mut rejected = Vec::new();
+    let mut buf = Vec::new();
+    for (index, target) in targets.iter().enumerate() {
+        let goal = base_inv.compose(target).iso;
+        let solution = match solver.solve(&goal, &seed) {
+            Ok(s) => s,
+            Err(failure) => {
+                rejected.push(Rejection {
+                    index,
+                    reason: ik_reason(&robot.model, &failure),
+                });
+                continue;
+            }
+        };
+        robot.link_poses_src(&solution.q, &mut buf);
+        let placed = robot.body.place(&buf);
+        let problem = if check_beam {
+            match BeamCone::new(
+                target,
+                options.holder_cylinder_mm.0 / 2.0,
+                options.holder_cylinder_mm.1,
+                sdd_mm,
+            ) {
+                Ok(cone) => waypoint_problem(robot, scene, &cone, &placed),
+                Err(e) => Some(e.to_string()),
+            }
+        } else {
+            scene
+                .collision(&robot.body, &placed)
+                .map(|c| format!("collision: {} / {}", c.link, c.other))
+        };
+        if let Some(reason) = problem {
+            rejected.push(Rejection { index, reason });
+            continue;
+        }
+        // The first waypoint's IK may search freely; later ones should follow the branch.
+        let reconfiguration = !solved.is_empty() && solution.restarts > 0;
+        seed = solution.q;
+        solved.push(Solved {
+            index,
+            q: solution.q,
+            target: *target,
+            reconfiguration,
+        });
+    }
+    (solved, rejected)
+}
+
+/// Seeds tried for the first waypoint: Franka's ready pose with joints 1 and 7 spread
+/// over their ranges (a full circle needs joint 7 to start near the end of its range
+/// opposite to the turn).
+fn start_seeds() -> Vec<JointVector> {
+    let mut seeds = Vec::new();
+    for q7 in [-2.4, 0.0, 2.4] {
+        for q1 in [-0.8, 0.0, 0.8] {
+            let mut q = neutral_q();
+            q[0] = q1;
+            q[6] = q7;
+            seeds.push(q);
+        }
+    }
+    seeds
+}
+
+/// Time (s) of a straight joint move with a trapezoidal (or triangular) speed profile,
+/// synchronised so every joint starts and stops together: the slowest joint sets it.
+fn move_time_s(delta: &JointVector, v_max: &JointVector, a_max: &JointVector) -> f64 {
+    (0..DOF)
+        .map(|j| {
+            let d = delta[j].abs();
+            let (v, a) = (v_max[j], a_max[j]);
+            if d <= v * v / a {
+                2.0 * (d / a).sqrt()
+            } else {
+                d / v + v / a
+            }
+        })
+        .fold(0.0, f64::max)
+}
+
+/// Plans `trajectory` in `setup`: every waypoint reachable, collision-free (margin
+/// `options.margin_mm`) and out of the beam, every path between them checked; or an error
+/// listing each waypoint that is not (index and reason). With
+/// `options.skip_unreachable` such waypoints are dropped and listed in [`Plan::dropped`].
+pub fn plan(setup: &Setup, trajectory: &Trajectory, options: &PlanOptions) -> Result<Plan> {
+    let robot = PlacedRobot::from_setup(setup)?;
+    let scene = Scene::from_setup(setup, options.margin_mm)?;
+    plan_in(setup, &robot, &scene, trajectory, options)
+}
+
+/// [`plan`] with the robot and scene already built (the benchmark reuses them).
+pub fn plan_in(
+    setup: &Setup,
+    robot: &PlacedRobot,
+    scene: &Scene,
+    trajectory: &Trajectory,
+    options: &PlanOptions,
+) -> Result<Plan> {
+    trajectory
+        .validate()
+        .map_err(|m| Error::invalid(format!("trajectory: {m}")))?;
+    let targets = trajectory.poses();
+    let solver = IkSolver::new(&robot.model, Tip::Holder, IkOptions::default());
+    // Pick the start seed whose chain plans the most waypoints with the fewest
+    // reconfigurations (IK and collisions only: cheap), then plan with it in full.
+    let scores: Vec<(usize, usize, usize)> = start_seeds()
+        .par_iter()
+        .enumerate()
+        .map(|(k, seed)| {
+            let (solved, _) = chain(
+                robot,
+                scene,
+                &solver,
+                &targets,
+                seed,
+                options,
+                setup.sdd_mm,
+                false,
+            );
+            let reconfigurations = solved.iter().filter(|s| s.reconfiguration).count();
+            (usize::MAX - solved.len(), reconfigurations, k)
+        })
+        .collect();
+    let best = scores.iter().min().expect("there are start seeds").2;
+    let (solved, mut rejected) = chain(
+        robot,
+        scene,
+        &solver,
+        &targets,
+        &start_seeds()[best],
+        options,
+        setup.sdd_mm,
+        true,
+    );
+
+    // Paths between consecutive solved waypoints, in parallel.
+    let checker = SegmentChecker::with_max_step(&robot.model, options.check_step_mm);
+    let paths: Vec<std::result::Result<(Vec<JointVector>, bool), String>> = solved
+        .par_windows(2)
+        .map_init(Vec::new, |buf, w| {
+            let mut is_valid = |q: &JointVector| {
+                robot.link_poses_src(q, buf);
+                let placed = robot.body.place(buf);
+                scene.collision(&robot.body, &placed).is_none()
+            };
+            if checker.segment_valid(&w[0].q, &w[1].q, &mut is_valid) {
+                return Ok((vec![w[0].q, w[1].q], false));
+            }
+            rrt_connect(
+                &w[0].q,
+                &w[1].q,
+                &checker,
+                &mut is_valid,
+                &RrtOptions::default(),
+            )
+            .map(|p| (p, true))
+            .map_err(|e| e.to_string())
+        })
+        .collect();
+    // A blocked path drops the waypoint it leads to (the next path then starts earlier).
+    let mut keep = vec![true; solved.len()];
+    for (k, p) in paths.iter().enumerate() {
+        if let Err(reason) = p {
+            keep[k + 1] = false;
+            rejected.push(Rejection {
+                index: solved[k + 1].index,
+                reason: format!("no joint path from waypoint {}: {reason}", solved[k].index),
+            });
+        }
+    }
+    rejected.sort_by_key(|r| r.index);
+    if !rejected.is_empty() && !options.skip_unreachable {
+        let list: Vec<String> = rejected
+            .iter()
+            .map(|r| format!("  waypoint {}: {}", r.index, r.reason))
+            .collect();
+        return Err(Error::invalid(format!(
+            "{} of {} waypoints cannot be planned (use --skip-unreachable to drop them):\n{}",
+            rejected.len(),
+            targets.len(),
+            list.join("\n")
+        )));
+    }
+    if keep.iter().all(|k| !k) || solved.is_empty() {
+        return Err(Error::invalid(
+            "no waypoint of the trajectory can be planned",
+        ));
+    }
+    // Re-plan the paths that bridge dropped waypoints.
+    let kept: Vec<&Solved> = solved
+        .iter()
+        .zip(&keep)
+        .filter(|(_, &k)| k)
+        .map(|(s, _)| s)
+        .collect();
+    let mut segment_paths = Vec::with_capacity(kept.len().saturating_sub(1));
+    let mut buf = Vec::new();
+    for w in kept.windows(2) {
+        let direct = solved
+            .iter()
+            .position(|s| s.index == w[0].index)
+            .filter(|&i| solved.get(i + 1).is_some_and(|n| n.index == w[1].index));
+        let path = match direct.map(|i| &paths[i]) {
+            Some(Ok(p)) => p.clone(),
+            _ => {
+                let mut is_valid = |q: &JointVector| {
+                    robot.link_poses_src(q, &mut buf);
+                    let placed = robot.body.place(&buf);
+                    scene.collision(&robot.body, &placed).is_none()
+                };
+                let p = rrt_connect(&w[0].q, &w[1].q, &checker, &mut is_valid, &RrtOptions::default())
+                    .map_err(|e| {
+                        Error::invalid(format!(
+                            "no joint path from waypoint {} to {} after dropping the waypoints between: {e}",
+                            w[0].index, w[1].index
+                        ))
+                    })?;
+                let rrt = p.len() > 2;
+                (p, rrt)
+            }
+        };
+        segment_paths.push(path);
+    }
+
+    // Waypoint records with clearances (exact, in parallel).
+    let waypoints: Vec<PlannedWaypoint> = kept
+        .par_iter()
+        .map(|s| {
+            let placed = robot.place(&s.q);
+            let Clearance {
+                obstacle,
+                self_pair,
+            } = scene.clearance(&robot.body, &placed);
+            let (clearance_mm, clearance_link, clearance_obstacle) = obstacle
+                .map_or((f64::INFINITY, String::new(), String::new()), |c| {
+                    (c.distance_mm, c.link, c.other)
+                });
+            PlannedWaypoint {
+                index: s.index,
+                joints_rad: s.q.into(),
+                target: s.target.to_json(),
+                pose: robot.holder_pose(&s.q).to_json(),
+                clearance_mm,
+                clearance_link,
+                clearance_obstacle,
+                self_clearance_mm: self_pair.map_or(f64::INFINITY, |c| c.distance_mm),
+            }
+        })
+        .collect();
+
+    // Timing.
+    let v_max = robot.model.velocity_limits_rad_s() * options.velocity_scale;
+    let a_max = robot.model.acceleration_limits_rad_s2() * options.acceleration_scale;
+    let mut t = 0.0;
+    let mut segments = Vec::with_capacity(segment_paths.len());
+    for (w, (path, rrt)) in kept.windows(2).zip(segment_paths) {
+        let start_s = t;
+        let mut points = vec![TimedPoint {
+            t_s: t,
+            joints_rad: path[0].into(),
+        }];
+        for pair in path.windows(2) {
+            t += move_time_s(&(pair[1] - pair[0]), &v_max, &a_max);
+            points.push(TimedPoint {
+                t_s: t,
+                joints_rad: pair[1].into(),
+            });
+        }
+        segments.push(Segment {
+            from_index: w[0].index,
+            to_index: w[1].index,
+            kind: if rrt { "rrt" } else { "direct" }.to_string(),
+            reconfiguration: w[1].reconfiguration,
+            start_s,
+            duration_s: t - start_s,
+            points,
+        });
+    }
+    let min_w = waypoints
+        .iter()
+        .min_by(|a, b| a.clearance_mm.total_cmp(&b.clearance_mm))
+        .expect("at least one waypoint");
+    let summary = PlanSummary {
+        trajectory_waypoints: targets.len(),
+        planned_waypoints: waypoints.len(),
+        min_clearance_mm: min_w.clearance_mm,
+        min_clearance_between: format!("{} / {}", min_w.clearance_link, min_w.clearance_obstacle),
+        min_clearance_index: min_w.index,
+        motion_time_s: t,
+        rrt_segments: segments.iter().filter(|s| s.kind == "rrt").count(),
+        reconfigurations: segments.iter().filter(|s| s.reconfiguration).count(),
+    };
+    Ok(Plan {
+        format: "robct-plan".to_string(),
+        setup: setup.clone(),
+        trajectory: trajectory.clone(),
+        margin_mm: options.margin_mm,
+        summary,
+        waypoints,
+        segments,
+        dropped: rejected,
+    })
+}
