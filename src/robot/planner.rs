@@ -585,3 +585,187 @@ pub fn plan_in(
         dropped: rejected,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::ObstacleShape;
+    use nalgebra::{Point3, Vector3};
+
+    fn paper() -> (Setup, PlacedRobot, Scene) {
+        let setup = Setup::paper();
+        let robot = PlacedRobot::from_setup(&setup).unwrap();
+        let scene = Scene::from_setup(&setup, 10.0).unwrap();
+        (setup, robot, scene)
+    }
+
+    #[test]
+    fn built_in_mount_is_the_urdf_mount() {
+        let model = RobotModel::builtin_panda();
+        let setup_mount = Pose::from_json(&crate::geometry::PAPER_HOLDER_IN_FLANGE);
+        let (angle, dist) = setup_mount.distance_to(&Pose {
+            iso: model.holder_in_flange(),
+        });
+        assert!(angle < 1e-9 && dist < 1e-9, "{angle} rad, {dist} mm");
+    }
+
+    #[test]
+    fn default_360_projection_circle_plans() {
+        let (setup, robot, scene) = paper();
+        let circle = Trajectory::paper_circle(360);
+        let plan = plan_in(&setup, &robot, &scene, &circle, &PlanOptions::default()).unwrap();
+        assert_eq!(plan.waypoints.len(), 360);
+        assert!(plan.dropped.is_empty());
+        assert_eq!(plan.segments.len(), 359);
+        assert!(plan.summary.min_clearance_mm >= 10.0);
+        assert!(plan.summary.motion_time_s > 0.0);
+        for (w, target) in plan.waypoints.iter().zip(circle.poses()) {
+            let (angle, dist) = Pose::from_json(&w.pose).distance_to(&target);
+            assert!(
+                angle < 1e-5 && dist < 1e-2,
+                "waypoint {}: {angle} rad, {dist} mm",
+                w.index
+            );
+            assert!(w.clearance_mm >= 10.0);
+        }
+        // Times increase and the segments chain up.
+        for s in plan.segments.windows(2) {
+            assert_eq!(s[0].to_index, s[1].from_index);
+            assert!((s[0].start_s + s[0].duration_s - s[1].start_s).abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn trajectory_through_the_detector_is_rejected_naming_it() {
+        let (mut setup, _, _) = paper();
+        // Bring the detector box to 125 mm behind the isocentre: the arm turning the holder
+        // sweeps through it.
+        let detector = setup
+            .obstacles
+            .iter_mut()
+            .find(|o| o.name == "detector")
+            .unwrap();
+        detector.pose.t_mm = [0.0, 0.0, 560.0];
+        setup.sdd_mm = 525.0;
+        let err = plan(
+            &setup,
+            &Trajectory::paper_circle(36),
+            &PlanOptions::default(),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            err.contains("waypoint 0: collision") && err.contains("from detector"),
+            "{err}"
+        );
+        // With --skip-unreachable the rest is planned and the dropped ones are listed.
+        let options = PlanOptions {
+            skip_unreachable: true,
+            ..PlanOptions::default()
+        };
+        let plan = plan(&setup, &Trajectory::paper_circle(36), &options).unwrap();
+        assert!(!plan.dropped.is_empty() && !plan.waypoints.is_empty());
+        assert_eq!(plan.dropped.len() + plan.waypoints.len(), 36);
+        assert!(plan.dropped.iter().all(|r| r.reason.contains("detector")));
+    }
+
+    #[test]
+    fn view_along_the_holder_axis_is_reported_as_occluded() {
+        let (setup, robot, scene) = paper();
+        // The beam along w, from the hand end: the hand sits between source and holder.
+        let iso = Vector3::new(0.0, 0.0, 400.0);
+        let pose = super::super::trajectory::view_pose(&-Vector3::z(), &-Vector3::y(), &iso);
+        let t = Trajectory::Orientations {
+            poses: vec![pose.to_json()],
+        };
+        let err = plan_in(&setup, &robot, &scene, &t, &PlanOptions::default())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("waypoint 0: beam occluded by") && err.contains("panda_hand"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn point_cloud_wall_blocks_the_straight_path_and_rrt_goes_around() {
+        let (setup, robot, scene) = paper();
+        // The holder moves 160 mm along the beam through the isocentre.
+        let at =
+            |z: f64| super::super::trajectory::upright_pose(&Vector3::new(0.0, 0.0, z)).to_json();
+        let t = Trajectory::Orientations {
+            poses: vec![at(320.0), at(480.0)],
+        };
+        let options = PlanOptions::default();
+        let free = plan_in(&setup, &robot, &scene, &t, &options).unwrap();
+        assert_eq!(free.segments[0].kind, "direct");
+        // A patch of wall (points 5 mm apart in the plane z = 400) across the holder's way.
+        let mut wall = Vec::new();
+        for ix in 0..17 {
+            for iy in 0..17 {
+                wall.push(Point3::new(
+                    -40.0 + 5.0 * ix as f64,
+                    -40.0 + 5.0 * iy as f64,
+                    400.0,
+                ));
+            }
+        }
+        let mut blocked_scene = Scene::from_setup(&setup, 10.0).unwrap();
+        blocked_scene.add_cloud("camera", &wall, 0.0, vec![]);
+        let qa = JointVector::from(free.waypoints[0].joints_rad);
+        let qb = JointVector::from(free.waypoints[1].joints_rad);
+        let checker = SegmentChecker::new(&robot.model);
+        let valid = |q: &JointVector| {
+            blocked_scene
+                .collision(&robot.body, &robot.place(q))
+                .is_none()
+        };
+        assert!(valid(&qa) && valid(&qb));
+        assert!(
+            !checker.segment_valid(&qa, &qb, valid),
+            "the wall blocks the straight path"
+        );
+        let detour = plan_in(&setup, &robot, &blocked_scene, &t, &options).unwrap();
+        assert_eq!(detour.segments[0].kind, "rrt");
+        let path: Vec<JointVector> = detour.segments[0]
+            .points
+            .iter()
+            .map(|p| JointVector::from(p.joints_rad))
+            .collect();
+        assert!(path.len() > 2 && checker.path_valid(&path, valid));
+        assert!(detour.segments[0].duration_s > free.segments[0].duration_s);
+    }
+
+    #[test]
+    fn setup_without_robot_or_with_a_missing_cloud_is_an_error() {
+        let mut setup = Setup::paper();
+        setup.robot = None;
+        let err = plan(
+            &setup,
+            &Trajectory::paper_circle(4),
+            &PlanOptions::default(),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(err.contains("robot"), "{err}");
+        let mut setup = Setup::paper();
+        setup.obstacles.push(crate::geometry::Obstacle {
+            name: "camera".into(),
+            pose: Pose::identity().to_json(),
+            allowed_links: vec![],
+            shape: ObstacleShape::PointCloud {
+                file: "/nonexistent/cam.ply".into(),
+                scale_to_mm: 1000.0,
+                point_radius_mm: 0.0,
+            },
+        });
+        let err = plan(
+            &setup,
+            &Trajectory::paper_circle(4),
+            &PlanOptions::default(),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(err.contains("cam.ply"), "{err}");
+    }
+}
