@@ -21,6 +21,8 @@ pub struct Args {
 pub fn run(_ctx: &Context, args: Args) -> anyhow::Result<ExitCode> {
     let report = match args.case.as_str() {
         "ik" => crate::robot::bench::ik(args.count.unwrap_or(2000)),
+        "collision" => crate::robot::bench_scene::collision(args.count.unwrap_or(360)),
+        "plan" => crate::robot::bench_scene::plan(args.count.unwrap_or(1000)),
         other => anyhow::bail!("--case: unknown benchmark '{other}' (known: ik)"),
     };
     if args.json {

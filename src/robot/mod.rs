@@ -1,6 +1,7 @@
 //! The robot: URDF model, kinematics, collision scene, planner.
 
 pub mod bench;
+pub mod bench_scene;
 pub mod ik;
 pub mod kinematics;
 pub mod model;

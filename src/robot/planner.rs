@@ -267,18 +267,30 @@ struct Solved {
     reconfiguration: bool,
 }
 
-/// IK along the waypoints from `start_seed`; returns solutions and rejections. With
-/// `check`, each solution is collision- and occlusion-checked.
+/// What the IK chain checks each waypoint against.
+struct Checks<'a> {
+    robot: &'a PlacedRobot,
+    scene: &'a Scene,
+    solver: &'a IkSolver<'a>,
+    options: &'a PlanOptions,
+    sdd_mm: f64,
+}
+
+/// IK along the waypoints from `start_seed`; returns solutions and rejections. Every
+/// solution is collision-checked, and with `check_beam` also occlusion-checked.
 fn chain(
-    robot: &PlacedRobot,
-    scene: &Scene,
-    solver: &IkSolver,
+    checks: &Checks,
     targets: &[Pose],
     start_seed: &JointVector,
-    options: &PlanOptions,
-    sdd_mm: f64,
     check_beam: bool,
 ) -> (Vec<Solved>, Vec<Rejection>) {
+    let Checks {
+        robot,
+        scene,
+        solver,
+        options,
+        sdd_mm,
+    } = *checks;
     let base_inv = robot.base.inverse();
     let mut seed = *start_seed;
     let mut solved = Vec::with_capacity(targets.len());
@@ -385,37 +397,26 @@ pub fn plan_in(
         .map_err(|m| Error::invalid(format!("trajectory: {m}")))?;
     let targets = trajectory.poses();
     let solver = IkSolver::new(&robot.model, Tip::Holder, IkOptions::default());
+    let checks = Checks {
+        robot,
+        scene,
+        solver: &solver,
+        options,
+        sdd_mm: setup.sdd_mm,
+    };
     // Pick the start seed whose chain plans the most waypoints with the fewest
     // reconfigurations (IK and collisions only: cheap), then plan with it in full.
     let scores: Vec<(usize, usize, usize)> = start_seeds()
         .par_iter()
         .enumerate()
         .map(|(k, seed)| {
-            let (solved, _) = chain(
-                robot,
-                scene,
-                &solver,
-                &targets,
-                seed,
-                options,
-                setup.sdd_mm,
-                false,
-            );
+            let (solved, _) = chain(&checks, &targets, seed, false);
             let reconfigurations = solved.iter().filter(|s| s.reconfiguration).count();
             (usize::MAX - solved.len(), reconfigurations, k)
         })
         .collect();
     let best = scores.iter().min().expect("there are start seeds").2;
-    let (solved, mut rejected) = chain(
-        robot,
-        scene,
-        &solver,
-        &targets,
-        &start_seeds()[best],
-        options,
-        setup.sdd_mm,
-        true,
-    );
+    let (solved, mut rejected) = chain(&checks, &targets, &start_seeds()[best], true);
 
     // Paths between consecutive solved waypoints, in parallel.
     let checker = SegmentChecker::with_max_step(&robot.model, options.check_step_mm);
@@ -734,6 +735,28 @@ mod tests {
             .collect();
         assert!(path.len() > 2 && checker.path_valid(&path, valid));
         assert!(detour.segments[0].duration_s > free.segments[0].duration_s);
+    }
+
+    #[test]
+    fn shipped_examples_load() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples");
+        let setup = Setup::load(&dir.join("setup.json")).unwrap();
+        // (serde_json's default float parsing may be off by one ulp: compare to 1e-9.)
+        assert_eq!(
+            format!("{setup:.9?}"),
+            format!("{:.9?}", Setup::paper()),
+            "examples/setup.json is the built-in lab"
+        );
+        let with_camera = Setup::load(&dir.join("setup_with_camera.json")).unwrap();
+        let scene = Scene::from_setup(&with_camera, 10.0).unwrap();
+        let (name, points) = scene.clouds().next().unwrap();
+        assert_eq!((name, points.len()), ("camera_wall", 2000));
+        // The camera's metres became mm in the source frame: the wall is at x ≈ −1000 mm.
+        assert!(points.iter().all(|p| (p[0] + 1000.0).abs() < 5.0));
+        for kind in ["circle", "helix", "orientations", "sphere"] {
+            let t = Trajectory::load(&dir.join(format!("trajectory_{kind}.json"))).unwrap();
+            assert_eq!(t.kind(), kind);
+        }
     }
 
     #[test]
