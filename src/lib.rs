@@ -10,6 +10,7 @@ pub mod error;
 pub mod geometry;
 pub mod holder;
 pub mod progress;
+pub mod recon;
 pub mod robot;
 
 pub use error::{Error, Result};

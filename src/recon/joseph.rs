@@ -1,0 +1,791 @@
+//! Joseph's ray-driven projector for arbitrary per-frame cone- and parallel-beam geometry,
+//! and its exact adjoint (the same interpolation weights, transposed) as back projector.
+//!
+//! For each detector pixel the ray is parameterised by its *driving axis* d (the voxel axis
+//! along which the ray direction, in voxel units, has the largest component). The ray visits
+//! every voxel plane t = 0 … n_d − 1 it crosses, interpolates the volume bilinearly in the
+//! two other axes (a, b) at the crossing point, and weights the sum by the step length
+//! between planes, `voxel_d / |cos(ray, d)|` (mm). With the volume in attenuation per mm,
+//! a projection value is the line integral ∫ μ dl (dimensionless). Outside the grid the
+//! volume counts as zero.
+//!
+//! Implementation notes (speed without per-step bounds checks):
+//! - the volume is copied into a zero-padded grid (one voxel on every side), so the
+//!   bilinear footprint of any crossing point inside the grid is in bounds and edge voxels
+//!   are interpolated against zeros, exactly as zero extension prescribes;
+//! - each ray's plane range is clipped once, analytically, and then verified with the very
+//!   f32 arithmetic that the loop uses (the per-plane coordinate `a0 + t * da` is monotone
+//!   in t under IEEE rounding, so checking the two ends proves every step in bounds);
+//! - forward projection runs eight adjacent rays of a detector row in AVX2 lanes (masked
+//!   gathers) where the CPU has AVX2, scalar otherwise;
+//! - back projection scatters into one padded partial volume per thread (no atomics), each
+//!   thread taking a contiguous block of frames; the partials are summed in thread order, so
+//!   the result is reproducible for a given thread count.
+
+use super::LinearOperator;
+use crate::error::{Error, Result};
+use crate::geometry::{Beam, ProjectionGeometry, VolumeGrid};
+use rayon::prelude::*;
+
+/// Joseph forward projector and its adjoint for a list of frames on one volume grid.
+///
+/// Projection data are f32, frame-major, then detector row, then column (the order of
+/// `geometries`); volume data are f32 in the grid's order (x fastest), attenuation per mm.
+#[derive(Debug, Clone)]
+pub struct JosephProjector {
+    grid: VolumeGrid,
+    frames: Vec<FrameRays>,
+    /// Start of each frame in the projection data, plus the total length at the end.
+    offsets: Vec<usize>,
+    /// Padded voxel counts (n + 2 per axis).
+    padded: [usize; 3],
+    /// Element strides of the padded grid along x, y, z.
+    strides: [usize; 3],
+    /// Whether the AVX2 forward kernel may be used.
+    simd: bool,
+}
+
+/// One frame's geometry in padded voxel coordinates (voxel (i, j, k) of the grid sits at
+/// (i + 1, j + 1, k + 1)).
+#[derive(Debug, Clone, Copy)]
+struct FrameRays {
+    /// Cone: the source point; parallel: unused.
+    source: [f64; 3],
+    /// Parallel: the ray direction; cone: unused.
+    direction: [f64; 3],
+    cone: bool,
+    origin: [f64; 3],
+    u: [f64; 3],
+    v: [f64; 3],
+    cols: usize,
+    rows: usize,
+}
+
+/// One ray, ready for the inner loop: along driving axis `axis` it visits padded planes
+/// `t_lo..=t_hi` (empty when `t_lo > t_hi`); at plane t the two other padded coordinates
+/// are `a0 + t * da` and `b0 + t * db`; `weight_mm` is the path length per plane.
+#[derive(Debug, Clone, Copy, Default)]
+struct Ray {
+    axis: usize,
+    t_lo: i32,
+    t_hi: i32,
+    a0: f32,
+    da: f32,
+    b0: f32,
+    db: f32,
+    weight_mm: f32,
+}
+
+/// Rays per SIMD group (AVX2: eight f32 lanes).
+const LANES: usize = 8;
+
+/// The two interpolation axes for each driving axis.
+const OTHER_AXES: [(usize, usize); 3] = [(1, 2), (0, 2), (0, 1)];
+
+impl JosephProjector {
+    /// A projector for `geometries` (one per frame, in projection-data order) on `grid`.
+    ///
+    /// Fails when there are no frames, a frame has no pixels or non-finite vectors, or the
+    /// padded grid is too large to index with 32-bit offsets (2³¹ voxels).
+    pub fn new(geometries: &[ProjectionGeometry], grid: VolumeGrid) -> Result<Self> {
+        if geometries.is_empty() {
+            return Err(Error::invalid("projector: the frame list is empty"));
+        }
+        if grid.is_empty() {
+            return Err(Error::invalid("projector: the volume grid has no voxels"));
+        }
+        let padded = [grid.size[0] + 2, grid.size[1] + 2, grid.size[2] + 2];
+        let padded_len = padded.iter().map(|&n| n as u128).product::<u128>();
+        if padded_len >= i32::MAX as u128 {
+            return Err(Error::invalid(format!(
+                "projector: volume {:?} is too large (at most 2^31 voxels)",
+                grid.size
+            )));
+        }
+        let strides = [1, padded[0], padded[0] * padded[1]];
+        let to_voxel_point = |p: [f64; 3]| {
+            [
+                (p[0] - grid.origin_mm[0]) / grid.voxel_mm[0] + 1.0,
+                (p[1] - grid.origin_mm[1]) / grid.voxel_mm[1] + 1.0,
+                (p[2] - grid.origin_mm[2]) / grid.voxel_mm[2] + 1.0,
+            ]
+        };
+        let to_voxel_vector = |v: [f64; 3]| {
+            [
+                v[0] / grid.voxel_mm[0],
+                v[1] / grid.voxel_mm[1],
+                v[2] / grid.voxel_mm[2],
+            ]
+        };
+        let mut frames = Vec::with_capacity(geometries.len());
+        let mut offsets = Vec::with_capacity(geometries.len() + 1);
+        let mut total = 0usize;
+        for (index, g) in geometries.iter().enumerate() {
+            if g.cols == 0 || g.rows == 0 {
+                return Err(Error::invalid(format!(
+                    "projector: frame {index} has no pixels ({} × {})",
+                    g.cols, g.rows
+                )));
+            }
+            let (source, direction, cone) = match g.beam {
+                Beam::Cone { source_mm } => (source_mm.coords, nalgebra::Vector3::zeros(), true),
+                Beam::Parallel { direction } => (nalgebra::Vector3::zeros(), direction, false),
+            };
+            let finite = [
+                source,
+                direction,
+                g.detector_origin_mm.coords,
+                g.u_mm,
+                g.v_mm,
+            ]
+            .iter()
+            .all(|v| v.iter().all(|c| c.is_finite()));
+            if !finite || (!cone && direction.norm() == 0.0) {
+                return Err(Error::invalid(format!(
+                    "projector: frame {index} has a non-finite or degenerate geometry"
+                )));
+            }
+            frames.push(FrameRays {
+                source: to_voxel_point(source.into()),
+                direction: to_voxel_vector(direction.into()),
+                cone,
+                origin: to_voxel_point(g.detector_origin_mm.coords.into()),
+                u: to_voxel_vector(g.u_mm.into()),
+                v: to_voxel_vector(g.v_mm.into()),
+                cols: g.cols,
+                rows: g.rows,
+            });
+            offsets.push(total);
+            total += g.cols * g.rows;
+        }
+        offsets.push(total);
+        Ok(JosephProjector {
+            grid,
+            frames,
+            offsets,
+            padded,
+            strides,
+            simd: simd_available(),
+        })
+    }
+
+    /// The volume grid.
+    pub fn grid(&self) -> &VolumeGrid {
+        &self.grid
+    }
+
+    /// Number of frames.
+    pub fn frame_count(&self) -> usize {
+        self.frames.len()
+    }
+
+    /// The range of frame `index` in the projection data.
+    pub fn frame_range(&self, index: usize) -> std::ops::Range<usize> {
+        self.offsets[index]..self.offsets[index + 1]
+    }
+
+    /// Number of projection values (all pixels of all frames).
+    pub fn projection_len(&self) -> usize {
+        self.offsets[self.frames.len()]
+    }
+
+    fn padded_len(&self) -> usize {
+        self.padded[0] * self.padded[1] * self.padded[2]
+    }
+
+    /// The ray of pixel (col, row) of `frame`, clipped to the grid.
+    fn ray(&self, frame: &FrameRays, col: usize, row: usize) -> Ray {
+        let (c, r) = (col as f64, row as f64);
+        let pixel = [
+            frame.origin[0] + c * frame.u[0] + r * frame.v[0],
+            frame.origin[1] + c * frame.u[1] + r * frame.v[1],
+            frame.origin[2] + c * frame.u[2] + r * frame.v[2],
+        ];
+        let (start, dir) = if frame.cone {
+            let s = frame.source;
+            (s, [pixel[0] - s[0], pixel[1] - s[1], pixel[2] - s[2]])
+        } else {
+            (pixel, frame.direction)
+        };
+        let axis = (0..3)
+            .max_by(|&i, &j| dir[i].abs().total_cmp(&dir[j].abs()))
+            .unwrap_or(0);
+        let empty = Ray {
+            axis,
+            t_lo: 1,
+            t_hi: 0,
+            ..Ray::default()
+        };
+        if dir[axis] == 0.0 {
+            return empty;
+        }
+        let (ia, ib) = OTHER_AXES[axis];
+        let inv = 1.0 / dir[axis];
+        let (da, db) = (dir[ia] * inv, dir[ib] * inv);
+        let a0 = start[ia] - start[axis] * da;
+        let b0 = start[ib] - start[axis] * db;
+        let n = self.grid.size;
+        // Real planes are 1..=n along the driving axis; the footprint [a, a + 1] must stay
+        // inside the padded grid, i.e. 0 <= a < n_a + 1.
+        let (mut lo, mut hi) = (1.0, n[axis] as f64);
+        clip(&mut lo, &mut hi, a0, da, 0.0, n[ia] as f64 + 1.0);
+        clip(&mut lo, &mut hi, b0, db, 0.0, n[ib] as f64 + 1.0);
+        if frame.cone {
+            // Only the segment source -> pixel: s = (t - start_d) / dir_d in [0, 1].
+            clip(&mut lo, &mut hi, -start[axis] * inv, inv, 0.0, 1.0);
+        }
+        if !(lo <= hi) {
+            return empty;
+        }
+        let mut ray = Ray {
+            axis,
+            t_lo: lo.ceil() as i32,
+            t_hi: hi.floor() as i32,
+            a0: a0 as f32,
+            da: da as f32,
+            b0: b0 as f32,
+            db: db as f32,
+            weight_mm: 0.0,
+        };
+        let dir_mm_norm = (0..3)
+            .map(|i| (dir[i] * self.grid.voxel_mm[i]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        ray.weight_mm = (dir_mm_norm * inv.abs()) as f32;
+        // Verify the ends with the loop's own f32 arithmetic; monotonicity covers the rest.
+        let (na, nb) = (n[ia] as i32, n[ib] as i32);
+        let inside = |t: i32| {
+            let tf = t as f32;
+            let a = ray.a0 + tf * ray.da;
+            let b = ray.b0 + tf * ray.db;
+            a >= 0.0 && b >= 0.0 && (a as i32) <= na && (b as i32) <= nb
+        };
+        while ray.t_lo <= ray.t_hi && !inside(ray.t_lo) {
+            ray.t_lo += 1;
+        }
+        while ray.t_lo <= ray.t_hi && !inside(ray.t_hi) {
+            ray.t_hi -= 1;
+        }
+        ray
+    }
+
+    /// Strides (driving, a, b) of a ray's axes in the padded grid.
+    fn ray_strides(&self, axis: usize) -> (usize, usize, usize) {
+        let (ia, ib) = OTHER_AXES[axis];
+        (self.strides[axis], self.strides[ia], self.strides[ib])
+    }
+
+    /// The volume copied into the zero-padded grid.
+    fn padded_copy(&self, x: &[f32]) -> Vec<f32> {
+        let [nx, ny, nz] = self.grid.size;
+        let [px, py, _] = self.padded;
+        let mut padded = vec![0.0f32; self.padded_len()];
+        padded
+            .par_chunks_mut(px * py)
+            .enumerate()
+            .filter(|(kp, _)| (1..=nz).contains(kp))
+            .for_each(|(kp, slab)| {
+                let k = kp - 1;
+                for j in 0..ny {
+                    let src = &x[(k * ny + j) * nx..(k * ny + j + 1) * nx];
+                    slab[(j + 1) * px + 1..(j + 1) * px + 1 + nx].copy_from_slice(src);
+                }
+            });
+        padded
+    }
+
+    /// Forward-projects one detector row.
+    fn forward_row(&self, padded: &[f32], frame: &FrameRays, row: usize, out: &mut [f32]) {
+        let mut col = 0;
+        while col < frame.cols {
+            let count = LANES.min(frame.cols - col);
+            let mut rays = [Ray::default(); LANES];
+            for (lane, ray) in rays.iter_mut().enumerate().take(count) {
+                *ray = self.ray(frame, col + lane, row);
+            }
+            #[cfg(target_arch = "x86_64")]
+            if self.simd && count == LANES && rays.iter().all(|r| r.axis == rays[0].axis) {
+                let (sd, sa, sb) = self.ray_strides(rays[0].axis);
+                // SAFETY: AVX2 was detected at construction; every ray's plane range was
+                // verified in bounds of the padded grid by `ray`.
+                let values = unsafe { avx2::forward_rays(padded, &rays, sd, sa, sb) };
+                out[col..col + LANES].copy_from_slice(&values);
+                col += count;
+                continue;
+            }
+            for (lane, ray) in rays.iter().enumerate().take(count) {
+                let (sd, sa, sb) = self.ray_strides(ray.axis);
+                out[col + lane] = forward_ray(padded, ray, sd, sa, sb);
+            }
+            col += count;
+        }
+    }
+
+    /// Back-projects frames `frames` of `proj` into the padded `volume` (accumulating).
+    fn back_frames(&self, proj: &[f32], frames: std::ops::Range<usize>, volume: &mut [f32]) {
+        for f in frames {
+            let frame = &self.frames[f];
+            let data = &proj[self.frame_range(f)];
+            for row in 0..frame.rows {
+                for col in 0..frame.cols {
+                    let value = data[row * frame.cols + col];
+                    if value == 0.0 {
+                        continue;
+                    }
+                    let ray = self.ray(frame, col, row);
+                    let (sd, sa, sb) = self.ray_strides(ray.axis);
+                    back_ray(volume, &ray, value, sd, sa, sb);
+                }
+            }
+        }
+    }
+
+    /// Forces the scalar forward kernel (to compare it with the SIMD one).
+    #[cfg(test)]
+    fn without_simd(mut self) -> Self {
+        self.simd = false;
+        self
+    }
+}
+
+impl LinearOperator for JosephProjector {
+    fn domain_len(&self) -> usize {
+        self.grid.len()
+    }
+
+    fn range_len(&self) -> usize {
+        self.projection_len()
+    }
+
+    fn forward(&self, x: &[f32], y: &mut [f32]) {
+        assert_eq!(x.len(), self.domain_len(), "forward: volume length");
+        assert_eq!(y.len(), self.range_len(), "forward: projection length");
+        let padded = self.padded_copy(x);
+        let mut rows: Vec<(usize, usize, &mut [f32])> = Vec::new();
+        let mut rest = y;
+        for (f, frame) in self.frames.iter().enumerate() {
+            let (this, tail) = rest.split_at_mut(frame.cols * frame.rows);
+            rest = tail;
+            for (row, data) in this.chunks_mut(frame.cols).enumerate() {
+                rows.push((f, row, data));
+            }
+        }
+        rows.into_par_iter().for_each(|(f, row, data)| {
+            self.forward_row(&padded, &self.frames[f], row, data);
+        });
+    }
+
+    fn adjoint(&self, y: &[f32], x: &mut [f32]) {
+        assert_eq!(y.len(), self.range_len(), "adjoint: projection length");
+        assert_eq!(x.len(), self.domain_len(), "adjoint: volume length");
+        let n_frames = self.frames.len();
+        let parts = rayon::current_num_threads().clamp(1, n_frames);
+        let partials: Vec<Vec<f32>> = (0..parts)
+            .into_par_iter()
+            .map(|p| {
+                let mut volume = vec![0.0f32; self.padded_len()];
+                let frames = p * n_frames / parts..(p + 1) * n_frames / parts;
+                self.back_frames(y, frames, &mut volume);
+                volume
+            })
+            .collect();
+        let [nx, ny, _] = self.grid.size;
+        let [px, py, _] = self.padded;
+        x.par_chunks_mut(nx * ny).enumerate().for_each(|(k, slab)| {
+            for j in 0..ny {
+                let start = ((k + 1) * py + j + 1) * px + 1;
+                let out = &mut slab[j * nx..(j + 1) * nx];
+                out.copy_from_slice(&partials[0][start..start + nx]);
+                for part in &partials[1..] {
+                    for (o, v) in out.iter_mut().zip(&part[start..start + nx]) {
+                        *o += v;
+                    }
+                }
+            }
+        });
+    }
+}
+
+/// Narrows `lo..=hi` (in t) to where `lower <= c0 + t * dc <= upper`.
+fn clip(lo: &mut f64, hi: &mut f64, c0: f64, dc: f64, lower: f64, upper: f64) {
+    if dc == 0.0 {
+        if !(c0 >= lower && c0 <= upper) {
+            *lo = f64::INFINITY;
+            *hi = f64::NEG_INFINITY;
+        }
+        return;
+    }
+    let t1 = (lower - c0) / dc;
+    let t2 = (upper - c0) / dc;
+    let (tmin, tmax) = if dc > 0.0 { (t1, t2) } else { (t2, t1) };
+    *lo = lo.max(tmin);
+    *hi = hi.min(tmax);
+}
+
+/// Whether the AVX2 forward kernel can run on this CPU.
+fn simd_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// Bilinear sample at plane t of a ray; returns the base index and the two fractions.
+#[inline(always)]
+fn footprint(ray: &Ray, t: i32, sd: usize, sa: usize, sb: usize) -> (usize, f32, f32) {
+    let tf = t as f32;
+    let a = ray.a0 + tf * ray.da;
+    let b = ray.b0 + tf * ray.db;
+    let ia = a as i32;
+    let ib = b as i32;
+    let fa = a - ia as f32;
+    let fb = b - ib as f32;
+    (
+        t as usize * sd + ia as usize * sa + ib as usize * sb,
+        fa,
+        fb,
+    )
+}
+
+/// The line integral of one ray through the padded volume.
+fn forward_ray(padded: &[f32], ray: &Ray, sd: usize, sa: usize, sb: usize) -> f32 {
+    let sample = |t: i32| {
+        let (base, fa, fb) = footprint(ray, t, sd, sa, sb);
+        debug_assert!(base + sa + sb < padded.len());
+        // SAFETY: `JosephProjector::ray` verified that every plane in t_lo..=t_hi has its
+        // footprint inside the padded grid, which `padded` spans.
+        let (v00, v10, v01, v11) = unsafe {
+            (
+                *padded.get_unchecked(base),
+                *padded.get_unchecked(base + sa),
+                *padded.get_unchecked(base + sb),
+                *padded.get_unchecked(base + sa + sb),
+            )
+        };
+        let v0 = v00 + fa * (v10 - v00);
+        let v1 = v01 + fa * (v11 - v01);
+        v0 + fb * (v1 - v0)
+    };
+    // Two accumulators halve the dependency chain of the sum.
+    let (mut even, mut odd) = (0.0f32, 0.0f32);
+    let mut t = ray.t_lo;
+    while t < ray.t_hi {
+        even += sample(t);
+        odd += sample(t + 1);
+        t += 2;
+    }
+    if t == ray.t_hi {
+        even += sample(t);
+    }
+    (even + odd) * ray.weight_mm
+}
+
+/// Adds `value` times the ray's weights into the padded volume (the transpose of
+/// [`forward_ray`]).
+fn back_ray(padded: &mut [f32], ray: &Ray, value: f32, sd: usize, sa: usize, sb: usize) {
+    let r = value * ray.weight_mm;
+    for t in ray.t_lo..=ray.t_hi {
+        let (base, fa, fb) = footprint(ray, t, sd, sa, sb);
+        debug_assert!(base + sa + sb < padded.len());
+        let rb1 = r * fb;
+        let rb0 = r - rb1;
+        let w10 = rb0 * fa;
+        let w11 = rb1 * fa;
+        // SAFETY: as in `forward_ray`, the footprint is in bounds for every plane.
+        unsafe {
+            *padded.get_unchecked_mut(base) += rb0 - w10;
+            *padded.get_unchecked_mut(base + sa) += w10;
+            *padded.get_unchecked_mut(base + sb) += rb1 - w11;
+            *padded.get_unchecked_mut(base + sa + sb) += w11;
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use super::{Ray, LANES};
+    use std::arch::x86_64::*;
+
+    /// Line integrals of eight rays that share a driving axis, one per AVX2 lane; lanes
+    /// outside their own plane range are masked off (no load), so they add nothing.
+    ///
+    /// # Safety
+    /// The CPU must support AVX2 and every ray's planes must have their footprint inside
+    /// `padded` (as `JosephProjector::ray` guarantees).
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn forward_rays(
+        padded: &[f32],
+        rays: &[Ray; LANES],
+        sd: usize,
+        sa: usize,
+        sb: usize,
+    ) -> [f32; LANES] {
+        let lanes = |f: fn(&Ray) -> f32| {
+            let mut v = [0.0f32; LANES];
+            for (o, r) in v.iter_mut().zip(rays) {
+                *o = f(r);
+            }
+            v
+        };
+        let (a0, da, b0, db) = (
+            lanes(|r| r.a0),
+            lanes(|r| r.da),
+            lanes(|r| r.b0),
+            lanes(|r| r.db),
+        );
+        let mut t_lo = [0i32; LANES];
+        let mut t_hi = [0i32; LANES];
+        let (mut first, mut last) = (i32::MAX, i32::MIN);
+        for (lane, r) in rays.iter().enumerate() {
+            t_lo[lane] = r.t_lo;
+            t_hi[lane] = r.t_hi;
+            if r.t_lo <= r.t_hi {
+                first = first.min(r.t_lo);
+                last = last.max(r.t_hi);
+            }
+        }
+        let mut acc = _mm256_setzero_ps();
+        if first <= last {
+            let a0 = _mm256_loadu_ps(a0.as_ptr());
+            let da = _mm256_loadu_ps(da.as_ptr());
+            let b0 = _mm256_loadu_ps(b0.as_ptr());
+            let db = _mm256_loadu_ps(db.as_ptr());
+            let t_lo = _mm256_loadu_si256(t_lo.as_ptr() as *const __m256i);
+            let t_hi = _mm256_loadu_si256(t_hi.as_ptr() as *const __m256i);
+            let sa_v = _mm256_set1_epi32(sa as i32);
+            let sb_v = _mm256_set1_epi32(sb as i32);
+            let ones = _mm256_set1_epi32(-1);
+            let zero = _mm256_setzero_ps();
+            let p00 = padded.as_ptr();
+            let p10 = p00.add(sa);
+            let p01 = p00.add(sb);
+            let p11 = p00.add(sa + sb);
+            for t in first..=last {
+                let tv = _mm256_set1_epi32(t);
+                let outside =
+                    _mm256_or_si256(_mm256_cmpgt_epi32(t_lo, tv), _mm256_cmpgt_epi32(tv, t_hi));
+                let mask = _mm256_castsi256_ps(_mm256_xor_si256(outside, ones));
+                let tf = _mm256_set1_ps(t as f32);
+                let a = _mm256_add_ps(a0, _mm256_mul_ps(tf, da));
+                let b = _mm256_add_ps(b0, _mm256_mul_ps(tf, db));
+                let ia = _mm256_cvttps_epi32(a);
+                let ib = _mm256_cvttps_epi32(b);
+                let fa = _mm256_sub_ps(a, _mm256_cvtepi32_ps(ia));
+                let fb = _mm256_sub_ps(b, _mm256_cvtepi32_ps(ib));
+                let idx = _mm256_add_epi32(
+                    _mm256_add_epi32(_mm256_mullo_epi32(ia, sa_v), _mm256_mullo_epi32(ib, sb_v)),
+                    _mm256_set1_epi32(t * sd as i32),
+                );
+                let v00 = _mm256_mask_i32gather_ps::<4>(zero, p00, idx, mask);
+                let v10 = _mm256_mask_i32gather_ps::<4>(zero, p10, idx, mask);
+                let v01 = _mm256_mask_i32gather_ps::<4>(zero, p01, idx, mask);
+                let v11 = _mm256_mask_i32gather_ps::<4>(zero, p11, idx, mask);
+                let v0 = _mm256_add_ps(v00, _mm256_mul_ps(fa, _mm256_sub_ps(v10, v00)));
+                let v1 = _mm256_add_ps(v01, _mm256_mul_ps(fa, _mm256_sub_ps(v11, v01)));
+                let v = _mm256_add_ps(v0, _mm256_mul_ps(fb, _mm256_sub_ps(v1, v0)));
+                acc = _mm256_add_ps(acc, v);
+            }
+        }
+        let mut out = [0.0f32; LANES];
+        _mm256_storeu_ps(out.as_mut_ptr(), acc);
+        for (o, r) in out.iter_mut().zip(rays) {
+            *o *= r.weight_mm;
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::{BeamKind, Detector, Pose, Setup};
+    use crate::recon::circular_pose;
+    use nalgebra::{Point3, Vector3};
+    use rand::{RngExt, SeedableRng};
+
+    fn small_setup(cols: usize, rows: usize, pixel_mm: f64, principal_px: [f64; 2]) -> Setup {
+        Setup {
+            sdd_mm: 2160.0,
+            detector: Detector {
+                cols,
+                rows,
+                pixel_mm: [pixel_mm, pixel_mm * 1.1],
+                principal_px,
+            },
+            robot: None,
+            obstacles: Vec::new(),
+        }
+    }
+
+    /// Rotated, translated poses (not a circle) seen by an off-centre detector.
+    fn odd_poses() -> Vec<Pose> {
+        [
+            ([0.0, 0.0, 90.0], [0.0, 0.0, 400.0]),
+            ([20.0, -35.0, 70.0], [3.0, -4.0, 380.0]),
+            ([-110.0, 80.0, 15.0], [-2.5, 1.5, 420.0]),
+            ([45.0, 44.0, 46.0], [1.0, 6.0, 395.0]),
+            ([170.0, -5.0, -120.0], [0.0, -3.0, 405.0]),
+        ]
+        .iter()
+        .map(|&(a, t)| {
+            Pose::from_json(&crate::geometry::PoseJson {
+                rz_ry_rx_deg: a,
+                t_mm: t,
+            })
+        })
+        .collect()
+    }
+
+    fn random_vec(n: usize, seed: u64) -> Vec<f32> {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+        (0..n).map(|_| rng.random::<f32>()).collect()
+    }
+
+    fn dot(a: &[f32], b: &[f32]) -> f64 {
+        a.iter().zip(b).map(|(&x, &y)| x as f64 * y as f64).sum()
+    }
+
+    fn assert_adjoint(projector: &JosephProjector, what: &str) {
+        let x = random_vec(projector.domain_len(), 1);
+        let y = random_vec(projector.range_len(), 2);
+        let mut ax = vec![0.0; projector.range_len()];
+        let mut aty = vec![0.0; projector.domain_len()];
+        projector.forward(&x, &mut ax);
+        projector.adjoint(&y, &mut aty);
+        let (lhs, rhs) = (dot(&ax, &y), dot(&x, &aty));
+        assert!(lhs > 0.0, "{what}: no ray hit the volume");
+        let rel = (lhs - rhs).abs() / lhs.abs();
+        assert!(
+            rel < 1e-5,
+            "{what}: <Ax,y> = {lhs}, <x,A'y> = {rhs}, rel {rel:e}"
+        );
+    }
+
+    fn anisotropic_grid() -> VolumeGrid {
+        VolumeGrid {
+            size: [21, 17, 26],
+            voxel_mm: [0.5, 0.6, 0.45],
+            origin_mm: [-4.0, -6.5, -5.0],
+        }
+    }
+
+    #[test]
+    fn adjoint_identity_cone_rotated_translated_off_centre() {
+        let setup = small_setup(37, 29, 2.5, [15.3, 11.8]);
+        let geometries: Vec<_> = odd_poses()
+            .iter()
+            .map(|p| ProjectionGeometry::from_pose(&setup, p, BeamKind::Cone))
+            .collect();
+        let projector = JosephProjector::new(&geometries, anisotropic_grid()).unwrap();
+        assert_adjoint(&projector, "cone");
+        assert_adjoint(&projector.without_simd(), "cone, scalar");
+    }
+
+    #[test]
+    fn adjoint_identity_parallel() {
+        let setup = small_setup(33, 31, 2.0, [17.2, 14.6]);
+        let geometries: Vec<_> = odd_poses()
+            .iter()
+            .map(|p| ProjectionGeometry::from_pose(&setup, p, BeamKind::Parallel))
+            .collect();
+        let grid = VolumeGrid::centred([24, 24, 24], 0.5, [0.7, -0.4, 1.1]).unwrap();
+        let projector = JosephProjector::new(&geometries, grid).unwrap();
+        assert_adjoint(&projector, "parallel");
+        let projector = JosephProjector::new(&geometries, anisotropic_grid()).unwrap();
+        assert_adjoint(&projector, "parallel, anisotropic");
+    }
+
+    #[test]
+    fn simd_and_scalar_kernels_agree() {
+        let setup = small_setup(64, 24, 2.0, [30.5, 11.5]);
+        let geometries: Vec<_> = odd_poses()
+            .iter()
+            .map(|p| ProjectionGeometry::from_pose(&setup, p, BeamKind::Cone))
+            .collect();
+        let projector = JosephProjector::new(&geometries, anisotropic_grid()).unwrap();
+        let x = random_vec(projector.domain_len(), 3);
+        let mut fast = vec![0.0; projector.range_len()];
+        let mut plain = vec![0.0; projector.range_len()];
+        projector.forward(&x, &mut fast);
+        projector.clone().without_simd().forward(&x, &mut plain);
+        for (i, (f, p)) in fast.iter().zip(&plain).enumerate() {
+            assert!(
+                (f - p).abs() <= 1e-5 * p.abs().max(1.0),
+                "ray {i}: {f} vs {p}"
+            );
+        }
+    }
+
+    /// A ball of radius `radius_mm` at `centre_mm`, voxelised with 5³ sub-samples per voxel.
+    fn ball(grid: &VolumeGrid, centre_mm: Point3<f64>, radius_mm: f64) -> Vec<f32> {
+        let sub = 5;
+        let mut data = vec![0.0f32; grid.len()];
+        for k in 0..grid.size[2] {
+            for j in 0..grid.size[1] {
+                for i in 0..grid.size[0] {
+                    let c = grid.voxel_centre_mm(i, j, k);
+                    let mut inside = 0;
+                    for (si, sj, sk) in
+                        (0..sub * sub * sub).map(|s| (s % sub, s / sub % sub, s / sub / sub))
+                    {
+                        let off = |n: usize, a: usize| {
+                            ((n as f64 + 0.5) / sub as f64 - 0.5) * grid.voxel_mm[a]
+                        };
+                        let p = c + Vector3::new(off(si, 0), off(sj, 1), off(sk, 2));
+                        if (p - centre_mm).norm() <= radius_mm {
+                            inside += 1;
+                        }
+                    }
+                    data[grid.index(i, j, k)] = inside as f32 / (sub * sub * sub) as f32;
+                }
+            }
+        }
+        data
+    }
+
+    #[test]
+    fn ball_projection_matches_analytic_chords() {
+        let grid = VolumeGrid::centred([48, 48, 48], 0.5, [0.0, 0.0, 0.0]).unwrap();
+        let centre = Point3::new(0.4, -0.3, 0.2);
+        let radius = 9.0;
+        let x = ball(&grid, centre, radius);
+        let setup = small_setup(33, 33, 1.5, [16.0, 16.0]);
+        for kind in [BeamKind::Cone, BeamKind::Parallel] {
+            for angle_deg in [0.0f64, 30.0, 45.0, 100.0] {
+                let pose = circular_pose(angle_deg.to_radians(), 400.0);
+                let g = ProjectionGeometry::from_pose(&setup, &pose, kind);
+                let projector = JosephProjector::new(&[g], grid).unwrap();
+                let mut y = vec![0.0; projector.range_len()];
+                projector.forward(&x, &mut y);
+                let mut checked = 0;
+                for row in 0..g.rows {
+                    for col in 0..g.cols {
+                        let (start, dir) = g.ray(col as f64, row as f64);
+                        let to_centre = centre - start;
+                        let miss = (to_centre - dir * to_centre.dot(&dir)).norm();
+                        // Central rays: within half the radius of the centre.
+                        if miss > radius / 2.0 {
+                            continue;
+                        }
+                        let chord = 2.0 * (radius * radius - miss * miss).sqrt();
+                        let value = y[row * g.cols + col] as f64;
+                        let rel = (value - chord).abs() / chord;
+                        assert!(
+                            rel < 0.01,
+                            "{kind:?} {angle_deg}° pixel ({col}, {row}): {value} vs {chord} mm"
+                        );
+                        checked += 1;
+                    }
+                }
+                assert!(
+                    checked > 20,
+                    "{kind:?} {angle_deg}°: only {checked} central rays"
+                );
+            }
+        }
+    }
+}

@@ -1,0 +1,15 @@
+//! Reconstruction: the Joseph projector, the [`LinearOperator`] abstraction the solvers
+//! see, and the solvers (conjugate gradients on the normal equations, and a separate
+//! non-negative projected-gradient solver).
+
+mod circular;
+mod joseph;
+mod operator;
+mod solver;
+
+pub use circular::{circular_geometries, circular_pose};
+pub use joseph::JosephProjector;
+pub use operator::LinearOperator;
+pub use solver::{
+    conjugate_gradient, projected_gradient, IterationReport, Solution, SolverOptions,
+};

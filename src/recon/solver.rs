@@ -1,0 +1,507 @@
+//! Iterative solvers for `min ‖W^½ (A x − b)‖² + λ ‖x‖²` over any [`LinearOperator`].
+//!
+//! - [`conjugate_gradient`]: CGLS, conjugate gradients on the normal equations
+//!   `(Aᵀ W A + λ I) x = Aᵀ W b` without forming them. The objective (and so the reported
+//!   residual norm) decreases monotonically.
+//! - [`projected_gradient`]: the same objective under `x >= 0`, by projected steepest
+//!   descent with an exact line search. A separate solver on purpose: clamping inside CG
+//!   would silently destroy its conjugacy.
+//!
+//! Vector reductions are summed in f64 over fixed-size chunks in index order, so results do
+//! not depend on the thread count.
+
+use super::LinearOperator;
+use crate::error::{Error, Result};
+use rayon::prelude::*;
+
+/// What the solvers need besides the operator and the data.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SolverOptions {
+    /// Maximum number of iterations (each costs one forward and one back projection, plus
+    /// one more forward in a projected-gradient step that hits the bound).
+    pub iterations: usize,
+    /// Stop when the gradient norm of the objective has fallen to this fraction of its
+    /// initial value (`‖Aᵀ W (b − A x) − λ x‖ / ‖Aᵀ W b‖`); 0 runs all iterations.
+    pub tolerance: f64,
+    /// Tikhonov weight λ ≥ 0 (in the units of ‖A x‖² / ‖x‖², i.e. mm²).
+    pub lambda: f64,
+}
+
+impl Default for SolverOptions {
+    /// The paper's setting: 50 iterations, no regularisation, a tolerance of 1e-6.
+    fn default() -> Self {
+        SolverOptions {
+            iterations: 50,
+            tolerance: 1e-6,
+            lambda: 0.0,
+        }
+    }
+}
+
+/// The state after one iteration.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IterationReport {
+    /// 1-based iteration number (0 = the starting point).
+    pub iteration: usize,
+    /// `sqrt(‖W^½ (b − A x)‖² + λ ‖x‖²)`, the square root of the objective.
+    pub residual_norm: f64,
+    /// `residual_norm / ‖W^½ b‖`.
+    pub relative_residual: f64,
+    /// The gradient norm relative to its initial value (the stopping quantity).
+    pub relative_gradient: f64,
+}
+
+/// A solution and how it was reached.
+#[derive(Debug, Clone)]
+pub struct Solution {
+    /// The solution, in the operator's domain.
+    pub x: Vec<f32>,
+    /// One report per iteration, starting with iteration 0 (the initial guess, x = 0).
+    pub history: Vec<IterationReport>,
+    /// Whether the tolerance was reached before the iteration limit.
+    pub converged: bool,
+}
+
+/// Chunk length of the deterministic reductions.
+const CHUNK: usize = 1 << 15;
+
+fn dot(a: &[f32], b: &[f32]) -> f64 {
+    let partials: Vec<f64> = a
+        .par_chunks(CHUNK)
+        .zip(b.par_chunks(CHUNK))
+        .map(|(x, y)| x.iter().zip(y).map(|(&p, &q)| p as f64 * q as f64).sum())
+        .collect();
+    partials.iter().sum()
+}
+
+fn norm2(a: &[f32]) -> f64 {
+    dot(a, a)
+}
+
+/// `y += alpha * x`.
+fn axpy(alpha: f64, x: &[f32], y: &mut [f32]) {
+    let alpha = alpha as f32;
+    y.par_chunks_mut(CHUNK)
+        .zip(x.par_chunks(CHUNK))
+        .for_each(|(y, x)| y.iter_mut().zip(x).for_each(|(y, &x)| *y += alpha * x));
+}
+
+/// `y = x + beta * y`.
+fn xpby(x: &[f32], beta: f64, y: &mut [f32]) {
+    let beta = beta as f32;
+    y.par_chunks_mut(CHUNK)
+        .zip(x.par_chunks(CHUNK))
+        .for_each(|(y, x)| y.iter_mut().zip(x).for_each(|(y, &x)| *y = x + beta * *y));
+}
+
+/// `v *= w` element-wise, when there are weights.
+fn scale(v: &mut [f32], w: Option<&[f32]>) {
+    if let Some(w) = w {
+        v.par_chunks_mut(CHUNK)
+            .zip(w.par_chunks(CHUNK))
+            .for_each(|(v, w)| v.iter_mut().zip(w).for_each(|(v, &w)| *v *= w));
+    }
+}
+
+/// Checks lengths and weights and returns the square roots of the weights.
+fn prepare<A: LinearOperator>(
+    op: &A,
+    b: &[f32],
+    weights: Option<&[f32]>,
+    options: &SolverOptions,
+) -> Result<Option<Vec<f32>>> {
+    if b.len() != op.range_len() {
+        return Err(Error::invalid(format!(
+            "solver: {} data values for an operator with {} rows",
+            b.len(),
+            op.range_len()
+        )));
+    }
+    if !(options.lambda >= 0.0 && options.lambda.is_finite()) {
+        return Err(Error::invalid(format!(
+            "solver: lambda must be a finite number >= 0 (got {})",
+            options.lambda
+        )));
+    }
+    let Some(w) = weights else {
+        return Ok(None);
+    };
+    if w.len() != b.len() {
+        return Err(Error::invalid(format!(
+            "solver: {} weights for {} data values",
+            w.len(),
+            b.len()
+        )));
+    }
+    if let Some(i) = w.iter().position(|&x| !(x >= 0.0 && x.is_finite())) {
+        return Err(Error::invalid(format!(
+            "solver: weight {i} is {} (weights must be finite and >= 0)",
+            w[i]
+        )));
+    }
+    Ok(Some(w.iter().map(|&x| x.sqrt()).collect()))
+}
+
+/// CGLS for `min ‖W^½ (A x − b)‖² + λ ‖x‖²` from x = 0.
+///
+/// `weights` are the per-ray W (not their roots); `on_iteration` sees every report
+/// (iteration 0 first). Fails on mismatched lengths, negative weights or λ < 0.
+pub fn conjugate_gradient<A: LinearOperator>(
+    op: &A,
+    b: &[f32],
+    weights: Option<&[f32]>,
+    options: &SolverOptions,
+    on_iteration: &mut dyn FnMut(&IterationReport),
+) -> Result<Solution> {
+    let root_w = prepare(op, b, weights, options)?;
+    let root_w = root_w.as_deref();
+    let lambda = options.lambda;
+    let mut x = vec![0.0f32; op.domain_len()];
+    // r = W^½ (b − A x), the weighted data residual.
+    let mut r = b.to_vec();
+    scale(&mut r, root_w);
+    let b_norm = norm2(&r).sqrt();
+    // q doubles as the scratch for W^½ r before each back projection.
+    let mut q = r.clone();
+    scale(&mut q, root_w);
+    let mut s = vec![0.0f32; op.domain_len()];
+    op.adjoint(&q, &mut s);
+    let mut p = s.clone();
+    let mut gamma = norm2(&s);
+    let gradient0 = gamma.sqrt();
+    let relative = |value: f64, reference: f64| {
+        if reference > 0.0 {
+            value / reference
+        } else {
+            0.0
+        }
+    };
+    let mut history = vec![IterationReport {
+        iteration: 0,
+        residual_norm: b_norm,
+        relative_residual: relative(b_norm, b_norm),
+        relative_gradient: relative(gradient0, gradient0),
+    }];
+    on_iteration(&history[0]);
+    let mut converged = gradient0 == 0.0;
+    for iteration in 1..=options.iterations {
+        if converged {
+            break;
+        }
+        op.forward(&p, &mut q);
+        scale(&mut q, root_w);
+        let delta = norm2(&q) + lambda * norm2(&p);
+        if delta <= 0.0 {
+            converged = true;
+            break;
+        }
+        let alpha = gamma / delta;
+        axpy(alpha, &p, &mut x);
+        axpy(-alpha, &q, &mut r);
+        q.copy_from_slice(&r);
+        scale(&mut q, root_w);
+        op.adjoint(&q, &mut s);
+        if lambda > 0.0 {
+            axpy(-lambda, &x, &mut s);
+        }
+        let gamma_new = norm2(&s);
+        let residual = (norm2(&r) + lambda * norm2(&x)).sqrt();
+        let report = IterationReport {
+            iteration,
+            residual_norm: residual,
+            relative_residual: relative(residual, b_norm),
+            relative_gradient: relative(gamma_new.sqrt(), gradient0),
+        };
+        history.push(report);
+        on_iteration(&report);
+        if report.relative_gradient <= options.tolerance {
+            converged = true;
+            break;
+        }
+        xpby(&s, gamma_new / gamma, &mut p);
+        gamma = gamma_new;
+    }
+    Ok(Solution {
+        x,
+        history,
+        converged,
+    })
+}
+
+/// Projected steepest descent for `min ‖W^½ (A x − b)‖² + λ ‖x‖²` subject to `x >= 0`,
+/// from x = 0.
+///
+/// Each step moves along the negative gradient restricted to the free variables (those
+/// not held at 0 by a gradient pushing them below), with the exact line-search step, and
+/// clamps at 0. If the clamped point is worse than the current one, the step is shortened
+/// to the first bound it meets instead, so the objective never increases.
+pub fn projected_gradient<A: LinearOperator>(
+    op: &A,
+    b: &[f32],
+    weights: Option<&[f32]>,
+    options: &SolverOptions,
+    on_iteration: &mut dyn FnMut(&IterationReport),
+) -> Result<Solution> {
+    let root_w = prepare(op, b, weights, options)?;
+    let root_w = root_w.as_deref();
+    let lambda = options.lambda;
+    let n = op.domain_len();
+    let mut x = vec![0.0f32; n];
+    let mut r = b.to_vec();
+    scale(&mut r, root_w);
+    let b_norm = norm2(&r).sqrt();
+    let mut objective = norm2(&r);
+    let mut scratch = vec![0.0f32; op.range_len()];
+    let mut q = vec![0.0f32; op.range_len()];
+    let mut d = vec![0.0f32; n];
+    let mut trial = vec![0.0f32; n];
+    let mut history = Vec::new();
+    let mut gradient0 = 0.0;
+    let mut converged = false;
+    for iteration in 0..=options.iterations {
+        // d = Aᵀ W^½ r − λ x (the descent direction), zeroed where x sits on the bound
+        // and the descent direction points below it.
+        scratch.copy_from_slice(&r);
+        scale(&mut scratch, root_w);
+        op.adjoint(&scratch, &mut d);
+        let lam = lambda as f32;
+        d.par_chunks_mut(CHUNK)
+            .zip(x.par_chunks(CHUNK))
+            .for_each(|(d, x)| {
+                for (d, &x) in d.iter_mut().zip(x) {
+                    *d -= lam * x;
+                    if x <= 0.0 && *d < 0.0 {
+                        *d = 0.0;
+                    }
+                }
+            });
+        let d_norm2 = norm2(&d);
+        if iteration == 0 {
+            gradient0 = d_norm2.sqrt();
+        }
+        let report = IterationReport {
+            iteration,
+            residual_norm: objective.sqrt(),
+            relative_residual: if b_norm > 0.0 {
+                objective.sqrt() / b_norm
+            } else {
+                0.0
+            },
+            relative_gradient: if gradient0 > 0.0 {
+                d_norm2.sqrt() / gradient0
+            } else {
+                0.0
+            },
+        };
+        history.push(report);
+        on_iteration(&report);
+        if report.relative_gradient <= options.tolerance || d_norm2 == 0.0 {
+            converged = true;
+            break;
+        }
+        if iteration == options.iterations {
+            break;
+        }
+        op.forward(&d, &mut q);
+        scale(&mut q, root_w);
+        let delta = norm2(&q) + lambda * d_norm2;
+        if delta <= 0.0 {
+            converged = true;
+            break;
+        }
+        let alpha = d_norm2 / delta;
+        let a32 = alpha as f32;
+        let clamped: usize = trial
+            .par_chunks_mut(CHUNK)
+            .zip(x.par_chunks(CHUNK).zip(d.par_chunks(CHUNK)))
+            .map(|(t, (x, d))| {
+                let mut count = 0;
+                for ((t, &x), &d) in t.iter_mut().zip(x).zip(d) {
+                    let v = x + a32 * d;
+                    *t = if v < 0.0 {
+                        count += 1;
+                        0.0
+                    } else {
+                        v
+                    };
+                }
+                count
+            })
+            .sum();
+        if clamped == 0 {
+            std::mem::swap(&mut x, &mut trial);
+            axpy(-alpha, &q, &mut r);
+            objective = norm2(&r) + lambda * norm2(&x);
+            continue;
+        }
+        // r_trial = W^½ (b − A x_trial)
+        op.forward(&trial, &mut scratch);
+        scratch
+            .par_chunks_mut(CHUNK)
+            .zip(b.par_chunks(CHUNK))
+            .for_each(|(s, b)| s.iter_mut().zip(b).for_each(|(s, &b)| *s = b - *s));
+        scale(&mut scratch, root_w);
+        let trial_objective = norm2(&scratch) + lambda * norm2(&trial);
+        if trial_objective <= objective {
+            std::mem::swap(&mut x, &mut trial);
+            std::mem::swap(&mut r, &mut scratch);
+            objective = trial_objective;
+            continue;
+        }
+        // Fall back to the feasible part of the step: up to the first bound hit.
+        let to_bound = x
+            .iter()
+            .zip(&d)
+            .filter(|(_, &d)| d < 0.0)
+            .map(|(&x, &d)| x as f64 / -(d as f64))
+            .fold(alpha, f64::min);
+        axpy(to_bound, &d, &mut x);
+        x.par_iter_mut().for_each(|v| *v = v.max(0.0));
+        axpy(-to_bound, &q, &mut r);
+        objective = norm2(&r) + lambda * norm2(&x);
+    }
+    Ok(Solution {
+        x,
+        history,
+        converged,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A small dense matrix as an operator (row-major).
+    struct Dense {
+        rows: usize,
+        cols: usize,
+        a: Vec<f32>,
+    }
+
+    impl LinearOperator for Dense {
+        fn domain_len(&self) -> usize {
+            self.cols
+        }
+        fn range_len(&self) -> usize {
+            self.rows
+        }
+        fn forward(&self, x: &[f32], y: &mut [f32]) {
+            for (i, y) in y.iter_mut().enumerate() {
+                *y = (0..self.cols)
+                    .map(|j| self.a[i * self.cols + j] * x[j])
+                    .sum();
+            }
+        }
+        fn adjoint(&self, y: &[f32], x: &mut [f32]) {
+            for (j, x) in x.iter_mut().enumerate() {
+                *x = (0..self.rows)
+                    .map(|i| self.a[i * self.cols + j] * y[i])
+                    .sum();
+            }
+        }
+    }
+
+    fn example() -> Dense {
+        // Full column rank, 6 × 4.
+        Dense {
+            rows: 6,
+            cols: 4,
+            a: vec![
+                4.0, 1.0, 0.0, 0.5, 1.0, 3.0, 1.0, 0.0, 0.0, 1.0, 5.0, 1.0, 0.5, 0.0, 1.0, 2.0,
+                1.0, 1.0, 1.0, 1.0, 2.0, -1.0, 0.0, 1.0,
+            ],
+        }
+    }
+
+    /// Solves (AᵀWA + λI) x = AᵀWb directly in f64 (the independent truth).
+    fn normal_equations(op: &Dense, b: &[f32], w: &[f32], lambda: f64) -> Vec<f64> {
+        let n = op.cols;
+        let m = nalgebra::DMatrix::from_fn(op.rows, n, |i, j| op.a[i * n + j] as f64);
+        let wm = nalgebra::DMatrix::from_diagonal(&nalgebra::DVector::from_iterator(
+            op.rows,
+            w.iter().map(|&x| x as f64),
+        ));
+        let bv = nalgebra::DVector::from_iterator(op.rows, b.iter().map(|&x| x as f64));
+        let lhs = m.transpose() * &wm * &m + nalgebra::DMatrix::identity(n, n) * lambda;
+        let rhs = m.transpose() * &wm * bv;
+        lhs.lu().solve(&rhs).unwrap().iter().copied().collect()
+    }
+
+    #[test]
+    fn cg_solves_weighted_tikhonov_normal_equations() {
+        let op = example();
+        let b = [1.0, -2.0, 3.0, 0.5, 1.5, -1.0];
+        let w = [1.0, 2.0, 0.5, 1.0, 3.0, 0.25];
+        let options = SolverOptions {
+            iterations: 20,
+            tolerance: 1e-7,
+            lambda: 0.3,
+        };
+        let solution = conjugate_gradient(&op, &b, Some(&w), &options, &mut |_| {}).unwrap();
+        let truth = normal_equations(&op, &b, &w, 0.3);
+        for (x, t) in solution.x.iter().zip(&truth) {
+            assert!((*x as f64 - t).abs() < 1e-4, "{x} vs {t}");
+        }
+        assert!(solution.converged);
+        for pair in solution.history.windows(2) {
+            assert!(pair[1].residual_norm <= pair[0].residual_norm * (1.0 + 1e-6));
+        }
+    }
+
+    #[test]
+    fn projected_gradient_matches_active_set_solution() {
+        let op = example();
+        // b chosen so that the unconstrained solution has a negative component.
+        let b = [4.0, 1.0, -3.0, 0.5, 1.0, 2.0];
+        let unconstrained = normal_equations(&op, &b, &[1.0; 6], 0.0);
+        let negative = unconstrained
+            .iter()
+            .position(|&v| v < 0.0)
+            .expect("a negative entry");
+        let options = SolverOptions {
+            iterations: 2000,
+            tolerance: 1e-6,
+            lambda: 0.0,
+        };
+        let solution = projected_gradient(&op, &b, None, &options, &mut |_| {}).unwrap();
+        assert!(solution.x.iter().all(|&v| v >= 0.0));
+        // Truth: drop the negative variable, solve the rest, check the KKT sign condition.
+        let keep: Vec<usize> = (0..4).filter(|&j| j != negative).collect();
+        let reduced = Dense {
+            rows: 6,
+            cols: 3,
+            a: (0..6)
+                .flat_map(|i| keep.iter().map(move |&j| (i, j)))
+                .map(|(i, j)| op.a[i * 4 + j])
+                .collect(),
+        };
+        let truth = normal_equations(&reduced, &b, &[1.0; 6], 0.0);
+        assert!(truth.iter().all(|&v| v > 0.0), "{truth:?}");
+        assert!(solution.x[negative].abs() < 1e-4);
+        for (&j, t) in keep.iter().zip(&truth) {
+            assert!(
+                (solution.x[j] as f64 - t).abs() < 1e-3,
+                "x[{j}] {} vs {t}",
+                solution.x[j]
+            );
+        }
+        for pair in solution.history.windows(2) {
+            assert!(pair[1].residual_norm <= pair[0].residual_norm * (1.0 + 1e-6));
+        }
+    }
+
+    #[test]
+    fn negative_weight_is_named() {
+        let op = example();
+        let err = conjugate_gradient(
+            &op,
+            &[0.0; 6],
+            Some(&[1.0, 1.0, -1.0, 1.0, 1.0, 1.0]),
+            &SolverOptions::default(),
+            &mut |_| {},
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(err.contains("weight 2"), "{err}");
+    }
+}
