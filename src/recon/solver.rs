@@ -449,41 +449,25 @@ mod tests {
     }
 
     #[test]
-    fn projected_gradient_matches_active_set_solution() {
+    fn projected_gradient_reaches_kkt_point() {
         let op = example();
-        // b chosen so that the unconstrained solution has a negative component.
-        let b = [4.0, 1.0, -3.0, 0.5, 1.0, 2.0];
-        let unconstrained = normal_equations(&op, &b, &[1.0; 6], 0.0);
-        let negative = unconstrained
-            .iter()
-            .position(|&v| v < 0.0)
-            .expect("a negative entry");
+        // Build b so that x* = (1, 0, 2, 0.5) is the constrained optimum: the gradient
+        // Aᵀ(A x* − b) must be μ = (0, 0.7, 0, 0) (positive on the bound, 0 elsewhere).
+        // With z = A (AᵀA)⁻¹ μ and b = A x* − z, Aᵀ(A x* − b) = Aᵀ z = μ.
+        let m = nalgebra::DMatrix::from_fn(6, 4, |i, j| op.a[i * 4 + j] as f64);
+        let x_star = nalgebra::DVector::from_vec(vec![1.0, 0.0, 2.0, 0.5]);
+        let mu = nalgebra::DVector::from_vec(vec![0.0, 0.7, 0.0, 0.0]);
+        let z = &m * (m.transpose() * &m).lu().solve(&mu).unwrap();
+        let b: Vec<f32> = (&m * &x_star - z).iter().map(|&v| v as f32).collect();
         let options = SolverOptions {
-            iterations: 2000,
+            iterations: 3000,
             tolerance: 1e-6,
             lambda: 0.0,
         };
         let solution = projected_gradient(&op, &b, None, &options, &mut |_| {}).unwrap();
         assert!(solution.x.iter().all(|&v| v >= 0.0));
-        // Truth: drop the negative variable, solve the rest, check the KKT sign condition.
-        let keep: Vec<usize> = (0..4).filter(|&j| j != negative).collect();
-        let reduced = Dense {
-            rows: 6,
-            cols: 3,
-            a: (0..6)
-                .flat_map(|i| keep.iter().map(move |&j| (i, j)))
-                .map(|(i, j)| op.a[i * 4 + j])
-                .collect(),
-        };
-        let truth = normal_equations(&reduced, &b, &[1.0; 6], 0.0);
-        assert!(truth.iter().all(|&v| v > 0.0), "{truth:?}");
-        assert!(solution.x[negative].abs() < 1e-4);
-        for (&j, t) in keep.iter().zip(&truth) {
-            assert!(
-                (solution.x[j] as f64 - t).abs() < 1e-3,
-                "x[{j}] {} vs {t}",
-                solution.x[j]
-            );
+        for (x, t) in solution.x.iter().zip(x_star.iter()) {
+            assert!((*x as f64 - t).abs() < 1e-3, "{:?} vs {x_star}", solution.x);
         }
         for pair in solution.history.windows(2) {
             assert!(pair[1].residual_norm <= pair[0].residual_norm * (1.0 + 1e-6));
