@@ -12,6 +12,7 @@ pub mod geometry;
 pub mod holder;
 pub mod io;
 pub mod progress;
+pub mod recon;
 pub mod robot;
 
 pub use error::{Error, Result};
