@@ -2,6 +2,7 @@
 
 use super::ik::{neutral_q, IkOptions, IkSolver};
 use super::model::{JointVector, RobotModel, Tip};
+use nalgebra::{Isometry3, Translation3};
 use rand::rngs::SmallRng;
 use rand::{RngExt, SeedableRng};
 use serde_json::json;
@@ -11,11 +12,15 @@ use std::time::Instant;
 /// joint motion between consecutive waypoints of a 360-projection scan.
 const NEARBY_SEED_OFFSET_RAD: f64 = 0.05;
 
+/// Out-of-reach targets timed (each costs every allowed restart).
+const UNREACHABLE_POSES: usize = 20;
+
 /// IK of the built-in Panda's holder pose on `poses` reachable targets (forward kinematics
 /// of uniformly random in-limit joints, fixed RNG seed), solved once from a nearby seed
 /// (truth + uniform ±0.05 rad per joint, like the previous waypoint) and once from the
 /// neutral "ready" seed. Reports per-solve wall time (median, p95, max in µs), success rate
-/// at the default tolerances (1e-3 mm, 1e-6 rad) and mean iterations.
+/// at the default tolerances (1e-3 mm, 1e-6 rad) and mean iterations; and the median time
+/// to give up on a pose out of reach.
 pub fn ik(poses: usize) -> serde_json::Value {
     let model = RobotModel::builtin_panda();
     let solver = IkSolver::new(&model, Tip::Holder, IkOptions::default());
@@ -65,6 +70,25 @@ pub fn ik(poses: usize) -> serde_json::Value {
     };
     let nearby = run(&|k| cases[k].1);
     let neutral = run(&|_| neutral_q());
+    // Out of reach (1.5 m from the base, beyond the arm's ~1.1 m): the cost of a "no".
+    let far_targets: Vec<_> = targets
+        .iter()
+        .take(UNREACHABLE_POSES)
+        .map(|t| {
+            let direction = t.translation.vector.normalize();
+            Isometry3::from_parts(Translation3::from(direction * 1500.0), t.rotation)
+        })
+        .collect();
+    let mut far_us: Vec<f64> = far_targets
+        .iter()
+        .map(|t| {
+            let start = Instant::now();
+            let result = solver.solve(t, &neutral_q());
+            assert!(result.is_err(), "a pose 1.5 m away is out of reach");
+            start.elapsed().as_secs_f64() * 1e6
+        })
+        .collect();
+    far_us.sort_by(f64::total_cmp);
     json!({
         "case": "ik",
         "robot": "built-in panda, holder tip",
@@ -72,6 +96,7 @@ pub fn ik(poses: usize) -> serde_json::Value {
         "tolerance": {"position_mm": 1e-3, "orientation_rad": 1e-6},
         "nearby_seed": nearby,
         "neutral_seed": neutral,
+        "unreachable": {"poses": far_us.len(), "median_us": far_us[far_us.len() / 2]},
     })
 }
 

@@ -25,6 +25,12 @@ const LENGTH_SCALE_MM: f64 = 1000.0;
 /// are plain Gauss–Newton and converge quadratically.
 const POLISH_ERROR: f64 = 1e-2;
 
+/// A stalled attempt whose scaled error is below this is restarted near its best iterate.
+const NEAR_MISS_ERROR: f64 = 1e-2;
+
+/// Largest random joint offset (rad) of a restart near a stalled attempt's best iterate.
+const NEAR_MISS_KICK_RAD: f64 = 0.1;
+
 /// Tuning and tolerances of [`IkSolver`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct IkOptions {
@@ -34,8 +40,13 @@ pub struct IkOptions {
     pub orientation_tolerance_rad: f64,
     /// Iterations per attempt before it counts as stalled.
     pub max_iterations: usize,
-    /// Attempts from random seeds after the first (from the given seed) has stalled.
+    /// Attempts from random seeds after the first (from the given seed) has stalled. Poses
+    /// near the stretched-elbow boundary of the workspace may need many.
     pub max_restarts: usize,
+    /// Restarts after which the solver gives up if no attempt came near the target (a
+    /// scaled error of 1e-2: 10 mm or 0.01 rad): such poses are out of reach, and this
+    /// keeps their cost low.
+    pub max_far_restarts: usize,
     /// Null-space pull towards the seed, as a fraction of the joint offset per step.
     pub seed_gain: f64,
     /// Null-space push away from the joint limits: at a limit, this fraction of the joint's
@@ -53,7 +64,8 @@ impl Default for IkOptions {
             position_tolerance_mm: 1e-3,
             orientation_tolerance_rad: 1e-6,
             max_iterations: 60,
-            max_restarts: 40,
+            max_restarts: 100,
+            max_far_restarts: 40,
             seed_gain: 0.1,
             limit_gain: 0.1,
             max_step_rad: 0.5,
@@ -161,9 +173,22 @@ impl<'a> IkSolver<'a> {
         let mut best = (f64::INFINITY, seed, 0.0, 0.0);
         let mut iterations = 0;
         let mut rng = SmallRng::seed_from_u64(self.options.rng_seed);
+        let mut attempts = 0;
         for attempt in 0..=self.options.max_restarts {
+            if attempt > self.options.max_far_restarts && best.0 >= NEAR_MISS_ERROR {
+                // Never close after this many tries: the pose is out of reach.
+                break;
+            }
+            attempts += 1;
             let start = if attempt == 0 {
                 seed
+            } else if attempt % 2 == 1 && best.0 < NEAR_MISS_ERROR {
+                // Close but stalled (typically on the stretched-elbow singularity at the
+                // workspace boundary, where the Jacobian loses the radial direction): kick
+                // the best iterate instead of starting over.
+                self.clamp(&JointVector::from_fn(|i, _| {
+                    best.1[i] + rng.random_range(-NEAR_MISS_KICK_RAD..NEAR_MISS_KICK_RAD)
+                }))
             } else {
                 JointVector::from_fn(|i, _| rng.random_range(self.lower[i]..=self.upper[i]))
             };
@@ -189,7 +214,7 @@ impl<'a> IkSolver<'a> {
             best_q: best.1,
             position_error_mm: best.2,
             orientation_error_rad: best.3,
-            attempts: self.options.max_restarts + 1,
+            attempts,
         })
     }
 
@@ -385,16 +410,14 @@ mod tests {
     #[test]
     fn unreachable_pose_fails_with_best_effort() {
         let model = RobotModel::builtin_panda();
-        let options = IkOptions {
-            max_restarts: 3,
-            ..IkOptions::default()
-        };
+        let options = IkOptions::default();
         let solver = IkSolver::new(&model, Tip::Holder, options);
         let far = Isometry3::translation(3000.0, 0.0, 500.0);
         let err = solver.solve(&far, &neutral_q()).unwrap_err();
         assert!(err.position_error_mm > 1000.0);
         assert!(model.within_limits(&err.best_q));
-        assert_eq!(err.attempts, 4);
+        // Far from reach: the solver gives up early instead of using every restart.
+        assert_eq!(err.attempts, options.max_far_restarts + 1);
         assert!(err.to_string().contains("no joint solution"));
     }
 }
