@@ -843,4 +843,70 @@ mod tests {
         .to_string();
         assert!(e.contains("y.urdf") && e.contains("panda_joint1"), "{e}");
     }
+
+    #[test]
+    fn lab_urdf_file_with_mesh_box_and_capsule_loads() {
+        let dir = tempfile::tempdir().unwrap();
+        let stl = "solid t\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 0.1 0 0\nvertex 0 0.1 0\nendloop\nendfacet\nendsolid t\n";
+        std::fs::write(dir.path().join("tool.stl"), stl).unwrap();
+        let mut links = String::from("<link name=\"l0\"/>");
+        let mut joints = String::new();
+        for k in 1..=7 {
+            links.push_str(&format!("<link name=\"l{k}\"/>"));
+            joints.push_str(&format!(
+                "<joint name=\"j{k}\" type=\"revolute\"><parent link=\"l{}\"/><child link=\"l{k}\"/>\
+                 <origin xyz=\"0 0 0.1\"/><axis xyz=\"0 1 0\"/>\
+                 <limit lower=\"-1\" upper=\"1\" velocity=\"2\" effort=\"1\"/></joint>",
+                k - 1
+            ));
+        }
+        let urdf = format!(
+            "<robot name=\"lab\">{links}\
+             <link name=\"tool\"><collision><geometry><mesh filename=\"tool.stl\" scale=\"2 2 2\"/></geometry></collision>\
+             <collision><geometry><box size=\"0.1 0.2 0.3\"/></geometry></collision>\
+             <collision><geometry><cylinder radius=\"0.01\" length=\"0.05\"/></geometry></collision></link>\
+             {joints}<joint name=\"jt\" type=\"fixed\"><parent link=\"l7\"/><child link=\"tool\"/></joint></robot>"
+        );
+        let path = dir.path().join("lab.urdf");
+        std::fs::write(&path, urdf).unwrap();
+        let m = RobotModel::load(&path, "l7", "tool").unwrap();
+        assert_eq!(m.joints().len(), DOF);
+        // URDF < 1.2 has no acceleration or jerk: the fallbacks apply.
+        assert_eq!(
+            m.joints()[0].limits.acceleration_rad_s2,
+            FALLBACK_ACCELERATION_RAD_S2
+        );
+        let kinds: Vec<&Primitive> = m.shapes().iter().map(|s| &s.primitive).collect();
+        match kinds[0] {
+            Primitive::Mesh {
+                vertices_mm,
+                triangles,
+            } => {
+                assert_eq!(triangles.len(), 1);
+                assert!(vertices_mm.iter().any(|v| (v[0] - 200.0).abs() < 1e-3));
+            }
+            other => panic!("{other:?}"),
+        }
+        assert_eq!(
+            kinds[1],
+            &Primitive::Cuboid {
+                half_extents_mm: Vector3::new(50.0, 100.0, 150.0)
+            }
+        );
+        // A lone cylinder stays a cylinder.
+        assert!(matches!(kinds[2], Primitive::Cylinder { .. }));
+
+        let bad = std::fs::read_to_string(&path)
+            .unwrap()
+            .replace("tool.stl", "missing.stl");
+        let bad_path = dir.path().join("bad.urdf");
+        std::fs::write(&bad_path, bad).unwrap();
+        let e = RobotModel::load(&bad_path, "l7", "tool")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("bad.urdf") && e.contains("link 'tool'") && e.contains("missing.stl"),
+            "{e}"
+        );
+    }
 }
