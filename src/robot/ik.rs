@@ -218,6 +218,61 @@ impl<'a> IkSolver<'a> {
         })
     }
 
+    /// Solves consecutive targets (base frame, mm), each seeded with the previous solution
+    /// (the first with `seed`). A step in which some joint changes by more than
+    /// `max_joint_step_rad` is a branch flip (elbow, wrist or joint-7 wrap) and ends the
+    /// sequence. Returns every solution or where and why it stopped, with the solutions
+    /// before that point.
+    pub fn solve_sequence(
+        &self,
+        targets: &[Isometry3<f64>],
+        seed: &JointVector,
+        max_joint_step_rad: f64,
+    ) -> Result<Vec<IkSolution>, SequenceFailure> {
+        let mut solutions: Vec<IkSolution> = Vec::with_capacity(targets.len());
+        for (index, target) in targets.iter().enumerate() {
+            let from = solutions.last().map(|s| s.q).unwrap_or(*seed);
+            let reason = match self.solve(target, &from) {
+                Ok(sol) if index == 0 || (sol.q - from).amax() <= max_joint_step_rad => {
+                    solutions.push(sol);
+                    continue;
+                }
+                Ok(sol) => SequenceStop::Flip {
+                    step_rad: (sol.q - from).amax(),
+                },
+                Err(failure) => SequenceStop::Unreachable(failure),
+            };
+            return Err(SequenceFailure {
+                index,
+                reason,
+                solved: solutions,
+            });
+        }
+        Ok(solutions)
+    }
+
+    /// [`IkSolver::solve_sequence`] from each of `seeds` for the first target; the first
+    /// seed that solves the whole sequence wins, otherwise the failure that got furthest.
+    pub fn solve_sequence_from_seeds(
+        &self,
+        targets: &[Isometry3<f64>],
+        seeds: &[JointVector],
+        max_joint_step_rad: f64,
+    ) -> Result<Vec<IkSolution>, SequenceFailure> {
+        let mut furthest: Option<SequenceFailure> = None;
+        for seed in seeds {
+            match self.solve_sequence(targets, seed, max_joint_step_rad) {
+                Ok(all) => return Ok(all),
+                Err(f) => {
+                    if furthest.as_ref().is_none_or(|b| f.index > b.index) {
+                        furthest = Some(f);
+                    }
+                }
+            }
+        }
+        Err(furthest.expect("at least one seed"))
+    }
+
     fn clamp(&self, q: &JointVector) -> JointVector {
         JointVector::from_fn(|i, _| q[i].clamp(self.lower[i], self.upper[i]))
     }
@@ -332,6 +387,45 @@ impl<'a> IkSolver<'a> {
     }
 }
 
+/// Why [`IkSolver::solve_sequence`] stopped.
+#[derive(Debug, Clone, PartialEq)]
+pub enum SequenceStop {
+    /// No solution within the limits.
+    Unreachable(IkFailure),
+    /// The solution is on another branch: some joint would jump by `step_rad`.
+    Flip {
+        /// The largest joint change (rad).
+        step_rad: f64,
+    },
+}
+
+/// Where and why a sequence of IK targets stopped.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SequenceFailure {
+    /// Index of the first target that was not solved.
+    pub index: usize,
+    /// Why.
+    pub reason: SequenceStop,
+    /// The solutions of the targets before `index`.
+    pub solved: Vec<IkSolution>,
+}
+
+impl std::fmt::Display for SequenceFailure {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match &self.reason {
+            SequenceStop::Unreachable(e) => write!(f, "pose {}: {e}", self.index),
+            SequenceStop::Flip { step_rad } => write!(
+                f,
+                "pose {}: the arm would change branch (a joint jumps {:.1}°)",
+                self.index,
+                step_rad.to_degrees()
+            ),
+        }
+    }
+}
+
+impl std::error::Error for SequenceFailure {}
+
 /// Franka's "ready" configuration `(0, −π/4, 0, −3π/4, 0, π/2, π/4)`: a neutral seed in the
 /// middle of the workspace.
 pub fn neutral_q() -> JointVector {
@@ -419,5 +513,48 @@ mod tests {
         // Far from reach: the solver gives up early instead of using every restart.
         assert_eq!(err.attempts, options.max_far_restarts + 1);
         assert!(err.to_string().contains("no joint solution"));
+    }
+
+    /// 1° steps of a full turn about the base z axis through (450, 0, 400) mm (the default
+    /// lab's isocentre), holder w up, starting with u at `start_deg` from the base x axis.
+    fn circle(start_deg: f64) -> Vec<Isometry3<f64>> {
+        (0..360)
+            .map(|i| {
+                let angle = (start_deg + i as f64).to_radians();
+                Isometry3::from_parts(
+                    nalgebra::Translation3::new(450.0, 0.0, 400.0),
+                    nalgebra::UnitQuaternion::from_euler_angles(0.0, 0.0, angle),
+                )
+            })
+            .collect()
+    }
+
+    #[test]
+    fn full_circle_follows_one_branch_or_says_where_it_cannot() {
+        let model = RobotModel::builtin_panda();
+        let solver = IkSolver::new(&model, Tip::Holder, IkOptions::default());
+        // Started at 240°, the whole turn stays on one branch with small joint steps.
+        let sols = solver
+            .solve_sequence(&circle(240.0), &neutral_q(), 0.1)
+            .expect("a full circle from 240°");
+        assert_eq!(sols.len(), 360);
+        for w in sols.windows(2) {
+            assert!((w[1].q - w[0].q).amax() < 0.06);
+            assert!(model.within_limits(&w[1].q));
+        }
+        // Started at 0°, the branch runs out (joint limits) part-way: reported, not flipped.
+        let stop = solver
+            .solve_sequence(&circle(0.0), &neutral_q(), 0.1)
+            .unwrap_err();
+        assert!(stop.index > 180 && stop.index < 360, "{}", stop);
+        assert_eq!(stop.solved.len(), stop.index);
+        assert!(stop
+            .to_string()
+            .starts_with(&format!("pose {}", stop.index)));
+        // Several seeds: the first that covers the sequence wins.
+        let both = solver
+            .solve_sequence_from_seeds(&circle(240.0), &[neutral_q(), model.lower_rad()], 0.1)
+            .unwrap();
+        assert_eq!(both.len(), 360);
     }
 }

@@ -9,7 +9,9 @@ pub mod rrt;
 pub mod shapes;
 pub mod timing;
 
-pub use ik::{neutral_q, IkFailure, IkOptions, IkSolution, IkSolver};
+pub use ik::{
+    neutral_q, IkFailure, IkOptions, IkSolution, IkSolver, SequenceFailure, SequenceStop,
+};
 pub use kinematics::Jacobian;
 pub use model::{ChainJoint, JointLimits, JointVector, Link, RobotModel, Tip, DOF};
 pub use path::{SegmentChecker, DEFAULT_MAX_STEP_MM};
