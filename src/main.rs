@@ -15,12 +15,20 @@ struct Cli {
 }
 
 #[derive(Subcommand)]
-enum Command {}
+enum Command {
+    /// Speed figures of a named case (B1, B2: projector and CG throughput).
+    Bench(robct::cli::bench::BenchArgs),
+    /// Reconstruct a volume from the frames a calibration.json lists.
+    Reconstruct(robct::cli::reconstruct::ReconstructArgs),
+}
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let ctx = robct::cli::Context { quiet: cli.quiet };
-    let result: anyhow::Result<ExitCode> = match cli.command {};
+    let result: anyhow::Result<ExitCode> = match cli.command {
+        Command::Bench(args) => robct::cli::bench::run(&ctx, args),
+        Command::Reconstruct(args) => robct::cli::reconstruct::run(&ctx, args),
+    };
     match result {
         Ok(code) => code,
         Err(err) => {

@@ -234,7 +234,11 @@ impl JosephProjector {
             // Only the segment source -> pixel: s = (t - start_d) / dir_d in [0, 1].
             clip(&mut lo, &mut hi, -start[axis] * inv, inv, 0.0, 1.0);
         }
-        if !(lo <= hi) {
+        // NaN bounds (a degenerate ray) count as empty too.
+        if lo
+            .partial_cmp(&hi)
+            .is_none_or(|o| o == std::cmp::Ordering::Greater)
+        {
             return empty;
         }
         let mut ray = Ray {
@@ -426,7 +430,7 @@ fn clip(lo: &mut f64, hi: &mut f64, c0: f64, dc: f64, lower: f64, upper: f64) {
 fn simd_available() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
-        std::arch::is_x86_feature_detected!("avx2")
+        std::arch::is_x86_feature_detected!("avx2") && std::env::var_os("NOSIMD").is_none()
     }
     #[cfg(not(target_arch = "x86_64"))]
     {

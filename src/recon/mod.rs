@@ -2,14 +2,20 @@
 //! see, and the solvers (conjugate gradients on the normal equations, and a separate
 //! non-negative projected-gradient solver).
 
+mod benchmark;
 mod circular;
 mod joseph;
 mod operator;
+mod reconstruct;
 mod solver;
 
+pub use benchmark::{ProjectorCase, ProjectorTimings};
 pub use circular::{circular_geometries, circular_pose};
 pub use joseph::JosephProjector;
 pub use operator::LinearOperator;
+pub use reconstruct::{
+    memory_needed_bytes, reconstruct, reconstruct_with_progress, ReconstructOptions, SolverKind,
+};
 pub use solver::{
     conjugate_gradient, projected_gradient, IterationReport, Solution, SolverOptions,
 };

@@ -1,0 +1,124 @@
+//! `robct bench --case NAME [--json] [--threads T]`: speed figures of one named case.
+//!
+//! Each case is one arm of the `match` in [`run_case`] that calls its module's benchmark
+//! and returns a list of [`Figure`]s; add a case by adding an arm (and its name to
+//! [`CASES`]).
+
+use super::Context;
+use anyhow::{bail, Context as _};
+use std::process::ExitCode;
+
+/// Arguments of `robct bench`.
+#[derive(Debug, clap::Args)]
+pub struct BenchArgs {
+    /// The case to run (B1, B2: projector and CG on the standard cone-beam scans).
+    #[arg(long)]
+    pub case: String,
+    /// Print exactly one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+/// The cases `run_case` knows.
+pub const CASES: &[&str] = &["B1", "B2"];
+
+/// One measured number with its unit.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Figure {
+    /// JSON key, with the unit in the name (`forward_s_per_pass`).
+    pub name: &'static str,
+    /// The value.
+    pub value: f64,
+    /// Unit for the text output.
+    pub unit: &'static str,
+}
+
+impl Figure {
+    /// A figure.
+    pub fn new(name: &'static str, value: f64, unit: &'static str) -> Self {
+        Figure { name, value, unit }
+    }
+}
+
+/// Runs `robct bench`.
+pub fn run(ctx: &Context, args: BenchArgs) -> anyhow::Result<ExitCode> {
+    let threads = args
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    if threads == 0 {
+        bail!("--threads must be at least 1");
+    }
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .context("cannot start the worker threads")?;
+    if !args.json {
+        crate::progress::info(
+            ctx.quiet,
+            format!("bench {} on {threads} threads", args.case),
+        );
+    }
+    let mut figures = pool.install(|| run_case(&args.case))?;
+    figures.push(Figure::new(
+        "peak_rss_mb",
+        peak_rss_mb().unwrap_or(f64::NAN),
+        "MB",
+    ));
+    if args.json {
+        let mut object = serde_json::Map::new();
+        object.insert("case".into(), args.case.clone().into());
+        object.insert("threads".into(), threads.into());
+        for f in &figures {
+            let value = serde_json::Number::from_f64(f.value)
+                .map(serde_json::Value::Number)
+                .unwrap_or(serde_json::Value::Null);
+            object.insert(f.name.into(), value);
+        }
+        println!("{}", serde_json::Value::Object(object));
+    } else {
+        for f in &figures {
+            println!("{:<24} {:>12.4e} {}", f.name, f.value, f.unit);
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Runs one case by name.
+fn run_case(case: &str) -> anyhow::Result<Vec<Figure>> {
+    match case {
+        "B1" | "b1" => projector_case(crate::recon::ProjectorCase::b1()),
+        "B2" | "b2" => projector_case(crate::recon::ProjectorCase::b2()),
+        other => bail!(
+            "unknown bench case \"{other}\", expected one of: {}",
+            CASES.join(", ")
+        ),
+    }
+}
+
+fn projector_case(case: crate::recon::ProjectorCase) -> anyhow::Result<Vec<Figure>> {
+    let t = case.run()?;
+    Ok(vec![
+        Figure::new("updates_per_pass", t.updates_per_pass, "ray-voxel updates"),
+        Figure::new(
+            "forward_updates_per_s",
+            t.forward_updates_per_s,
+            "updates/s",
+        ),
+        Figure::new("back_updates_per_s", t.back_updates_per_s, "updates/s"),
+        Figure::new("forward_s_per_pass", t.forward_s_per_pass, "s"),
+        Figure::new("back_s_per_pass", t.back_s_per_pass, "s"),
+        Figure::new("cg_s_per_iteration", t.cg_s_per_iteration, "s"),
+    ])
+}
+
+/// Peak resident memory of this process (VmHWM in /proc/self/status), MB; `None` where
+/// the file does not exist (not Linux).
+pub fn peak_rss_mb() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
+}

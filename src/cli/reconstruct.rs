@@ -1,0 +1,241 @@
+//! `robct reconstruct --calibration calibration.json --out vol.raw --size N[,NY,NZ]
+//! --voxel-mm S ...`: reads the frames a calibration lists, reconstructs them with the
+//! calibrated poses, writes `vol.raw` + `vol.mhd` and three centre-slice PNGs.
+
+use super::Context;
+use crate::geometry::{BeamKind, Pose, ProjectionGeometry, VolumeGrid};
+use crate::io::frames::FrameReader;
+use crate::io::manifest::{LoadedCalibration, LoadedScan};
+use crate::recon::{self, ReconstructOptions, SolverKind, SolverOptions};
+use anyhow::{bail, Context as _};
+use rayon::prelude::*;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// Arguments of `robct reconstruct`.
+#[derive(Debug, clap::Args)]
+pub struct ReconstructArgs {
+    /// calibration.json (its `scan` field names the scan.json whose frames are read).
+    #[arg(long)]
+    pub calibration: PathBuf,
+    /// Output volume `vol.raw` (the header `vol.mhd` and the slice PNGs go beside it).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Voxel counts: N (a cube) or NX,NY,NZ.
+    #[arg(long, value_parser = parse_size)]
+    pub size: [usize; 3],
+    /// Voxel size (mm).
+    #[arg(long)]
+    pub voxel_mm: f64,
+    /// Centre of the volume in the holder frame (mm), x,y,z.
+    #[arg(long, value_parser = parse_centre, default_value = "0,0,0")]
+    pub center_mm: [f64; 3],
+    /// Solver iterations.
+    #[arg(long, default_value_t = 50)]
+    pub iterations: usize,
+    /// Tikhonov weight λ (mm²).
+    #[arg(long, default_value_t = 0.0)]
+    pub lambda: f64,
+    /// Stop early when the gradient norm falls to this fraction of its start.
+    #[arg(long, default_value_t = 1e-6)]
+    pub tolerance: f64,
+    /// Beam model.
+    #[arg(long, value_enum, default_value_t = GeometryArg::Cone)]
+    pub geometry: GeometryArg,
+    /// Solver: conjugate gradients, or projected gradient with x >= 0.
+    #[arg(long, value_enum, default_value_t = SolverArg::Cg)]
+    pub solver: SolverArg,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+/// `--geometry`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum GeometryArg {
+    /// Rays from the focal spot.
+    Cone,
+    /// Parallel rays along the central ray.
+    Parallel,
+}
+
+/// `--solver`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SolverArg {
+    /// CGLS (Tikhonov-regularised weighted least squares).
+    Cg,
+    /// Non-negative projected gradient.
+    Nonneg,
+}
+
+fn parse_size(text: &str) -> Result<[usize; 3], String> {
+    let parts: Result<Vec<usize>, _> = text.split(',').map(|p| p.trim().parse()).collect();
+    match *parts.map_err(|e| format!("{e}"))?.as_slice() {
+        [n] if n > 0 => Ok([n; 3]),
+        [x, y, z] if x > 0 && y > 0 && z > 0 => Ok([x, y, z]),
+        _ => Err(format!(
+            "\"{text}\": expected N or NX,NY,NZ of positive voxel counts"
+        )),
+    }
+}
+
+fn parse_centre(text: &str) -> Result<[f64; 3], String> {
+    let parts: Result<Vec<f64>, _> = text.split(',').map(|p| p.trim().parse()).collect();
+    match *parts.map_err(|e| format!("{e}"))?.as_slice() {
+        [x, y, z] if [x, y, z].iter().all(|v| v.is_finite()) => Ok([x, y, z]),
+        _ => Err(format!("\"{text}\": expected x,y,z in mm")),
+    }
+}
+
+/// MemAvailable from /proc/meminfo in bytes; `None` where it cannot be read.
+fn available_memory_bytes() -> Option<u128> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kb: u128 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+/// Runs `robct reconstruct`.
+pub fn run(ctx: &Context, args: ReconstructArgs) -> anyhow::Result<ExitCode> {
+    let threads = args
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    if threads == 0 {
+        bail!("--threads must be at least 1");
+    }
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .context("cannot start the worker threads")?;
+    pool.install(|| reconstruct(ctx, &args, threads))
+}
+
+fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow::Result<ExitCode> {
+    let calibration = LoadedCalibration::load(&args.calibration)?;
+    let scan = LoadedScan::load(&calibration.scan_path())
+        .with_context(|| format!("{}: field \"scan\"", calibration.path.display()))?;
+    let setup = &calibration.manifest.setup;
+    let scan_detector = &scan.manifest.setup.detector;
+    if (setup.detector.cols, setup.detector.rows) != (scan_detector.cols, scan_detector.rows) {
+        bail!(
+            "{}: setup.detector is {} × {} but the scan's frames ({}) are {} × {}",
+            calibration.path.display(),
+            setup.detector.cols,
+            setup.detector.rows,
+            scan.path.display(),
+            scan_detector.cols,
+            scan_detector.rows
+        );
+    }
+    let frames: Vec<_> = calibration
+        .manifest
+        .frames
+        .iter()
+        .filter(|f| f.is_ok())
+        .collect();
+    let skipped = calibration.manifest.frames.len() - frames.len();
+    if skipped > 0 {
+        eprintln!(
+            "warning: skipping {skipped} of {} frames whose status is not \"ok\" ({})",
+            calibration.manifest.frames.len(),
+            calibration.path.display()
+        );
+    }
+    if frames.is_empty() {
+        bail!(
+            "{}: no frame has status \"ok\"; nothing to reconstruct",
+            calibration.path.display()
+        );
+    }
+    let grid = VolumeGrid::centred(args.size, args.voxel_mm, args.center_mm)?;
+    let solver = match args.solver {
+        SolverArg::Cg => SolverKind::ConjugateGradient,
+        SolverArg::Nonneg => SolverKind::NonNegative,
+    };
+    let pixels = setup.detector.cols * setup.detector.rows;
+    let needed = recon::memory_needed_bytes(&grid, pixels * frames.len(), threads, solver);
+    if let Some(available) = available_memory_bytes() {
+        if needed > available {
+            bail!(
+                "--size {:?}: the reconstruction needs about {} MB ({} frames of {} × {}, {} threads) \
+                 but only {} MB are available; use fewer voxels, a coarser detector binning or fewer threads",
+                args.size,
+                needed >> 20,
+                frames.len(),
+                setup.detector.cols,
+                setup.detector.rows,
+                threads,
+                available >> 20
+            );
+        }
+    }
+    let kind = match args.geometry {
+        GeometryArg::Cone => BeamKind::Cone,
+        GeometryArg::Parallel => BeamKind::Parallel,
+    };
+    let geometries: Vec<ProjectionGeometry> = frames
+        .iter()
+        .map(|f| ProjectionGeometry::from_pose(setup, &Pose::from_json(&f.pose), kind))
+        .collect();
+
+    let reader = FrameReader::new(&scan)?;
+    let reading = crate::progress::bar(frames.len() as u64, "reading", ctx.quiet);
+    let mut projections = vec![0.0f32; pixels * frames.len()];
+    let clamped: Vec<usize> = projections
+        .par_chunks_mut(pixels)
+        .zip(frames.par_iter())
+        .map(|(out, frame)| {
+            let line = reader.read(&scan.dir.join(&frame.file))?;
+            out.copy_from_slice(&line.image.data);
+            reading.inc(1);
+            Ok(line.clamped)
+        })
+        .collect::<crate::Result<_>>()?;
+    reading.finish_and_clear();
+    let clamped_total: usize = clamped.iter().sum();
+    if clamped_total > 0 {
+        eprintln!(
+            "warning: {clamped_total} pixels in {} frames carried no signal and were clamped",
+            clamped.iter().filter(|&&c| c > 0).count()
+        );
+    }
+
+    let options = ReconstructOptions {
+        solver,
+        solver_options: SolverOptions {
+            iterations: args.iterations,
+            tolerance: args.tolerance,
+            lambda: args.lambda,
+        },
+        weights: None,
+    };
+    let bar = crate::progress::bar(args.iterations as u64, "reconstruct", ctx.quiet);
+    let (volume, history) = recon::reconstruct_with_progress(
+        &geometries,
+        grid,
+        &projections,
+        &options,
+        &mut |report| {
+            bar.set_position(report.iteration as u64);
+            bar.set_message(format!("residual {:.4e}", report.relative_residual));
+        },
+    )?;
+    bar.finish_and_clear();
+    drop(projections);
+    crate::io::mhd::write_volume(&args.out, &volume)?;
+    let previews = crate::io::png::write_slice_previews(&args.out, &volume, None)?;
+    if let Some(last) = history.last() {
+        crate::progress::info(
+            ctx.quiet,
+            format!(
+                "reconstructed {} frames in {} iterations: relative residual {:.4e}; wrote {} and {} previews",
+                frames.len(),
+                last.iteration,
+                last.relative_residual,
+                args.out.display(),
+                previews.len()
+            ),
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
