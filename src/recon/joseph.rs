@@ -207,9 +207,14 @@ impl JosephProjector {
         } else {
             (pixel, frame.direction)
         };
-        let axis = (0..3)
-            .max_by(|&i, &j| dir[i].abs().total_cmp(&dir[j].abs()))
-            .unwrap_or(0);
+        let mag = [dir[0].abs(), dir[1].abs(), dir[2].abs()];
+        let axis = if mag[0] >= mag[1] && mag[0] >= mag[2] {
+            0
+        } else if mag[1] >= mag[2] {
+            1
+        } else {
+            2
+        };
         let empty = Ray {
             axis,
             t_lo: 1,
@@ -228,23 +233,28 @@ impl JosephProjector {
         // Real planes are 1..=n along the driving axis; the footprint [a, a + 1] must stay
         // inside the padded grid, i.e. 0 <= a < n_a + 1.
         let (mut lo, mut hi) = (1.0, n[axis] as f64);
-        clip(&mut lo, &mut hi, a0, da, 0.0, n[ia] as f64 + 1.0);
-        clip(&mut lo, &mut hi, b0, db, 0.0, n[ib] as f64 + 1.0);
+        clip(&mut lo, &mut hi, a0, da, n[ia] as f64 + 1.0);
+        clip(&mut lo, &mut hi, b0, db, n[ib] as f64 + 1.0);
         if frame.cone {
-            // Only the segment source -> pixel: s = (t - start_d) / dir_d in [0, 1].
-            clip(&mut lo, &mut hi, -start[axis] * inv, inv, 0.0, 1.0);
+            // Only the segment source -> pixel, which spans t from start_d to pixel_d.
+            let (t_source, t_pixel) = (start[axis], start[axis] + dir[axis]);
+            lo = lo.max(t_source.min(t_pixel));
+            hi = hi.min(t_source.max(t_pixel));
         }
         // NaN bounds (a degenerate ray) count as empty too.
-        if lo
-            .partial_cmp(&hi)
-            .is_none_or(|o| o == std::cmp::Ordering::Greater)
-        {
+        if lo.partial_cmp(&hi).is_none_or(|o| o == std::cmp::Ordering::Greater) {
             return empty;
         }
+        // 1 <= lo <= hi <= n here, so truncation is floor and ceil costs one compare.
+        let floor_lo = lo as i32;
         let mut ray = Ray {
             axis,
-            t_lo: lo.ceil() as i32,
-            t_hi: hi.floor() as i32,
+            t_lo: if (floor_lo as f64) < lo {
+                floor_lo + 1
+            } else {
+                floor_lo
+            },
+            t_hi: hi as i32,
             a0: a0 as f32,
             da: da as f32,
             b0: b0 as f32,
@@ -410,17 +420,19 @@ impl LinearOperator for JosephProjector {
     }
 }
 
-/// Narrows `lo..=hi` (in t) to where `lower <= c0 + t * dc <= upper`.
-fn clip(lo: &mut f64, hi: &mut f64, c0: f64, dc: f64, lower: f64, upper: f64) {
+/// Narrows `lo..=hi` (in t) to where `0 <= c0 + t * dc <= upper`.
+#[inline(always)]
+fn clip(lo: &mut f64, hi: &mut f64, c0: f64, dc: f64, upper: f64) {
     if dc == 0.0 {
-        if !(c0 >= lower && c0 <= upper) {
+        if !(c0 >= 0.0 && c0 <= upper) {
             *lo = f64::INFINITY;
             *hi = f64::NEG_INFINITY;
         }
         return;
     }
-    let t1 = (lower - c0) / dc;
-    let t2 = (upper - c0) / dc;
+    let inv = 1.0 / dc;
+    let t1 = -c0 * inv;
+    let t2 = (upper - c0) * inv;
     let (tmin, tmax) = if dc > 0.0 { (t1, t2) } else { (t2, t1) };
     *lo = lo.max(tmin);
     *hi = hi.min(tmax);
@@ -444,8 +456,9 @@ fn footprint(ray: &Ray, t: i32, sd: usize, sa: usize, sb: usize) -> (usize, f32,
     let tf = t as f32;
     let a = ray.a0 + tf * ray.da;
     let b = ray.b0 + tf * ray.db;
-    let ia = a as i32;
-    let ib = b as i32;
+    // SAFETY: `JosephProjector::ray` verified 0 <= a < n_a + 1 (same for b) for every
+    // plane of the ray, so the conversion cannot overflow.
+    let (ia, ib) = unsafe { (a.to_int_unchecked::<i32>(), b.to_int_unchecked::<i32>()) };
     let fa = a - ia as f32;
     let fb = b - ib as f32;
     (
