@@ -1,5 +1,7 @@
 //! The calibration holder: 50 aluminium spheres along a helix on a PLA cylinder.
 
+mod helix;
 mod model;
 
+pub use helix::{fit_helix, Helix, HelixFit};
 pub use model::{Cylinder, Holder, HolderAttenuation};
