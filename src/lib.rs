@@ -11,5 +11,6 @@ pub mod geometry;
 pub mod holder;
 pub mod progress;
 pub mod robot;
+pub mod sim;
 
 pub use error::{Error, Result};

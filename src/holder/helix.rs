@@ -142,7 +142,7 @@ pub fn fit_helix(centres: &[Point3<f64>]) -> Result<HelixFit> {
         sww += (c.z - mean_w) * (c.z - mean_w);
         swa += (c.z - mean_w) * (a - mean_a);
     }
-    if !(sww > 0.0) {
+    if sww <= 0.0 || sww.is_nan() {
         return Err(Error::invalid(
             "a helix fit needs sphere centres at different heights w",
         ));
@@ -184,7 +184,7 @@ pub fn fit_helix(centres: &[Point3<f64>]) -> Result<HelixFit> {
         .collect();
     let rms_mm = (residuals_mm.iter().map(|d| d * d).sum::<f64>() / n).sqrt();
     let max_mm = residuals_mm.iter().cloned().fold(0.0, f64::max);
-    if !rms_mm.is_finite() || !(helix_unwrapped.r_mm > 0.0) {
+    if !rms_mm.is_finite() || helix_unwrapped.r_mm <= 0.0 || helix_unwrapped.r_mm.is_nan() {
         return Err(Error::invalid(
             "helix fit did not converge: the sphere centres do not follow a helix about w",
         ));
@@ -267,7 +267,11 @@ mod tests {
         let radial = nalgebra::Vector3::new(p.x, p.y, 0.0).normalize();
         points[20] = p + radial * 0.05;
         let fit = fit_helix(&points).unwrap();
-        assert!((fit.residuals_mm[20] - 0.05).abs() < 0.003, "{:?}", fit.residuals_mm[20]);
+        assert!(
+            (fit.residuals_mm[20] - 0.05).abs() < 0.003,
+            "{:?}",
+            fit.residuals_mm[20]
+        );
         assert!((fit.max_mm - fit.residuals_mm[20]).abs() < 1e-12);
     }
 

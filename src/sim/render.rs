@@ -1,0 +1,607 @@
+//! The X-ray renderer: noiseless transmission images of the holder and its sample.
+//!
+//! Per frame and pixel (cone beam from the focal spot, FORMATS.md geometry):
+//! - the PLA tube: exact chord through the hollow cylinder × μ_PLA;
+//! - the aluminium spheres: exact chord × (μ_Al − μ_PLA) for spheres embedded in the wall
+//!   (they displace PLA; a sphere whose centre lies outside the wall counts μ_Al);
+//! - the sample: exact ellipsoid chords for an [`AnalyticPhantom`].
+//!
+//! The detector integrates intensity over a pixel, so sharp parts are supersampled:
+//! the holder (6-px spheres, tube edges) with `supersample²` rays per pixel, averaging
+//! `exp(-p)`; the smooth sample with `sample_supersample²` rays (default 1). Only pixels
+//! inside a part's projected bounding box trace rays for it. The pixel transmission is
+//! `T = T_sample × T_holder`, then an optional Gaussian blur and B × B binning.
+
+use super::chord::{sphere_chord, tube_chord, unit_sphere_chord_scaled};
+use super::image::Image;
+use super::phantom::{AnalyticPhantom, Sample};
+use crate::error::{Error, Result};
+use crate::geometry::{BeamKind, Detector, Pose, ProjectionGeometry, Setup};
+use crate::holder::Holder;
+use nalgebra::{Matrix3, Point3, Vector3};
+use rayon::prelude::*;
+
+/// How finely the renderer integrates and what the detector does to the image.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RenderOptions {
+    /// Rays per pixel along each axis for the holder (≥ 1; 3 gives 3 × 3).
+    pub supersample: usize,
+    /// Rays per pixel along each axis for the sample (≥ 1).
+    pub sample_supersample: usize,
+    /// Gaussian blur σ in pixels of the setup's (unbinned) detector, for focal spot and
+    /// scintillator together; 0 = none.
+    pub blur_sigma_px: f64,
+    /// Bin the rendered image `bin × bin` (1 = no binning); the frames then have the
+    /// detector [`Detector::binned`] gives.
+    pub bin: usize,
+}
+
+impl Default for RenderOptions {
+    fn default() -> Self {
+        RenderOptions {
+            supersample: 3,
+            sample_supersample: 1,
+            blur_sigma_px: 0.0,
+            bin: 1,
+        }
+    }
+}
+
+/// One holder sphere as the renderer sees it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct SphereSolid {
+    centre: Point3<f64>,
+    radius_mm: f64,
+    /// Attenuation added to what is already there (μ_Al − μ_PLA inside the wall).
+    excess_attenuation_per_mm: f64,
+}
+
+/// The holder's solids in the holder frame.
+#[derive(Debug, Clone, PartialEq)]
+struct HolderSolids {
+    inner_radius_mm: f64,
+    outer_radius_mm: f64,
+    half_height_mm: f64,
+    pla_per_mm: f64,
+    spheres: Vec<SphereSolid>,
+}
+
+/// Renders frames of a holder (optional) carrying a sample.
+///
+/// ```no_run
+/// # use robct::{geometry::{Pose, PoseJson, Setup}, holder::Holder};
+/// # use robct::sim::{Renderer, RenderOptions, Sample, AnalyticPhantom};
+/// let renderer = Renderer::new(Some(&Holder::builtin()),
+///     Sample::Analytic(AnalyticPhantom::walnut()), RenderOptions::default()).unwrap();
+/// let pose = Pose::from_json(&PoseJson { rz_ry_rx_deg: [0.0, 0.0, 90.0], t_mm: [0.0, 0.0, 400.0] });
+/// let transmission = renderer.transmission(&Setup::paper(), &pose).unwrap();
+/// let line_integrals = renderer.line_integrals(&Setup::paper(), &pose).unwrap();
+/// ```
+#[derive(Debug, Clone)]
+pub struct Renderer {
+    holder: Option<HolderSolids>,
+    sample: Sample,
+    options: RenderOptions,
+}
+
+/// A part's footprint on the detector: inclusive pixel ranges, or nothing.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Footprint {
+    cols: (usize, usize),
+    rows: (usize, usize),
+}
+
+impl Footprint {
+    fn contains(&self, col: usize, row: usize) -> bool {
+        (self.cols.0..=self.cols.1).contains(&col) && (self.rows.0..=self.rows.1).contains(&row)
+    }
+}
+
+/// An analytic phantom part prepared for one frame: the source in unit-sphere space and
+/// the map of ray directions into it.
+struct FramePart {
+    source_unit: Vector3<f64>,
+    to_unit: Matrix3<f64>,
+    attenuation_per_mm: f64,
+}
+
+impl Renderer {
+    /// A renderer for `holder` (None: the sample alone) carrying `sample`.
+    pub fn new(holder: Option<&Holder>, sample: Sample, options: RenderOptions) -> Result<Self> {
+        if options.supersample == 0 || options.sample_supersample == 0 || options.bin == 0 {
+            return Err(Error::invalid(
+                "supersample, sample supersample and bin must be at least 1",
+            ));
+        }
+        if !(options.blur_sigma_px >= 0.0 && options.blur_sigma_px.is_finite()) {
+            return Err(Error::invalid(format!(
+                "blur sigma must be a non-negative number of pixels (got {})",
+                options.blur_sigma_px
+            )));
+        }
+        if let Sample::Voxels(_) = sample {
+            return Err(Error::invalid(
+                "voxel samples need the Joseph forward projector (recon), not built in yet",
+            ));
+        }
+        let holder = holder.map(|h| {
+            let c = &h.cylinder;
+            let (ri, ro, hh) = (
+                c.inner_diameter_mm / 2.0,
+                c.outer_diameter_mm / 2.0,
+                c.height_mm / 2.0,
+            );
+            let mu = h.attenuation_per_mm;
+            let spheres = h
+                .sphere_centres()
+                .into_iter()
+                .map(|centre| {
+                    let radial = centre.x.hypot(centre.y);
+                    let in_wall = radial >= ri && radial <= ro && centre.z.abs() <= hh;
+                    SphereSolid {
+                        centre,
+                        radius_mm: h.sphere_radius_mm(),
+                        excess_attenuation_per_mm: if in_wall {
+                            mu.aluminium - mu.pla
+                        } else {
+                            mu.aluminium
+                        },
+                    }
+                })
+                .collect();
+            HolderSolids {
+                inner_radius_mm: ri,
+                outer_radius_mm: ro,
+                half_height_mm: hh,
+                pla_per_mm: mu.pla,
+                spheres,
+            }
+        });
+        Ok(Renderer {
+            holder,
+            sample,
+            options,
+        })
+    }
+
+    /// The options in use.
+    pub fn options(&self) -> &RenderOptions {
+        &self.options
+    }
+
+    /// The detector of the frames this renderer returns for `setup` (binned by `bin`).
+    pub fn output_detector(&self, setup: &Setup) -> Detector {
+        setup.detector.binned(self.options.bin)
+    }
+
+    /// Noiseless transmission `I / I0` per pixel of the output detector, for the holder
+    /// at `pose` (holder → source frame).
+    ///
+    /// Errors when the holder or sample reaches behind the focal spot, when it misses the
+    /// detector entirely, or when the detector size is not a multiple of `bin`.
+    pub fn transmission(&self, setup: &Setup, pose: &Pose) -> Result<Image> {
+        self.check_pose(setup, pose)?;
+        let d = &setup.detector;
+        if !d.cols.is_multiple_of(self.options.bin) || !d.rows.is_multiple_of(self.options.bin) {
+            return Err(Error::invalid(format!(
+                "detector {} × {} is not a multiple of the binning {}",
+                d.cols, d.rows, self.options.bin
+            )));
+        }
+        let image = self.render_unbinned(setup, pose);
+        image
+            .blurred(self.options.blur_sigma_px)
+            .binned(self.options.bin)
+    }
+
+    /// Noiseless line integrals `-ln T` of [`Self::transmission`].
+    pub fn line_integrals(&self, setup: &Setup, pose: &Pose) -> Result<Image> {
+        let mut image = self.transmission(setup, pose)?;
+        image
+            .data
+            .iter_mut()
+            .for_each(|t| *t = -(t.max(f32::MIN_POSITIVE)).ln());
+        Ok(image)
+    }
+
+    /// The corners of the boxes holding the holder and the sample (holder frame, mm).
+    fn scene_corners(&self) -> Vec<Point3<f64>> {
+        let mut boxes = Vec::new();
+        if let Some(h) = &self.holder {
+            let r = h.outer_radius_mm;
+            boxes.push((
+                Point3::new(-r, -r, -h.half_height_mm),
+                Point3::new(r, r, h.half_height_mm),
+            ));
+        }
+        if let Sample::Analytic(p) = &self.sample {
+            boxes.push(p.bounds_mm());
+        }
+        boxes
+            .iter()
+            .flat_map(|(lo, hi)| box_corners(lo, hi))
+            .collect()
+    }
+
+    /// Checks that the scene lies in front of the source and touches the detector.
+    pub fn check_pose(&self, setup: &Setup, pose: &Pose) -> Result<()> {
+        let corners = self.scene_corners();
+        if corners.is_empty() {
+            return Ok(());
+        }
+        let min_z = corners
+            .iter()
+            .map(|c| pose.apply(c).z)
+            .fold(f64::INFINITY, f64::min);
+        if min_z.is_nan() || min_z <= 0.0 {
+            return Err(Error::invalid(format!(
+                "the holder reaches behind the X-ray source (its nearest point is at z = {min_z:.1} mm; \
+                 the source is at z = 0 and the detector at z = {} mm)",
+                setup.sdd_mm
+            )));
+        }
+        let g = ProjectionGeometry::from_pose(setup, pose, BeamKind::Cone);
+        if footprint(&g, &corners, 0.0).is_none() {
+            return Err(Error::invalid(
+                "the holder projects entirely off the detector",
+            ));
+        }
+        Ok(())
+    }
+
+    /// The transmission image on the setup's own detector, before blur and binning.
+    fn render_unbinned(&self, setup: &Setup, pose: &Pose) -> Image {
+        let g = ProjectionGeometry::from_pose(setup, pose, BeamKind::Cone);
+        let (cols, rows) = (g.cols, g.rows);
+        let source = pose.inverse().apply(&Point3::origin());
+        // Direction of the ray to pixel (c, r): base + c u + r v (not normalised).
+        let base = g.detector_origin_mm - source;
+        let (u, v) = (g.u_mm, g.v_mm);
+
+        let holder_fp = self.holder.as_ref().and_then(|h| {
+            let r = h.outer_radius_mm;
+            let corners = box_corners(
+                &Point3::new(-r, -r, -h.half_height_mm),
+                &Point3::new(r, r, h.half_height_mm),
+            );
+            footprint(&g, &corners, 0.5)
+        });
+        let sphere_fps: Vec<(usize, Footprint)> = self
+            .holder
+            .iter()
+            .flat_map(|h| h.spheres.iter().enumerate())
+            .filter_map(|(i, s)| {
+                let e = Vector3::repeat(s.radius_mm);
+                footprint(&g, &box_corners(&(s.centre - e), &(s.centre + e)), 0.5).map(|f| (i, f))
+            })
+            .collect();
+        let (sample_fp, parts) = match &self.sample {
+            Sample::Analytic(p) => {
+                let (lo, hi) = p.bounds_mm();
+                (
+                    footprint(&g, &box_corners(&lo, &hi), 0.5),
+                    frame_parts(p, &source),
+                )
+            }
+            Sample::Empty | Sample::Voxels(_) => (None, Vec::new()),
+        };
+
+        let offsets =
+            |n: usize| -> Vec<f64> { (0..n).map(|i| (i as f64 + 0.5) / n as f64 - 0.5).collect() };
+        let holder_offsets = offsets(self.options.supersample);
+        let sample_offsets = offsets(self.options.sample_supersample);
+
+        let mut data = vec![1.0f32; cols * rows];
+        data.par_chunks_mut(cols)
+            .enumerate()
+            .for_each(|(row, out)| {
+                let row_spheres: Vec<&(usize, Footprint)> = sphere_fps
+                    .iter()
+                    .filter(|(_, f)| (f.rows.0..=f.rows.1).contains(&row))
+                    .collect();
+                let mut local: Vec<usize> = Vec::with_capacity(8);
+                for (col, o) in out.iter_mut().enumerate() {
+                    let mut t = 1.0f64;
+                    if sample_fp.is_some_and(|f| f.contains(col, row)) {
+                        let mut sum = 0.0;
+                        for &dr in &sample_offsets {
+                            for &dc in &sample_offsets {
+                                let d = base + u * (col as f64 + dc) + v * (row as f64 + dr);
+                                sum += (-sample_line_integral(&parts, &d)).exp();
+                            }
+                        }
+                        t *= sum / (sample_offsets.len() * sample_offsets.len()) as f64;
+                    }
+                    if let (Some(h), Some(fp)) = (&self.holder, holder_fp) {
+                        if fp.contains(col, row) {
+                            local.clear();
+                            local.extend(
+                                row_spheres
+                                    .iter()
+                                    .filter(|(_, f)| (f.cols.0..=f.cols.1).contains(&col))
+                                    .map(|(i, _)| *i),
+                            );
+                            let mut sum = 0.0;
+                            for &dr in &holder_offsets {
+                                for &dc in &holder_offsets {
+                                    let d = base + u * (col as f64 + dc) + v * (row as f64 + dr);
+                                    let mut p = h.pla_per_mm
+                                        * tube_chord(
+                                            &source,
+                                            &d,
+                                            h.inner_radius_mm,
+                                            h.outer_radius_mm,
+                                            h.half_height_mm,
+                                        );
+                                    for &i in &local {
+                                        let s = &h.spheres[i];
+                                        p += s.excess_attenuation_per_mm
+                                            * sphere_chord(&source, &d, &s.centre, s.radius_mm);
+                                    }
+                                    sum += (-p).exp();
+                                }
+                            }
+                            t *= sum / (holder_offsets.len() * holder_offsets.len()) as f64;
+                        }
+                    }
+                    *o = t as f32;
+                }
+            });
+        Image { cols, rows, data }
+    }
+}
+
+/// The analytic parts with the frame's source mapped into each part's unit-sphere space.
+fn frame_parts(p: &AnalyticPhantom, source: &Point3<f64>) -> Vec<FramePart> {
+    p.parts
+        .iter()
+        .map(|e| FramePart {
+            source_unit: e.shape.to_unit * (source - e.shape.centre),
+            to_unit: e.shape.to_unit,
+            attenuation_per_mm: e.attenuation_per_mm,
+        })
+        .collect()
+}
+
+/// Line integral of the sample along the ray from the source with direction `d`.
+#[inline]
+fn sample_line_integral(parts: &[FramePart], d: &Vector3<f64>) -> f64 {
+    let d_norm = d.norm();
+    parts
+        .iter()
+        .map(|p| {
+            p.attenuation_per_mm
+                * unit_sphere_chord_scaled(&p.source_unit, &(p.to_unit * d), d_norm)
+        })
+        .sum()
+}
+
+/// The eight corners of the box [lo, hi].
+fn box_corners(lo: &Point3<f64>, hi: &Point3<f64>) -> [Point3<f64>; 8] {
+    std::array::from_fn(|k| {
+        Point3::new(
+            if k & 1 == 0 { lo.x } else { hi.x },
+            if k & 2 == 0 { lo.y } else { hi.y },
+            if k & 4 == 0 { lo.z } else { hi.z },
+        )
+    })
+}
+
+/// The pixels whose area (± 0.5 px about the centre, plus `margin_px`) can meet the
+/// projection of the convex hull of `corners`; None when it misses the detector or a
+/// corner lies behind the source.
+fn footprint(g: &ProjectionGeometry, corners: &[Point3<f64>], margin_px: f64) -> Option<Footprint> {
+    let (mut c0, mut c1, mut r0, mut r1) = (
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    );
+    for p in corners {
+        let (c, r) = g.project(p)?;
+        c0 = c0.min(c);
+        c1 = c1.max(c);
+        r0 = r0.min(r);
+        r1 = r1.max(r);
+    }
+    let (lo_c, hi_c) = (
+        (c0 - 0.5 - margin_px).floor(),
+        (c1 + 0.5 + margin_px).ceil(),
+    );
+    let (lo_r, hi_r) = (
+        (r0 - 0.5 - margin_px).floor(),
+        (r1 + 0.5 + margin_px).ceil(),
+    );
+    let (maxc, maxr) = (g.cols as f64 - 1.0, g.rows as f64 - 1.0);
+    if hi_c < 0.0 || hi_r < 0.0 || lo_c > maxc || lo_r > maxr {
+        return None;
+    }
+    Some(Footprint {
+        cols: (lo_c.max(0.0) as usize, hi_c.min(maxc) as usize),
+        rows: (lo_r.max(0.0) as usize, hi_r.min(maxr) as usize),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::PoseJson;
+    use std::path::Path;
+
+    /// A holder of the reference size with the given spheres and PLA attenuation.
+    fn holder(spheres: &[[f64; 3]], pla: f64) -> Holder {
+        let text = serde_json::json!({
+            "sphere_diameter_mm": 0.678,
+            "cylinder": {"inner_diameter_mm": 35.0, "outer_diameter_mm": 40.0, "height_mm": 56.0},
+            "attenuation_per_mm": {"aluminium": 0.9, "PLA": pla},
+            "spheres_mm": spheres,
+        });
+        Holder::from_json_str(&text.to_string(), Path::new("test-holder.json")).unwrap()
+    }
+
+    fn pose(rz_ry_rx_deg: [f64; 3], t_mm: [f64; 3]) -> Pose {
+        Pose::from_json(&PoseJson { rz_ry_rx_deg, t_mm })
+    }
+
+    fn small_setup(size: usize, principal: [f64; 2]) -> Setup {
+        let mut s = Setup::paper();
+        s.detector = Detector {
+            cols: size,
+            rows: size,
+            pixel_mm: [0.6, 0.6],
+            principal_px: principal,
+        };
+        s
+    }
+
+    #[test]
+    fn line_integral_through_sphere_centre_is_mu_times_diameter() {
+        let mut setup = Setup::paper();
+        setup.detector.principal_px = [360.0, 360.0];
+        let options = RenderOptions {
+            supersample: 1,
+            ..RenderOptions::default()
+        };
+        let r = Renderer::new(
+            Some(&holder(&[[0.0, 0.0, 0.0]], 0.09)),
+            Sample::Empty,
+            options,
+        )
+        .unwrap();
+        let img = r
+            .line_integrals(&setup, &pose([0.0, 0.0, 90.0], [0.0, 0.0, 400.0]))
+            .unwrap();
+        // The central ray crosses the sphere through its centre and the 2.5 mm wall twice.
+        let expected = 0.9 * 0.678 + 0.09 * 5.0;
+        assert!(
+            (img.at(360, 360) as f64 - expected).abs() < 1e-5,
+            "{}",
+            img.at(360, 360)
+        );
+        // Far outside the holder the beam is open.
+        assert_eq!(img.at(5, 5), 0.0);
+    }
+
+    #[test]
+    fn sphere_blob_centroid_matches_formats_projection() {
+        let setup = small_setup(121, [60.0, 60.0]);
+        let mut worst: f64 = 0.0;
+        for (k, centre) in [
+            [0.0, 0.0, 0.0],
+            [0.0137, -0.0291, 3.1],
+            [0.071, 0.033, -2.0],
+            [-0.05, 0.09, 4.0],
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let r = Renderer::new(
+                Some(&holder(&[centre], 0.0)),
+                Sample::Empty,
+                RenderOptions::default(),
+            )
+            .unwrap();
+            let p = pose([3.0 * k as f64, -5.0, 17.0], [0.2, -0.1, 400.0]);
+            let img = r.line_integrals(&setup, &p).unwrap();
+            let (mut sw, mut sc, mut sr) = (0.0, 0.0, 0.0);
+            for row in 0..img.rows {
+                for col in 0..img.cols {
+                    let w = img.at(col, row) as f64;
+                    sw += w;
+                    sc += w * col as f64;
+                    sr += w * row as f64;
+                }
+            }
+            let expected = setup.project(&p, &Point3::from(centre));
+            let err = (sc / sw - expected.x).hypot(sr / sw - expected.y);
+            worst = worst.max(err);
+        }
+        assert!(worst < 0.03, "centroid off by {worst} px");
+    }
+
+    #[test]
+    fn walnut_in_holder_renders_plausible_attenuation() {
+        let r = Renderer::new(
+            Some(&Holder::builtin()),
+            Sample::Analytic(AnalyticPhantom::walnut()),
+            RenderOptions::default(),
+        )
+        .unwrap();
+        let mut setup = Setup::paper();
+        setup.detector.principal_px = [360.0, 360.0];
+        let p = pose([0.0, 0.0, 90.0], [0.0, 0.0, 400.0]);
+        let img = r.line_integrals(&setup, &p).unwrap();
+        // Centre ray: tube wall twice + walnut along v through the middle.
+        let walnut = AnalyticPhantom::walnut();
+        let source = p.inverse().apply(&Point3::origin());
+        let expected = 0.09 * 5.0 + walnut.line_integral(&source, &(Point3::origin() - source));
+        assert!(
+            (img.at(360, 360) as f64 - expected).abs() < 2e-3,
+            "{} vs {expected}",
+            img.at(360, 360)
+        );
+        assert!(img.data.iter().all(|v| v.is_finite() && *v >= 0.0));
+    }
+
+    #[test]
+    fn holder_behind_source_or_off_detector_is_an_error() {
+        let r = Renderer::new(
+            Some(&Holder::builtin()),
+            Sample::Empty,
+            RenderOptions::default(),
+        )
+        .unwrap();
+        let setup = Setup::paper();
+        let behind = r.transmission(&setup, &pose([0.0, 0.0, 90.0], [0.0, 0.0, 10.0]));
+        assert!(behind.unwrap_err().to_string().contains("behind"));
+        let off = r.transmission(&setup, &pose([0.0, 0.0, 90.0], [500.0, 0.0, 400.0]));
+        assert!(off.unwrap_err().to_string().contains("off the detector"));
+    }
+
+    #[test]
+    fn binning_renders_the_binned_detector() {
+        let r = Renderer::new(
+            Some(&Holder::builtin()),
+            Sample::Empty,
+            RenderOptions {
+                bin: 4,
+                supersample: 1,
+                ..RenderOptions::default()
+            },
+        )
+        .unwrap();
+        let mut setup = Setup::paper();
+        setup.detector = Detector {
+            cols: 720,
+            rows: 720,
+            pixel_mm: [0.15, 0.15],
+            principal_px: [359.5, 359.5],
+        };
+        let p = pose([0.0, 0.0, 90.0], [0.0, 0.0, 1600.0]);
+        let img = r.transmission(&setup, &p).unwrap();
+        assert_eq!((img.cols, img.rows), (180, 180));
+        // The binned image equals a rendering on the binned detector up to pixel
+        // integration: compare a smooth region of the tube wall.
+        let coarse = Renderer::new(
+            Some(&Holder::builtin()),
+            Sample::Empty,
+            RenderOptions::default(),
+        )
+        .unwrap()
+        .transmission(
+            &Setup {
+                detector: r.output_detector(&setup),
+                ..setup.clone()
+            },
+            &p,
+        )
+        .unwrap();
+        let (c, row) = (90 + 38, 90);
+        assert!(
+            (img.at(c, row) - coarse.at(c, row)).abs() < 2e-3,
+            "{} vs {}",
+            img.at(c, row),
+            coarse.at(c, row)
+        );
+    }
+}
