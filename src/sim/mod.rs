@@ -3,12 +3,12 @@
 
 pub mod bench;
 pub mod chord;
-mod image;
+mod detector;
 mod noise;
 mod phantom;
 mod render;
 
-pub use image::Image;
+pub use detector::{binned, blurred};
 pub use noise::{poisson, Exposure, NoiseStream};
 pub use phantom::{AnalyticPhantom, Ellipsoid, Sample};
 pub use render::{RenderOptions, Renderer};

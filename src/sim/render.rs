@@ -13,11 +13,13 @@
 //! `T = T_sample × T_holder`, then an optional Gaussian blur and B × B binning.
 
 use super::chord::{sphere_chord, tube_chord, unit_sphere_chord_scaled};
-use super::image::Image;
+use super::detector::{binned, blurred};
 use super::phantom::{AnalyticPhantom, Sample};
 use crate::error::{Error, Result};
-use crate::geometry::{BeamKind, Detector, Pose, ProjectionGeometry, Setup};
+use crate::geometry::{BeamKind, Detector, Pose, ProjectionGeometry, Setup, Volume, VolumeGrid};
 use crate::holder::Holder;
+use crate::io::Image;
+use crate::recon::{JosephProjector, LinearOperator};
 use nalgebra::{Matrix3, Point3, Vector3};
 use rayon::prelude::*;
 
@@ -119,11 +121,6 @@ impl Renderer {
                 options.blur_sigma_px
             )));
         }
-        if let Sample::Voxels(_) = sample {
-            return Err(Error::invalid(
-                "voxel samples need the Joseph forward projector (recon), not built in yet",
-            ));
-        }
         let holder = holder.map(|h| {
             let c = &h.cylinder;
             let (ri, ro, hh) = (
@@ -188,10 +185,11 @@ impl Renderer {
                 d.cols, d.rows, self.options.bin
             )));
         }
-        let image = self.render_unbinned(setup, pose);
-        image
-            .blurred(self.options.blur_sigma_px)
-            .binned(self.options.bin)
+        let image = self.render_unbinned(setup, pose)?;
+        binned(
+            &blurred(&image, self.options.blur_sigma_px),
+            self.options.bin,
+        )
     }
 
     /// Noiseless line integrals `-ln T` of [`Self::transmission`].
@@ -214,8 +212,10 @@ impl Renderer {
                 Point3::new(r, r, h.half_height_mm),
             ));
         }
-        if let Sample::Analytic(p) = &self.sample {
-            boxes.push(p.bounds_mm());
+        match &self.sample {
+            Sample::Analytic(p) => boxes.push(p.bounds_mm()),
+            Sample::Voxels(v) => boxes.push(volume_bounds_mm(&v.grid)),
+            Sample::Empty => {}
         }
         boxes
             .iter()
@@ -250,7 +250,7 @@ impl Renderer {
     }
 
     /// The transmission image on the setup's own detector, before blur and binning.
-    fn render_unbinned(&self, setup: &Setup, pose: &Pose) -> Image {
+    fn render_unbinned(&self, setup: &Setup, pose: &Pose) -> Result<Image> {
         let g = ProjectionGeometry::from_pose(setup, pose, BeamKind::Cone);
         let (cols, rows) = (g.cols, g.rows);
         let source = pose.inverse().apply(&Point3::origin());
@@ -285,6 +285,14 @@ impl Renderer {
             }
             Sample::Empty | Sample::Voxels(_) => (None, Vec::new()),
         };
+        let voxel_transmission = match &self.sample {
+            Sample::Voxels(volume) => Some(voxel_sample_transmission(
+                volume,
+                &g,
+                self.options.sample_supersample,
+            )?),
+            _ => None,
+        };
 
         let offsets =
             |n: usize| -> Vec<f64> { (0..n).map(|i| (i as f64 + 0.5) / n as f64 - 0.5).collect() };
@@ -301,7 +309,9 @@ impl Renderer {
                     .collect();
                 let mut local: Vec<usize> = Vec::with_capacity(8);
                 for (col, o) in out.iter_mut().enumerate() {
-                    let mut t = 1.0f64;
+                    let mut t = voxel_transmission
+                        .as_ref()
+                        .map_or(1.0, |v| v[row * cols + col] as f64);
                     if sample_fp.is_some_and(|f| f.contains(col, row)) {
                         let mut sum = 0.0;
                         for &dr in &sample_offsets {
@@ -347,8 +357,47 @@ impl Renderer {
                     *o = t as f32;
                 }
             });
-        Image { cols, rows, data }
+        Ok(Image { cols, rows, data })
     }
+}
+
+/// The transmission of a voxel sample at every pixel of `g`: Joseph line integrals
+/// (the recon forward projector) on a detector `sub` times finer, `exp(-p)` averaged over
+/// each pixel's `sub × sub` rays.
+fn voxel_sample_transmission(
+    volume: &Volume,
+    g: &ProjectionGeometry,
+    sub: usize,
+) -> Result<Vec<f32>> {
+    let s = sub as f64;
+    let fine = ProjectionGeometry {
+        detector_origin_mm: g.detector_origin_mm + (g.u_mm + g.v_mm) * (0.5 / s - 0.5),
+        u_mm: g.u_mm / s,
+        v_mm: g.v_mm / s,
+        cols: g.cols * sub,
+        rows: g.rows * sub,
+        ..*g
+    };
+    let projector = JosephProjector::new(&[fine], volume.grid)?;
+    let mut line_integrals = vec![0.0f32; fine.cols * fine.rows];
+    projector.forward(&volume.data, &mut line_integrals);
+    let transmission = Image {
+        cols: fine.cols,
+        rows: fine.rows,
+        data: line_integrals.iter().map(|p| (-p).exp()).collect(),
+    };
+    Ok(binned(&transmission, sub)?.data)
+}
+
+/// The box [min, max] (mm) covered by the voxels of `grid` (voxel centres ± half a voxel).
+fn volume_bounds_mm(grid: &VolumeGrid) -> (Point3<f64>, Point3<f64>) {
+    let lo = Point3::from(std::array::from_fn(|a| {
+        grid.origin_mm[a] - 0.5 * grid.voxel_mm[a]
+    }));
+    let hi = Point3::from(std::array::from_fn(|a| {
+        grid.origin_mm[a] + (grid.size[a] as f64 - 0.5) * grid.voxel_mm[a]
+    }));
+    (lo, hi)
 }
 
 /// The analytic parts with the frame's source mapped into each part's unit-sphere space.
