@@ -1,0 +1,276 @@
+//! A whole simulated acquisition written as a scan directory (FORMATS.md "A scan
+//! directory"): `frame_NNNN.tif` (u16 counts), `flat.tif`, `dark.tif`, `truth.json`, and
+//! `scan.json` last.
+//!
+//! `scan.json` is removed first and written last, atomically, so a scan interrupted half
+//! way never leaves a manifest that lists frames missing from the disk.
+
+use super::noise::{Exposure, NoiseStream};
+use super::placement::PlacementModel;
+use super::render::{RenderOptions, Renderer};
+use super::Sample;
+use crate::error::{Error, Result};
+use crate::geometry::{Pose, Setup};
+use crate::holder::Holder;
+use crate::io::manifest::{HolderRef, ScanFrame, ScanManifest, Truth};
+use crate::io::tiff::write_tiff_u16;
+use crate::io::{write_json, Image};
+use indicatif::ProgressBar;
+use rayon::prelude::*;
+use std::path::{Path, PathBuf};
+
+/// Everything about a simulated scan except its poses.
+#[derive(Debug, Clone)]
+pub struct ScanSpec {
+    /// The lab, with the physical detector (frames are binned by `render.bin`; scan.json
+    /// records the binned detector).
+    pub setup: Setup,
+    /// The holder to render.
+    pub holder: Holder,
+    /// How scan.json names the holder (a path relative to the scan directory, or inline).
+    pub holder_ref: HolderRef,
+    /// What sits in the holder.
+    pub sample: Sample,
+    /// Pixel integration, blur and binning.
+    pub render: RenderOptions,
+    /// Dose, dark offset, flat averaging.
+    pub exposure: Exposure,
+    /// The robot's placement error.
+    pub placement: PlacementModel,
+    /// Seeds placement errors and photon noise.
+    pub seed: u64,
+}
+
+/// One commanded frame: the nominal holder pose and, when it came from the robot, the
+/// joint reading (rad) it is the forward kinematics of.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NominalFrame {
+    /// Nominal holder pose (holder → source).
+    pub pose: Pose,
+    /// The 7 joint angles (rad), if known.
+    pub joints_rad: Option<Vec<f64>>,
+}
+
+/// What [`simulate_scan`] wrote.
+#[derive(Debug, Clone)]
+pub struct ScanOutput {
+    /// The written `scan.json`.
+    pub manifest_path: PathBuf,
+    /// Its content.
+    pub manifest: ScanManifest,
+    /// The true holder pose of each frame (also in `truth.json`).
+    pub true_poses: Vec<Pose>,
+}
+
+/// The file name of frame `index`.
+pub fn frame_file_name(index: usize) -> String {
+    format!("frame_{index:04}.tif")
+}
+
+/// Simulates the acquisition of `frames` into the directory `out` (created if needed).
+///
+/// Refuses a directory that already holds a `scan.json` unless `force`. Frames render in
+/// parallel; `progress` advances once per frame written. Errors name the frame whose
+/// nominal or true pose puts the holder behind the source or off the detector.
+pub fn simulate_scan(
+    spec: &ScanSpec,
+    frames: &[NominalFrame],
+    out: &Path,
+    force: bool,
+    progress: &ProgressBar,
+) -> Result<ScanOutput> {
+    if frames.is_empty() {
+        return Err(Error::invalid("a scan needs at least one frame"));
+    }
+    spec.exposure.validate()?;
+    spec.setup.validate("setup")?;
+    let renderer = Renderer::new(Some(&spec.holder), spec.sample.clone(), spec.render)?;
+    let nominal: Vec<Pose> = frames.iter().map(|f| f.pose).collect();
+    let true_poses = spec.placement.true_poses(&nominal, spec.seed);
+    for (i, (nom, tru)) in nominal.iter().zip(&true_poses).enumerate() {
+        renderer
+            .check_pose(&spec.setup, nom)
+            .map_err(|e| Error::invalid(format!("frame {i} (nominal pose): {e}")))?;
+        renderer.check_pose(&spec.setup, tru).map_err(|e| {
+            Error::invalid(format!(
+                "frame {i} (true pose, after the placement error): {e}"
+            ))
+        })?;
+    }
+    let detector = renderer.output_detector(&spec.setup);
+    let d = &spec.setup.detector;
+    if !d.cols.is_multiple_of(spec.render.bin) || !d.rows.is_multiple_of(spec.render.bin) {
+        return Err(Error::invalid(format!(
+            "detector {} × {} is not a multiple of the binning {}",
+            d.cols, d.rows, spec.render.bin
+        )));
+    }
+
+    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
+    let manifest_path = out.join("scan.json");
+    if manifest_path.exists() {
+        if !force {
+            return Err(Error::file(
+                &manifest_path,
+                "a scan is already here; pass --force to overwrite it",
+            ));
+        }
+        std::fs::remove_file(&manifest_path).map_err(|e| Error::io(&manifest_path, e))?;
+    }
+
+    let as_image = |data: Vec<u16>| Image {
+        cols: detector.cols,
+        rows: detector.rows,
+        data: data.into_iter().map(f32::from).collect(),
+    };
+    true_poses
+        .par_iter()
+        .enumerate()
+        .try_for_each(|(i, pose)| -> Result<()> {
+            let transmission = renderer
+                .transmission(&spec.setup, pose)
+                .map_err(|e| Error::invalid(format!("frame {i}: {e}")))?;
+            let counts =
+                spec.exposure
+                    .counts(&transmission, spec.seed, NoiseStream::Frame(i as u64));
+            write_tiff_u16(&out.join(frame_file_name(i)), &as_image(counts))?;
+            progress.inc(1);
+            Ok(())
+        })?;
+    let flat = spec.exposure.flat(detector.cols, detector.rows, spec.seed);
+    write_tiff_u16(&out.join("flat.tif"), &as_image(flat))?;
+    write_tiff_u16(
+        &out.join("dark.tif"),
+        &as_image(spec.exposure.dark(detector.cols, detector.rows)),
+    )?;
+
+    let truth: Truth = true_poses
+        .iter()
+        .enumerate()
+        .map(|(i, p)| (frame_file_name(i), p.to_json()))
+        .collect();
+    write_json(&out.join("truth.json"), &truth)?;
+
+    let manifest = ScanManifest {
+        setup: Setup {
+            detector,
+            ..spec.setup.clone()
+        },
+        holder: spec.holder_ref.clone(),
+        values: "counts".to_string(),
+        flat: Some("flat.tif".to_string()),
+        dark: Some("dark.tif".to_string()),
+        frames: frames
+            .iter()
+            .enumerate()
+            .map(|(i, f)| ScanFrame {
+                file: frame_file_name(i),
+                pose: Some(f.pose.to_json()),
+                joints_rad: f.joints_rad.clone(),
+            })
+            .collect(),
+    };
+    write_json(&manifest_path, &manifest)?;
+    Ok(ScanOutput {
+        manifest_path,
+        manifest,
+        true_poses,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::{Detector, PoseJson};
+    use crate::io::frames::FrameReader;
+    use crate::io::manifest::{load_truth, LoadedScan};
+    use crate::sim::AnalyticPhantom;
+
+    fn small_spec() -> ScanSpec {
+        let mut setup = Setup::paper();
+        // A 240 × 240 detector of 1.8 mm: the whole holder at a third of the paper's
+        // resolution keeps the test fast.
+        setup.detector = Detector {
+            cols: 240,
+            rows: 240,
+            pixel_mm: [1.8, 1.8],
+            principal_px: [119.5, 119.5],
+        };
+        ScanSpec {
+            setup,
+            holder: Holder::builtin(),
+            holder_ref: HolderRef::Inline(Box::new(Holder::builtin())),
+            sample: Sample::Analytic(AnalyticPhantom::walnut()),
+            render: RenderOptions::default(),
+            exposure: Exposure::default(),
+            placement: PlacementModel::default(),
+            seed: 5,
+        }
+    }
+
+    fn frames(n: usize) -> Vec<NominalFrame> {
+        (0..n)
+            .map(|i| NominalFrame {
+                pose: Pose::from_json(&PoseJson {
+                    rz_ry_rx_deg: [0.0, 40.0 * i as f64, 90.0],
+                    t_mm: [0.0, 0.0, 400.0],
+                }),
+                joints_rad: (i == 1).then(|| vec![0.1, -0.2, 0.3, -1.5, 0.0, 1.6, 0.7]),
+            })
+            .collect()
+    }
+
+    #[test]
+    fn three_frame_scan_is_readable_by_the_manifest_and_frame_readers() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("scan");
+        let spec = small_spec();
+        let written =
+            simulate_scan(&spec, &frames(3), &out, false, &ProgressBar::hidden()).unwrap();
+        let scan = LoadedScan::load(&out).unwrap();
+        assert_eq!(scan.manifest.frames.len(), 3);
+        assert_eq!(
+            scan.manifest.frames[1].joints_rad.as_ref().unwrap().len(),
+            7
+        );
+        assert!(scan.holder().unwrap().spheres_mm.len() == 50);
+        let reader = FrameReader::new(&scan).unwrap();
+        for i in 0..3 {
+            let li = reader.read_frame(&scan, i).unwrap();
+            assert_eq!((li.image.cols, li.image.rows), (240, 240));
+            // Open beam at the corner, the holder and walnut in the middle.
+            assert!(li.image.at(3, 3).abs() < 0.05);
+            let centre = li.image.at(120, 120);
+            assert!(centre > 0.5 && centre < 2.5, "frame {i}: centre {centre}");
+        }
+        let truth = load_truth(&out.join("truth.json")).unwrap();
+        assert_eq!(truth.len(), 3);
+        let t0 = Pose::from_json(&truth["frame_0000.tif"]);
+        assert!(t0.distance_to(&written.true_poses[0]).1 < 1e-9);
+        // Rewriting needs --force.
+        let again = simulate_scan(&spec, &frames(3), &out, false, &ProgressBar::hidden());
+        assert!(again.unwrap_err().to_string().contains("--force"));
+    }
+
+    #[test]
+    fn bad_poses_and_doses_are_refused_before_writing() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("scan");
+        let mut spec = small_spec();
+        let mut f = frames(2);
+        f[1].pose = Pose::from_json(&PoseJson {
+            rz_ry_rx_deg: [0.0, 0.0, 90.0],
+            t_mm: [0.0, 0.0, -50.0],
+        });
+        let err = simulate_scan(&spec, &f, &out, false, &ProgressBar::hidden()).unwrap_err();
+        assert!(
+            err.to_string().contains("frame 1") && err.to_string().contains("behind"),
+            "{err}"
+        );
+        spec.exposure.open_beam_counts = 0.0;
+        let err =
+            simulate_scan(&spec, &frames(1), &out, false, &ProgressBar::hidden()).unwrap_err();
+        assert!(err.to_string().contains("dose"), "{err}");
+        assert!(!out.join("scan.json").exists());
+    }
+}
