@@ -15,12 +15,20 @@ struct Cli {
 }
 
 #[derive(Subcommand)]
-enum Command {}
+enum Command {
+    /// Fit the holder's sphere helix; write the holder mesh as STL.
+    Holder(robct::cli::holder::HolderArgs),
+    /// Simulate an acquisition into a scan directory.
+    Scan(Box<robct::cli::scan::ScanArgs>),
+}
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let ctx = robct::cli::Context { quiet: cli.quiet };
-    let result: anyhow::Result<ExitCode> = match cli.command {};
+    let result: anyhow::Result<ExitCode> = match cli.command {
+        Command::Holder(args) => robct::cli::holder::run(&ctx, args),
+        Command::Scan(args) => robct::cli::scan::run(&ctx, *args),
+    };
     match result {
         Ok(code) => code,
         Err(err) => {

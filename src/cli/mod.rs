@@ -1,6 +1,9 @@
 //! One module per subcommand: each reads its inputs, calls the library and writes its
 //! outputs. Every subcommand is `run(&Context, Args) -> anyhow::Result<ExitCode>`.
 
+pub mod holder;
+pub mod scan;
+
 /// Options shared by all subcommands.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Context {

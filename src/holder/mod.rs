@@ -2,6 +2,8 @@
 
 mod helix;
 mod model;
+mod stl;
 
 pub use helix::{fit_helix, Helix, HelixFit};
 pub use model::{Cylinder, Holder, HolderAttenuation};
+pub use stl::{holder_mesh, write_holder_stl, GraspedBase, TriMesh};
