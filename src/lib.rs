@@ -14,5 +14,6 @@ pub mod io;
 pub mod progress;
 pub mod recon;
 pub mod robot;
+pub mod sim;
 
 pub use error::{Error, Result};

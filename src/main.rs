@@ -20,6 +20,10 @@ enum Command {
     Bench(robct::cli::bench::BenchArgs),
     /// Reconstruct a volume from the frames a calibration.json lists.
     Reconstruct(robct::cli::reconstruct::ReconstructArgs),
+    /// Fit the holder's sphere helix; write the holder mesh as STL.
+    Holder(robct::cli::holder::HolderArgs),
+    /// Simulate an acquisition into a scan directory.
+    Scan(Box<robct::cli::scan::ScanArgs>),
 }
 
 fn main() -> ExitCode {
@@ -28,6 +32,8 @@ fn main() -> ExitCode {
     let result: anyhow::Result<ExitCode> = match cli.command {
         Command::Bench(args) => robct::cli::bench::run(&ctx, args),
         Command::Reconstruct(args) => robct::cli::reconstruct::run(&ctx, args),
+        Command::Holder(args) => robct::cli::holder::run(&ctx, args),
+        Command::Scan(args) => robct::cli::scan::run(&ctx, *args),
     };
     match result {
         Ok(code) => code,

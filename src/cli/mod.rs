@@ -3,6 +3,8 @@
 
 pub mod bench;
 pub mod reconstruct;
+pub mod holder;
+pub mod scan;
 
 /// Options shared by all subcommands.
 #[derive(Debug, Clone, Copy, Default)]
