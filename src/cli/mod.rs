@@ -2,8 +2,8 @@
 //! outputs. Every subcommand is `run(&Context, Args) -> anyhow::Result<ExitCode>`.
 
 pub mod bench;
-pub mod reconstruct;
 pub mod holder;
+pub mod reconstruct;
 pub mod scan;
 
 /// Options shared by all subcommands.
