@@ -12,6 +12,8 @@ pub mod geometry;
 pub mod holder;
 pub mod io;
 pub mod progress;
+pub mod recon;
 pub mod robot;
+pub mod sim;
 
 pub use error::{Error, Result};

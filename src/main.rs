@@ -16,8 +16,14 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Speed benchmarks (`--case ik`).
-    Bench(robct::cli::bench::Args),
+    /// Speed figures of a named case (B1, B2: projector and CG throughput).
+    Bench(robct::cli::bench::BenchArgs),
+    /// Reconstruct a volume from the frames a calibration.json lists.
+    Reconstruct(robct::cli::reconstruct::ReconstructArgs),
+    /// Fit the holder's sphere helix; write the holder mesh as STL.
+    Holder(robct::cli::holder::HolderArgs),
+    /// Simulate an acquisition into a scan directory.
+    Scan(Box<robct::cli::scan::ScanArgs>),
     /// Plan a trajectory: IK, collision and beam checks, joint paths, timing -> plan.json.
     Plan(robct::cli::plan::PlanArgs),
 }
@@ -27,6 +33,9 @@ fn main() -> ExitCode {
     let ctx = robct::cli::Context { quiet: cli.quiet };
     let result: anyhow::Result<ExitCode> = match cli.command {
         Command::Bench(args) => robct::cli::bench::run(&ctx, args),
+        Command::Reconstruct(args) => robct::cli::reconstruct::run(&ctx, args),
+        Command::Holder(args) => robct::cli::holder::run(&ctx, args),
+        Command::Scan(args) => robct::cli::scan::run(&ctx, *args),
         Command::Plan(args) => robct::cli::plan::run(&ctx, args),
     };
     match result {

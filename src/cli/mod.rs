@@ -2,7 +2,10 @@
 //! outputs. Every subcommand is `run(&Context, Args) -> anyhow::Result<ExitCode>`.
 
 pub mod bench;
+pub mod holder;
 pub mod plan;
+pub mod reconstruct;
+pub mod scan;
 
 /// Options shared by all subcommands.
 #[derive(Debug, Clone, Copy, Default)]
