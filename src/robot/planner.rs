@@ -12,6 +12,7 @@
 
 use super::occlusion::BeamCone;
 use super::scene::{Clearance, PlacedBody, RobotBody, Scene};
+use super::timing::{time_path, TimingLimits};
 use super::trajectory::Trajectory;
 use super::{
     model::{PANDA_FLANGE_LINK, PANDA_HOLDER_LINK},
@@ -35,10 +36,11 @@ pub struct PlanOptions {
     pub skip_unreachable: bool,
     /// Largest robot motion (mm) between two collision checks along a path.
     pub check_step_mm: f64,
-    /// Fraction of the joint velocity limits used by the timing (libfranka's rate limiter
-    /// needs headroom below the table values).
+    /// Fraction of the joint velocity limits (after libfranka's margins) used by the
+    /// timing, in (0, 1].
     pub velocity_scale: f64,
-    /// Fraction of the joint acceleration limits used by the timing.
+    /// Fraction of the joint acceleration and jerk limits (after libfranka's margins) used
+    /// by the timing, in (0, 1].
     pub acceleration_scale: f64,
     /// Outer diameter and height (mm) of the holder cylinder whose beam cone links must
     /// not enter.
@@ -52,8 +54,8 @@ impl Default for PlanOptions {
             margin_mm: 10.0,
             skip_unreachable: false,
             check_step_mm: super::DEFAULT_MAX_STEP_MM,
-            velocity_scale: 0.5,
-            acceleration_scale: 0.3,
+            velocity_scale: 0.9,
+            acceleration_scale: 0.9,
             holder_cylinder_mm: (holder.cylinder.outer_diameter_mm, holder.cylinder.height_mm),
         }
     }
@@ -105,8 +107,8 @@ pub struct Segment {
     /// Duration (s).
     pub duration_s: f64,
     /// The path's corner configurations with their times; the arm moves along straight
-    /// joint-space lines between them, stopping at each (a trapezoidal speed profile per
-    /// line, synchronised over the joints).
+    /// joint-space lines between them, stopping at each (a jerk-limited rest-to-rest
+    /// profile per line, the same for all joints: see `robot::timing`).
     pub points: Vec<TimedPoint>,
 }
 
@@ -358,22 +360,6 @@ fn start_seeds() -> Vec<JointVector> {
     seeds
 }
 
-/// Time (s) of a straight joint move with a trapezoidal (or triangular) speed profile,
-/// synchronised so every joint starts and stops together: the slowest joint sets it.
-fn move_time_s(delta: &JointVector, v_max: &JointVector, a_max: &JointVector) -> f64 {
-    (0..DOF)
-        .map(|j| {
-            let d = delta[j].abs();
-            let (v, a) = (v_max[j], a_max[j]);
-            if d <= v * v / a {
-                2.0 * (d / a).sqrt()
-            } else {
-                d / v + v / a
-            }
-        })
-        .fold(0.0, f64::max)
-}
-
 /// Plans `trajectory` in `setup`: every waypoint reachable, collision-free (margin
 /// `options.margin_mm`) and out of the beam, every path between them checked; or an error
 /// listing each waypoint that is not (index and reason). With
@@ -395,6 +381,22 @@ pub fn plan_in(
     trajectory
         .validate()
         .map_err(|m| Error::invalid(format!("trajectory: {m}")))?;
+    for (name, x) in [
+        ("velocity_scale", options.velocity_scale),
+        ("acceleration_scale", options.acceleration_scale),
+    ] {
+        if !(x > 0.0 && x <= 1.0) {
+            return Err(Error::invalid(format!(
+                "{name} must be in (0, 1] (got {x})"
+            )));
+        }
+    }
+    if !(options.check_step_mm > 0.0 && options.check_step_mm.is_finite()) {
+        return Err(Error::invalid(format!(
+            "check_step_mm must be a positive length (got {})",
+            options.check_step_mm
+        )));
+    }
     let targets = trajectory.poses();
     let solver = IkSolver::new(&robot.model, Tip::Holder, IkOptions::default());
     let checks = Checks {
@@ -533,24 +535,26 @@ pub fn plan_in(
         })
         .collect();
 
-    // Timing.
-    let v_max = robot.model.velocity_limits_rad_s() * options.velocity_scale;
-    let a_max = robot.model.acceleration_limits_rad_s2() * options.acceleration_scale;
+    // Timing: each straight piece rest to rest with a jerk-limited profile.
+    let limits = TimingLimits::with_margins(
+        &robot.model,
+        options.velocity_scale,
+        options.acceleration_scale,
+    );
     let mut t = 0.0;
     let mut segments = Vec::with_capacity(segment_paths.len());
     for (w, (path, rrt)) in kept.windows(2).zip(segment_paths) {
+        let timed = time_path(&path, &limits);
         let start_s = t;
         let mut points = vec![TimedPoint {
             t_s: t,
             joints_rad: path[0].into(),
         }];
-        for pair in path.windows(2) {
-            t += move_time_s(&(pair[1] - pair[0]), &v_max, &a_max);
-            points.push(TimedPoint {
-                t_s: t,
-                joints_rad: pair[1].into(),
-            });
-        }
+        points.extend(timed.segments.iter().map(|s| TimedPoint {
+            t_s: start_s + s.start_s + s.duration_s(),
+            joints_rad: s.to.into(),
+        }));
+        t += timed.duration_s();
         segments.push(Segment {
             from_index: w[0].index,
             to_index: w[1].index,
