@@ -624,6 +624,7 @@ mod tests {
         assert_eq!(plan.segments.len(), 359);
         assert!(plan.summary.min_clearance_mm >= 10.0);
         assert!(plan.summary.motion_time_s > 0.0);
+        assert_eq!(plan.summary.reconfigurations, 0, "one IK branch from 240°");
         for (w, target) in plan.waypoints.iter().zip(circle.poses()) {
             let (angle, dist) = Pose::from_json(&w.pose).distance_to(&target);
             assert!(
@@ -637,6 +638,29 @@ mod tests {
         for s in plan.segments.windows(2) {
             assert_eq!(s[0].to_index, s[1].from_index);
             assert!((s[0].start_s + s[0].duration_s - s[1].start_s).abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn circle_from_zero_degrees_plans_with_one_marked_reconfiguration() {
+        let (setup, robot, scene) = paper();
+        let t =
+            Trajectory::from_json_str(r#"{"kind": "circle", "count": 120}"#, Path::new("t.json"))
+                .unwrap();
+        let plan = plan_in(&setup, &robot, &scene, &t, &PlanOptions::default()).unwrap();
+        assert_eq!(plan.waypoints.len(), 120);
+        let marked: Vec<&Segment> = plan.segments.iter().filter(|s| s.reconfiguration).collect();
+        assert_eq!(marked.len(), 1);
+        // Elsewhere consecutive waypoints are close in joint space.
+        for s in plan.segments.iter().filter(|s| !s.reconfiguration) {
+            let a = JointVector::from(s.points[0].joints_rad);
+            let b = JointVector::from(s.points.last().unwrap().joints_rad);
+            assert!(
+                (b - a).amax() < 0.3,
+                "segment {} -> {}",
+                s.from_index,
+                s.to_index
+            );
         }
     }
 
@@ -659,8 +683,12 @@ mod tests {
         )
         .unwrap_err()
         .to_string();
+        let listed = err
+            .lines()
+            .filter(|l| l.trim_start().starts_with("waypoint "))
+            .count();
         assert!(
-            err.contains("waypoint 0: collision") && err.contains("from detector"),
+            listed > 0 && err.contains(": collision: ") && err.contains("from detector"),
             "{err}"
         );
         // With --skip-unreachable the rest is planned and the dropped ones are listed.

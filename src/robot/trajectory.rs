@@ -30,6 +30,9 @@ use std::path::Path;
 /// Largest number of waypoints a trajectory may have.
 pub const MAX_COUNT: usize = 100_000;
 
+/// Start angle of [`Trajectory::paper_circle`] (degrees).
+pub const PAPER_CIRCLE_START_DEG: f64 = 240.0;
+
 /// The default isocentre (mm, source frame): 400 mm in front of the focal spot.
 pub const DEFAULT_ISOCENTRE_MM: [f64; 3] = [0.0, 0.0, 400.0];
 
@@ -92,11 +95,14 @@ pub enum Trajectory {
 }
 
 impl Trajectory {
-    /// The paper's circle: `count` projections over 360° about the upright holder axis.
+    /// The paper's circle: `count` projections over 360° about the upright holder axis,
+    /// starting at 240° — where, in the built-in lab, the whole turn stays on one IK branch
+    /// (started at 0° the wrist runs out of range after about 265° and the planner has to
+    /// insert a reconfiguration).
     pub fn paper_circle(count: usize) -> Trajectory {
         Trajectory::Circle {
             count,
-            start_deg: 0.0,
+            start_deg: PAPER_CIRCLE_START_DEG,
             range_deg: 360.0,
             axis: default_axis(),
             isocentre_mm: DEFAULT_ISOCENTRE_MM,
