@@ -140,3 +140,54 @@ impl Obstacle {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use crate::geometry::Setup;
+    use std::path::Path;
+
+    fn with_obstacle(obstacle: &str) -> String {
+        format!(
+            r#"{{"sdd_mm": 2160, "detector": {{"cols": 4, "rows": 4, "pixel_mm": [1, 1],
+                "principal_px": [1.5, 1.5]}}, "obstacles": [{obstacle}]}}"#
+        )
+    }
+
+    #[test]
+    fn obstacles_parse_with_defaults_and_resolve_files() {
+        let text = with_obstacle(
+            r#"{"name": "cam", "kind": "point_cloud", "file": "cam.ply", "scale_to_mm": 1000}"#,
+        );
+        let setup = Setup::from_json_str(&text, Path::new("/lab/setup.json")).unwrap();
+        let o = &setup.obstacles[0];
+        assert_eq!(o.pose.t_mm, [0.0; 3]);
+        assert_eq!(o.file(), Some("/lab/cam.ply"));
+        assert!(o.allowed_links.is_empty());
+    }
+
+    #[test]
+    fn bad_obstacles_name_file_entry_and_field() {
+        let cases = [
+            (r#"{"name": "b", "kind": "pyramid"}"#, "pyramid"),
+            (r#"{"name": "b", "kind": "box"}"#, "size_mm"),
+            (
+                r#"{"name": "b", "kind": "box", "size_mm": [1, -1, 1]}"#,
+                "obstacles[0] (b).size_mm",
+            ),
+            (
+                r#"{"name": "b", "kind": "sphere", "radius_mm": 0}"#,
+                "radius_mm",
+            ),
+            (r#"{"kind": "sphere", "radius_mm": 3}"#, "name"),
+        ];
+        for (obstacle, field) in cases {
+            let err = Setup::from_json_str(&with_obstacle(obstacle), Path::new("lab.json"))
+                .unwrap_err()
+                .to_string();
+            assert!(
+                err.contains("lab.json") && err.contains(field),
+                "{obstacle}: {err}"
+            );
+        }
+    }
+}
