@@ -1,41 +1,12 @@
-//! The `robct` command line: clap definitions and dispatch only.
+//! The `robct` binary: parse, run one subcommand, report errors.
 
-use clap::{Parser, Subcommand};
+use clap::Parser;
 use std::process::ExitCode;
 
-/// Robot-arm X-ray CT: plan, scan (simulate), calibrate, reconstruct.
-#[derive(Parser)]
-#[command(name = "robct", version, about, long_about = None)]
-struct Cli {
-    /// No progress bars or informational messages.
-    #[arg(long, global = true)]
-    quiet: bool,
-    #[command(subcommand)]
-    command: Command,
-}
-
-#[derive(Subcommand)]
-enum Command {
-    /// Speed figures of a named case (B1, B2: projector and CG throughput).
-    Bench(robct::cli::bench::BenchArgs),
-    /// Reconstruct a volume from the frames a calibration.json lists.
-    Reconstruct(robct::cli::reconstruct::ReconstructArgs),
-    /// Fit the holder's sphere helix; write the holder mesh as STL.
-    Holder(robct::cli::holder::HolderArgs),
-    /// Simulate an acquisition into a scan directory.
-    Scan(Box<robct::cli::scan::ScanArgs>),
-}
-
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let cli = robct::cli::Cli::parse();
     let ctx = robct::cli::Context { quiet: cli.quiet };
-    let result: anyhow::Result<ExitCode> = match cli.command {
-        Command::Bench(args) => robct::cli::bench::run(&ctx, args),
-        Command::Reconstruct(args) => robct::cli::reconstruct::run(&ctx, args),
-        Command::Holder(args) => robct::cli::holder::run(&ctx, args),
-        Command::Scan(args) => robct::cli::scan::run(&ctx, *args),
-    };
-    match result {
+    match robct::cli::run_command(&ctx, cli.command) {
         Ok(code) => code,
         Err(err) => {
             eprintln!("error: {err:#}");

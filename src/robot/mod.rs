@@ -4,10 +4,16 @@ pub mod bench;
 pub mod ik;
 pub mod kinematics;
 pub mod model;
+pub mod occlusion;
 pub mod path;
+pub mod planner;
+pub mod pointcloud;
+pub mod preview;
 pub mod rrt;
+pub mod scene;
 pub mod shapes;
 pub mod timing;
+pub mod trajectory;
 
 pub use ik::{
     neutral_q, IkFailure, IkOptions, IkSolution, IkSolver, SequenceFailure, SequenceStop,
