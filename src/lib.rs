@@ -5,6 +5,7 @@
 //! Layers: [`geometry`] and `io` at the bottom; `recon`, [`robot`], [`holder`], `sim`,
 //! `calib` on top of them; [`cli`] turns command-line arguments into calls.
 
+pub mod calib;
 pub mod cli;
 pub mod error;
 pub mod geometry;

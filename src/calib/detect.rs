@@ -1,0 +1,434 @@
+//! Sphere detection: candidates from the top-hat image, then a sub-pixel fit of the
+//! projected-sphere profile ([`super::sphere_model`]) on the line integrals themselves,
+//! over a local quadratic background.
+
+use super::preprocess::{gaussian_blur, median5, top_hat};
+use super::sphere_model::pixel_chord;
+use super::Image;
+use nalgebra::{SMatrix, SVector};
+
+/// How to look for spheres in one frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DetectOptions {
+    /// The expected projected sphere radius (px); about 3 px in the paper's lab.
+    pub sphere_radius_px: f64,
+    /// Apply the paper's 5 × 5 median filter before the top-hat (off by default: it
+    /// blurs the blob edges the sub-pixel fit relies on, and the fit itself averages noise).
+    pub median: bool,
+    /// How many spheres the holder has (sets the adaptive threshold).
+    pub expected_spheres: usize,
+}
+
+impl DetectOptions {
+    /// Defaults for spheres of projected radius `sphere_radius_px`.
+    pub fn new(sphere_radius_px: f64, expected_spheres: usize) -> Self {
+        DetectOptions {
+            sphere_radius_px,
+            median: false,
+            expected_spheres,
+        }
+    }
+}
+
+/// One detected sphere projection.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Detection {
+    /// Sub-pixel centre (col, row), px.
+    pub col: f64,
+    /// Sub-pixel centre row, px.
+    pub row: f64,
+    /// Fitted projected radius (px).
+    pub radius_px: f64,
+    /// Fitted peak line integral above the local background (2 A R).
+    pub peak: f64,
+    /// Standard deviation of the centre per axis from the fit (px).
+    pub sigma_px: f64,
+    /// Another detection lies close enough that the two blobs touch: the centre may be
+    /// biased, so pose fitting leaves it out.
+    pub crowded: bool,
+}
+
+/// The result of detection on one frame.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Detections {
+    /// Accepted sphere centres.
+    pub spheres: Vec<Detection>,
+    /// Candidate maxima examined.
+    pub candidates: usize,
+    /// Robust pixel-noise estimate of the line integrals.
+    pub noise_sigma: f64,
+}
+
+/// Robust standard deviation of pixel noise from horizontal neighbour differences
+/// (the median absolute difference, scaled for a Gaussian; smooth structure cancels).
+pub fn noise_sigma(image: &Image) -> f64 {
+    let mut diffs: Vec<f32> = Vec::with_capacity(image.data.len() / 5 + 1);
+    for r in (0..image.rows).step_by(3) {
+        let row = image.row(r);
+        for c in (0..image.cols.saturating_sub(1)).step_by(2) {
+            diffs.push((row[c + 1] - row[c]).abs());
+        }
+    }
+    if diffs.is_empty() {
+        return 0.0;
+    }
+    let mid = diffs.len() / 2;
+    let (_, m, _) = diffs.select_nth_unstable_by(mid, f32::total_cmp);
+    1.4826 * *m as f64 / std::f64::consts::SQRT_2
+}
+
+/// Finds sphere projections in a line-integral image.
+pub fn detect_spheres(line_integrals: &Image, options: &DetectOptions) -> Detections {
+    let r0 = options.sphere_radius_px;
+    let filtered;
+    let source = if options.median {
+        filtered = median5(line_integrals);
+        &filtered
+    } else {
+        line_integrals
+    };
+    let noise = noise_sigma(line_integrals);
+    let half = (r0.ceil() as usize) + 1;
+    let smooth = gaussian_blur(&top_hat(source, half), 1.0);
+    let candidates = local_maxima(&smooth, noise, options.expected_spheres);
+    let mut fits: Vec<(Detection, f64)> = Vec::with_capacity(candidates.len());
+    for &(c, r) in &candidates {
+        let others: Vec<(usize, usize)> = candidates
+            .iter()
+            .copied()
+            .filter(|&(oc, or)| (oc, or) != (c, r) && oc.abs_diff(c) <= 12 && or.abs_diff(r) <= 12)
+            .collect();
+        if let Some(fit) = fit_sphere(line_integrals, c, r, r0, &others, noise) {
+            fits.push(fit);
+        }
+    }
+    // Two candidates on one blob converge to the same centre: keep the better fit.
+    fits.sort_by(|a, b| a.1.total_cmp(&b.1));
+    let mut spheres: Vec<Detection> = Vec::with_capacity(fits.len());
+    for (fit, _) in fits {
+        if spheres
+            .iter()
+            .all(|s| (s.col - fit.col).hypot(s.row - fit.row) > 0.5 * r0)
+        {
+            spheres.push(fit);
+        }
+    }
+    let touch = 2.0 * r0 + 1.5;
+    let positions: Vec<(f64, f64)> = spheres.iter().map(|s| (s.col, s.row)).collect();
+    for (i, s) in spheres.iter_mut().enumerate() {
+        s.crowded = positions
+            .iter()
+            .enumerate()
+            .any(|(j, p)| j != i && (p.0 - s.col).hypot(p.1 - s.row) < touch);
+    }
+    spheres.sort_by(|a, b| a.row.total_cmp(&b.row).then(a.col.total_cmp(&b.col)));
+    Detections {
+        spheres,
+        candidates: candidates.len(),
+        noise_sigma: noise,
+    }
+}
+
+/// Local maxima of the smoothed top-hat that are round (both Hessian eigenvalues negative
+/// and comparable: the tube's rim leaves ridges, not blobs) and above an adaptive threshold.
+fn local_maxima(smooth: &Image, noise: f64, expected: usize) -> Vec<(usize, usize)> {
+    let (cols, rows) = (smooth.cols, smooth.rows);
+    // The blur (σ = 1 px) divides white noise by about 2√π ≈ 3.5.
+    let noise_floor = (6.0 * noise / 3.5) as f32;
+    let mut maxima: Vec<(f32, usize, usize)> = Vec::new();
+    for r in 2..rows.saturating_sub(2) {
+        for c in 2..cols.saturating_sub(2) {
+            let v = smooth.at(c, r);
+            if v <= noise_floor {
+                continue;
+            }
+            let mut is_max = true;
+            'window: for rr in r - 2..=r + 2 {
+                for cc in c - 2..=c + 2 {
+                    let o = smooth.at(cc, rr);
+                    // Ties broken towards the first pixel in storage order.
+                    if o > v || (o == v && (rr, cc) < (r, c)) {
+                        is_max = false;
+                        break 'window;
+                    }
+                }
+            }
+            if !is_max {
+                continue;
+            }
+            let dxx = (smooth.at(c + 1, r) + smooth.at(c - 1, r) - 2.0 * v) as f64;
+            let dyy = (smooth.at(c, r + 1) + smooth.at(c, r - 1) - 2.0 * v) as f64;
+            let dxy = ((smooth.at(c + 1, r + 1) + smooth.at(c - 1, r - 1))
+                - (smooth.at(c + 1, r - 1) + smooth.at(c - 1, r + 1))) as f64
+                / 4.0;
+            let mean = 0.5 * (dxx + dyy);
+            let spread = (0.25 * (dxx - dyy) * (dxx - dyy) + dxy * dxy).sqrt();
+            let (flat, steep) = (mean + spread, mean - spread);
+            if steep < 0.0 && flat < 0.25 * steep {
+                maxima.push((v, c, r));
+            }
+        }
+    }
+    maxima.sort_by(|a, b| b.0.total_cmp(&a.0));
+    // Spheres are the brightest blobs; anything far dimmer than a typical one is noise or
+    // sample texture.
+    let k = (expected / 2).min(maxima.len());
+    if k > 0 {
+        let typical = maxima[k - 1].0;
+        maxima.retain(|m| m.0 >= 0.3 * typical);
+    }
+    maxima.into_iter().map(|(_, c, r)| (c, r)).collect()
+}
+
+const PARAMS: usize = 10;
+type Params = SVector<f64, PARAMS>;
+
+/// Residuals and normal equations of the profile model at `p` over the window.
+struct WindowFit<'a> {
+    image: &'a Image,
+    pixels: Vec<(usize, usize)>,
+    centre: (f64, f64),
+}
+
+impl WindowFit<'_> {
+    /// Model: `A P(col − x0, row − y0; R) + b0 + bx dx + by dy + bxx dx² + bxy dx dy + byy dy²`
+    /// with (dx, dy) relative to the window centre; p = [x0, y0, R, A, b0, bx, by, bxx, bxy, byy].
+    fn normal_equations(&self, p: &Params) -> (f64, SMatrix<f64, PARAMS, PARAMS>, Params) {
+        let mut cost = 0.0;
+        let mut jtj = SMatrix::<f64, PARAMS, PARAMS>::zeros();
+        let mut jtr = Params::zeros();
+        for &(c, r) in &self.pixels {
+            let (cf, rf) = (c as f64, r as f64);
+            let [pv, gx, gy, gr] = pixel_chord(cf - p[0], rf - p[1], p[2]);
+            let dx = cf - self.centre.0;
+            let dy = rf - self.centre.1;
+            let basis = [1.0, dx, dy, dx * dx, dx * dy, dy * dy];
+            let mut model = p[3] * pv;
+            for (k, b) in basis.iter().enumerate() {
+                model += p[4 + k] * b;
+            }
+            let res = model - self.image.at(c, r) as f64;
+            cost += res * res;
+            let mut j = Params::zeros();
+            j[0] = p[3] * gx;
+            j[1] = p[3] * gy;
+            j[2] = p[3] * gr;
+            j[3] = pv;
+            for (k, b) in basis.iter().enumerate() {
+                j[4 + k] = *b;
+            }
+            // Only the upper triangle; mirrored below.
+            for a in 0..PARAMS {
+                if j[a] == 0.0 {
+                    continue;
+                }
+                jtr[a] += j[a] * res;
+                for b in a..PARAMS {
+                    jtj[(a, b)] += j[a] * j[b];
+                }
+            }
+        }
+        for a in 0..PARAMS {
+            for b in 0..a {
+                jtj[(a, b)] = jtj[(b, a)];
+            }
+        }
+        (cost, jtj, jtr)
+    }
+}
+
+/// Fits one sphere profile around candidate pixel (c, r); `others` are nearby candidates
+/// whose pixels are masked out. Returns the detection and its residual RMS, or `None`
+/// when the fit does not look like a sphere.
+fn fit_sphere(
+    image: &Image,
+    c: usize,
+    r: usize,
+    r0: f64,
+    others: &[(usize, usize)],
+    noise: f64,
+) -> Option<(Detection, f64)> {
+    let half = (r0 + 2.5).ceil() as isize;
+    let mask_radius = r0 + 1.5;
+    let mut pixels = Vec::with_capacity(((2 * half + 1) * (2 * half + 1)) as usize);
+    for rr in r as isize - half..=r as isize + half {
+        for cc in c as isize - half..=c as isize + half {
+            if cc < 0 || rr < 0 || cc >= image.cols as isize || rr >= image.rows as isize {
+                continue;
+            }
+            let near_other = others.iter().any(|&(oc, or)| {
+                (cc as f64 - oc as f64).hypot(rr as f64 - or as f64) < mask_radius
+            });
+            if !near_other {
+                pixels.push((cc as usize, rr as usize));
+            }
+        }
+    }
+    if pixels.len() < 3 * PARAMS {
+        return None;
+    }
+    let fit = WindowFit {
+        image,
+        pixels,
+        centre: (c as f64, r as f64),
+    };
+    // Start: the background from the window's low values, the amplitude from the peak.
+    let mut values: Vec<f32> = fit
+        .pixels
+        .iter()
+        .map(|&(pc, pr)| image.at(pc, pr))
+        .collect();
+    let mid = values.len() / 4;
+    let (_, low, _) = values.select_nth_unstable_by(mid, f32::total_cmp);
+    let background = *low as f64;
+    let peak = image.at(c, r) as f64 - background;
+    let mut p = Params::zeros();
+    p[0] = c as f64;
+    p[1] = r as f64;
+    p[2] = r0;
+    p[3] = peak.max(1e-6) / (2.0 * r0);
+    p[4] = background;
+    let (mut cost, mut jtj, mut jtr) = fit.normal_equations(&p);
+    let mut lambda = 1e-3;
+    let mut converged = false;
+    for _ in 0..40 {
+        let mut damped = jtj;
+        for a in 0..PARAMS {
+            damped[(a, a)] += lambda * jtj[(a, a)].max(1e-12);
+        }
+        let Some(step) = damped.cholesky().map(|ch| ch.solve(&(-jtr))) else {
+            lambda *= 10.0;
+            continue;
+        };
+        let trial = p + step;
+        if !(trial[2] > 0.3 * r0 && trial[2] < 3.0 * r0) {
+            lambda *= 10.0;
+            continue;
+        }
+        let (trial_cost, trial_jtj, trial_jtr) = fit.normal_equations(&trial);
+        if trial_cost <= cost {
+            let small = step[0].abs() < 1e-5 && step[1].abs() < 1e-5 && step[2].abs() < 1e-5;
+            p = trial;
+            cost = trial_cost;
+            jtj = trial_jtj;
+            jtr = trial_jtr;
+            lambda = (lambda / 3.0).max(1e-9);
+            if small {
+                converged = true;
+                break;
+            }
+        } else {
+            lambda *= 4.0;
+            if lambda > 1e8 {
+                converged = true;
+                break;
+            }
+        }
+    }
+    let n = fit.pixels.len() as f64;
+    let residual_rms = (cost / n).sqrt();
+    let peak = 2.0 * p[3] * p[2];
+    let shift = (p[0] - c as f64).hypot(p[1] - r as f64);
+    let plausible = converged
+        && shift < 2.0
+        && p[2] > 0.6 * r0
+        && p[2] < 1.6 * r0
+        && peak > 6.0 * noise
+        && residual_rms < 0.2 * peak;
+    if !plausible {
+        return None;
+    }
+    let variance = cost / (n - PARAMS as f64);
+    let cov = jtj.try_inverse()?;
+    let sigma_px = (0.5 * variance * (cov[(0, 0)] + cov[(1, 1)]))
+        .max(0.0)
+        .sqrt();
+    Some((
+        Detection {
+            col: p[0],
+            row: p[1],
+            radius_px: p[2],
+            peak,
+            sigma_px,
+            crowded: false,
+        },
+        residual_rms / peak,
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::calib::synthetic::{render, Blob};
+    use rand::{RngExt, SeedableRng};
+
+    /// Spheres at random sub-pixel positions on a sloped, curved background with the
+    /// noise of ~20000 counts behind a thick sample.
+    #[test]
+    fn subpixel_centres_within_target_at_default_noise() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+        let mut blobs = Vec::new();
+        for i in 0..40 {
+            blobs.push(Blob {
+                col: 20.0 + (i % 8) as f64 * 22.0 + rng.random::<f64>(),
+                row: 20.0 + (i / 8) as f64 * 22.0 + rng.random::<f64>(),
+                radius_px: 2.9 + 0.3 * rng.random::<f64>(),
+                per_px: 0.1,
+            });
+        }
+        let background = |c: f64, r: f64| 0.8 + 0.004 * c - 0.002 * r + 0.3 * (c / 40.0).sin();
+        let img = render(200, 140, &blobs, background, 0.012, 3);
+        let found = detect_spheres(&img, &DetectOptions::new(3.05, 40));
+        assert_eq!(found.spheres.len(), 40, "{:?}", found.spheres.len());
+        let mut sq = 0.0;
+        for b in &blobs {
+            let d = found
+                .spheres
+                .iter()
+                .map(|s| (s.col - b.col).hypot(s.row - b.row))
+                .fold(f64::INFINITY, f64::min);
+            sq += d * d;
+        }
+        let rms = (sq / blobs.len() as f64).sqrt();
+        assert!(rms < 0.05, "centre RMS {rms} px");
+        assert!(
+            (found.noise_sigma - 0.012).abs() < 0.003,
+            "noise {}",
+            found.noise_sigma
+        );
+    }
+
+    #[test]
+    fn ridge_is_not_a_sphere_and_touching_blobs_are_crowded() {
+        let blobs = [
+            Blob {
+                col: 30.0,
+                row: 30.0,
+                radius_px: 3.0,
+                per_px: 0.1,
+            },
+            Blob {
+                col: 35.5,
+                row: 30.2,
+                radius_px: 3.0,
+                per_px: 0.1,
+            },
+        ];
+        // A sharp vertical ridge like the tube's inner tangent.
+        let ridge = |c: f64, _r: f64| {
+            if c > 60.0 {
+                0.5 * (0.0f64).max(1.0 - (c - 60.0) / 3.0)
+            } else {
+                0.0
+            }
+        };
+        let img = render(90, 60, &blobs, ridge, 0.01, 5);
+        let found = detect_spheres(&img, &DetectOptions::new(3.0, 2));
+        assert!(
+            found.spheres.iter().all(|s| s.col < 50.0),
+            "{:?}",
+            found.spheres
+        );
+        assert!(found.spheres.iter().all(|s| s.crowded));
+    }
+}

@@ -1,0 +1,212 @@
+//! Background removal for sphere detection, in f32 on line-integral images.
+//!
+//! The spheres project to blobs of about 6 px; the PLA wall and the sample are wider.
+//! A grey-level top-hat (image minus its opening by a square) keeps everything narrower
+//! than the square and removes the rest; a small Gaussian then suppresses pixel noise
+//! before local maxima are taken. The paper's 5 × 5 median is offered as an option.
+
+use super::Image;
+
+/// Running minimum (`take_min`) or maximum over a window of `2 * half + 1` samples of
+/// `src`, written to `dst`, with the window clipped at the ends (van Herk / Gil–Werman:
+/// three comparisons per sample whatever the window).
+fn running_extreme(
+    src: &[f32],
+    dst: &mut [f32],
+    half: usize,
+    take_min: bool,
+    scratch: &mut Vec<f32>,
+) {
+    let n = src.len();
+    let width = 2 * half + 1;
+    let pick = |a: f32, b: f32| if take_min { a.min(b) } else { a.max(b) };
+    // Pad with the neutral element so that clipped windows need no special case.
+    let neutral = if take_min {
+        f32::INFINITY
+    } else {
+        f32::NEG_INFINITY
+    };
+    let padded_len = (n + 2 * half).div_ceil(width) * width;
+    scratch.clear();
+    scratch.resize(3 * padded_len, neutral);
+    let (padded, rest) = scratch.split_at_mut(padded_len);
+    let (forward, backward) = rest.split_at_mut(padded_len);
+    padded[half..half + n].copy_from_slice(src);
+    for block in (0..padded_len).step_by(width) {
+        forward[block] = padded[block];
+        for i in block + 1..block + width {
+            forward[i] = pick(forward[i - 1], padded[i]);
+        }
+        backward[block + width - 1] = padded[block + width - 1];
+        for i in (block..block + width - 1).rev() {
+            backward[i] = pick(backward[i + 1], padded[i]);
+        }
+    }
+    for (i, d) in dst.iter_mut().enumerate() {
+        // Window over padded indices [i, i + width - 1].
+        *d = pick(backward[i], forward[i + width - 1]);
+    }
+}
+
+/// Separable min (erosion) or max (dilation) filter by a `(2 half + 1)²` square.
+fn square_extreme(image: &Image, half: usize, take_min: bool) -> Image {
+    let (cols, rows) = (image.cols, image.rows);
+    let mut horizontal = Image::zeros(cols, rows);
+    let mut scratch = Vec::new();
+    for r in 0..rows {
+        let out = &mut horizontal.data[r * cols..(r + 1) * cols];
+        running_extreme(image.row(r), out, half, take_min, &mut scratch);
+    }
+    let mut out = Image::zeros(cols, rows);
+    let mut column = vec![0.0f32; rows];
+    let mut column_out = vec![0.0f32; rows];
+    for c in 0..cols {
+        for (r, v) in column.iter_mut().enumerate() {
+            *v = horizontal.data[r * cols + c];
+        }
+        running_extreme(&column, &mut column_out, half, take_min, &mut scratch);
+        for (r, v) in column_out.iter().enumerate() {
+            out.data[r * cols + c] = *v;
+        }
+    }
+    out
+}
+
+/// White top-hat: `image - opening(image)` with a `(2 half + 1)²` square. Bright structures
+/// narrower than the square survive; wider ones and smooth backgrounds go to ~0.
+pub fn top_hat(image: &Image, half: usize) -> Image {
+    let opened = square_extreme(&square_extreme(image, half, true), half, false);
+    let mut out = opened;
+    for (o, &v) in out.data.iter_mut().zip(&image.data) {
+        *o = v - *o;
+    }
+    out
+}
+
+/// Gaussian blur with standard deviation `sigma_px`, separable, edges clamped.
+pub fn gaussian_blur(image: &Image, sigma_px: f64) -> Image {
+    let radius = (3.0 * sigma_px).ceil().max(1.0) as usize;
+    let mut kernel: Vec<f32> = (0..=2 * radius)
+        .map(|i| {
+            let x = i as f64 - radius as f64;
+            (-0.5 * x * x / (sigma_px * sigma_px)).exp() as f32
+        })
+        .collect();
+    let sum: f32 = kernel.iter().sum();
+    kernel.iter_mut().for_each(|k| *k /= sum);
+    let (cols, rows) = (image.cols, image.rows);
+    let clamp = |i: isize, n: usize| i.clamp(0, n as isize - 1) as usize;
+    let mut horizontal = Image::zeros(cols, rows);
+    for r in 0..rows {
+        let src = image.row(r);
+        let dst = &mut horizontal.data[r * cols..(r + 1) * cols];
+        for (c, d) in dst.iter_mut().enumerate() {
+            let interior = c >= radius && c + radius < cols;
+            *d = if interior {
+                let window = &src[c - radius..=c + radius];
+                window.iter().zip(&kernel).map(|(v, k)| v * k).sum()
+            } else {
+                kernel
+                    .iter()
+                    .enumerate()
+                    .map(|(i, k)| k * src[clamp(c as isize + i as isize - radius as isize, cols)])
+                    .sum()
+            };
+        }
+    }
+    let mut out = Image::zeros(cols, rows);
+    for r in 0..rows {
+        let dst = &mut out.data[r * cols..(r + 1) * cols];
+        for (i, k) in kernel.iter().enumerate() {
+            let src_row = clamp(r as isize + i as isize - radius as isize, rows);
+            let src = horizontal.row(src_row);
+            for (d, s) in dst.iter_mut().zip(src) {
+                *d += k * s;
+            }
+        }
+    }
+    out
+}
+
+/// The paper's 5 × 5 median filter, in f32 (edges use the clipped window).
+pub fn median5(image: &Image) -> Image {
+    let (cols, rows) = (image.cols, image.rows);
+    let mut out = Image::zeros(cols, rows);
+    let mut window = Vec::with_capacity(25);
+    for r in 0..rows {
+        for c in 0..cols {
+            window.clear();
+            for rr in r.saturating_sub(2)..(r + 3).min(rows) {
+                for cc in c.saturating_sub(2)..(c + 3).min(cols) {
+                    window.push(image.at(cc, rr));
+                }
+            }
+            let mid = window.len() / 2;
+            let (_, m, _) = window.select_nth_unstable_by(mid, f32::total_cmp);
+            out.data[r * cols + c] = *m;
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn brute_extreme(src: &[f32], half: usize, take_min: bool) -> Vec<f32> {
+        (0..src.len())
+            .map(|i| {
+                let lo = i.saturating_sub(half);
+                let hi = (i + half + 1).min(src.len());
+                let w = &src[lo..hi];
+                if take_min {
+                    w.iter().cloned().fold(f32::INFINITY, f32::min)
+                } else {
+                    w.iter().cloned().fold(f32::NEG_INFINITY, f32::max)
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn running_extreme_matches_brute_force() {
+        let src: Vec<f32> = (0..37).map(|i| ((i * 7919) % 23) as f32 - 11.0).collect();
+        let mut scratch = Vec::new();
+        for half in [1, 2, 4, 7] {
+            for take_min in [true, false] {
+                let mut dst = vec![0.0; src.len()];
+                running_extreme(&src, &mut dst, half, take_min, &mut scratch);
+                assert_eq!(dst, brute_extreme(&src, half, take_min), "half {half}");
+            }
+        }
+    }
+
+    #[test]
+    fn top_hat_keeps_small_blob_and_removes_ramp() {
+        let (cols, rows) = (40, 30);
+        let mut img = Image::zeros(cols, rows);
+        for r in 0..rows {
+            for c in 0..cols {
+                let blob = if (c as i32 - 20).abs() <= 2 && (r as i32 - 15).abs() <= 2 {
+                    1.0
+                } else {
+                    0.0
+                };
+                img.data[r * cols + c] = 0.05 * c as f32 + blob;
+            }
+        }
+        let th = top_hat(&img, 4);
+        assert!((th.at(20, 15) - 1.0).abs() < 0.25, "{}", th.at(20, 15));
+        assert!(th.at(5, 5).abs() < 1e-5);
+    }
+
+    #[test]
+    fn gaussian_preserves_constant_and_median_removes_spike() {
+        let mut img = Image::zeros(20, 20);
+        img.data.iter_mut().for_each(|v| *v = 2.0);
+        let g = gaussian_blur(&img, 1.5);
+        assert!(g.data.iter().all(|v| (v - 2.0).abs() < 1e-5));
+        img.data[10 * 20 + 10] = 100.0;
+        assert_eq!(median5(&img).at(10, 10), 2.0);
+    }
+}
