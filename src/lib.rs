@@ -8,8 +8,10 @@
 pub mod calib;
 pub mod cli;
 pub mod error;
+pub mod eval;
 pub mod geometry;
 pub mod holder;
+pub mod io;
 pub mod progress;
 pub mod robot;
 
