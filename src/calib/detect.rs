@@ -2,9 +2,9 @@
 //! projected-sphere profile ([`super::sphere_model`]) on the line integrals themselves,
 //! over a local quadratic background.
 
-use super::preprocess::{gaussian_blur, median5, top_hat};
+use super::preprocess::{gaussian_blur, median5, row_of, top_hat};
 use super::sphere_model::pixel_chord;
-use super::Image;
+use crate::io::Image;
 use nalgebra::{SMatrix, SVector};
 
 /// How to look for spheres in one frame.
@@ -64,7 +64,7 @@ pub struct Detections {
 pub fn noise_sigma(image: &Image) -> f64 {
     let mut diffs: Vec<f32> = Vec::with_capacity(image.data.len() / 5 + 1);
     for r in (0..image.rows).step_by(3) {
-        let row = image.row(r);
+        let row = row_of(image, r);
         for c in (0..image.cols.saturating_sub(1)).step_by(2) {
             diffs.push((row[c + 1] - row[c]).abs());
         }

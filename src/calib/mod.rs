@@ -5,11 +5,9 @@
 //! then pose fitting against the holder's sphere centres.
 
 pub mod detect;
-mod image;
 pub mod preprocess;
 pub mod sphere_model;
 
 pub use detect::{detect_spheres, DetectOptions, Detection, Detections};
-pub use image::Image;
 #[cfg(test)]
 pub(crate) mod synthetic;

@@ -5,7 +5,13 @@
 //! than the square and removes the rest; a small Gaussian then suppresses pixel noise
 //! before local maxima are taken. The paper's 5 × 5 median is offered as an option.
 
-use super::Image;
+use crate::io::Image;
+
+/// Row `r` of an image as a slice.
+#[inline]
+pub(crate) fn row_of(image: &Image, r: usize) -> &[f32] {
+    &image.data[r * image.cols..(r + 1) * image.cols]
+}
 
 /// Running minimum (`take_min`) or maximum over a window of `2 * half + 1` samples of
 /// `src`, written to `dst`, with the window clipped at the ends (van Herk / Gil–Werman:
@@ -55,7 +61,7 @@ fn square_extreme(image: &Image, half: usize, take_min: bool) -> Image {
     let mut scratch = Vec::new();
     for r in 0..rows {
         let out = &mut horizontal.data[r * cols..(r + 1) * cols];
-        running_extreme(image.row(r), out, half, take_min, &mut scratch);
+        running_extreme(row_of(image, r), out, half, take_min, &mut scratch);
     }
     let mut out = Image::zeros(cols, rows);
     let mut column = vec![0.0f32; rows];
@@ -98,7 +104,7 @@ pub fn gaussian_blur(image: &Image, sigma_px: f64) -> Image {
     let clamp = |i: isize, n: usize| i.clamp(0, n as isize - 1) as usize;
     let mut horizontal = Image::zeros(cols, rows);
     for r in 0..rows {
-        let src = image.row(r);
+        let src = row_of(image, r);
         let dst = &mut horizontal.data[r * cols..(r + 1) * cols];
         for (c, d) in dst.iter_mut().enumerate() {
             let interior = c >= radius && c + radius < cols;
@@ -119,7 +125,7 @@ pub fn gaussian_blur(image: &Image, sigma_px: f64) -> Image {
         let dst = &mut out.data[r * cols..(r + 1) * cols];
         for (i, k) in kernel.iter().enumerate() {
             let src_row = clamp(r as isize + i as isize - radius as isize, rows);
-            let src = horizontal.row(src_row);
+            let src = row_of(&horizontal, src_row);
             for (d, s) in dst.iter_mut().zip(src) {
                 *d += k * s;
             }
