@@ -4,10 +4,15 @@
 //! (candidates and a sub-pixel fit of the projected-sphere profile, [`sphere_model`]),
 //! then pose fitting against the holder's sphere centres.
 
+pub mod camera;
 pub mod detect;
+pub mod fit;
+pub mod helix_cost;
 pub mod preprocess;
 pub mod sphere_model;
 
+pub use camera::Camera;
+pub use fit::{fit_frame, Cost, FitOptions, FrameFit, FrameStatus, HolderModel, PoseStd};
 pub use detect::{detect_spheres, DetectOptions, Detection, Detections};
 #[cfg(test)]
 pub(crate) mod synthetic;
