@@ -538,3 +538,33 @@ fn fit_spheres(
         matches: matches.iter().map(|&(i, j, _)| (i, j)).collect(),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use crate::calib::frame::FrameOptions;
+    use crate::calib::scenes::{run_scene, SceneSpec};
+
+    #[test]
+    fn default_circular_scan_meets_targets() {
+        let r = run_scene(&SceneSpec::default_circular(12), &FrameOptions::default());
+        for (k, (f, e)) in r.fits.iter().zip(&r.errors_um).enumerate() {
+            eprintln!(
+                "frame {k}: {} det {} matched {} rms {:.3} px err {e:.1} µm",
+                f.status.as_string(),
+                f.circles_detected,
+                f.spheres_matched,
+                f.rms_reprojection_px
+            );
+        }
+        eprintln!(
+            "median {:.1} µm p95 {:.1} µm ratio {:.3} centre rms {:.3} px",
+            r.median_um(),
+            r.p95_um(),
+            r.detected_ratio(),
+            r.centre_rms_px()
+        );
+        assert!(r.median_um() <= 15.0 && r.p95_um() <= 40.0);
+        assert_eq!(r.ok_worse_than(200.0), 0);
+        assert!(r.detected_ratio() >= 0.97);
+    }
+}

@@ -7,12 +7,17 @@
 pub mod camera;
 pub mod detect;
 pub mod fit;
+mod frame;
 pub mod helix_cost;
 pub mod preprocess;
+pub mod score;
 pub mod sphere_model;
 
 pub use camera::Camera;
+pub use frame::{calibrate_frame, detect_frame, FrameOptions};
 pub use fit::{fit_frame, Cost, FitOptions, FrameFit, FrameStatus, HolderModel, PoseStd};
 pub use detect::{detect_spheres, DetectOptions, Detection, Detections};
 #[cfg(test)]
 pub(crate) mod synthetic;
+#[cfg(test)]
+pub(crate) mod scenes;
