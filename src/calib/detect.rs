@@ -98,7 +98,7 @@ pub fn detect_spheres(line_integrals: &Image, options: &DetectOptions) -> Detect
             .copied()
             .filter(|&(oc, or)| (oc, or) != (c, r) && oc.abs_diff(c) <= 12 && or.abs_diff(r) <= 12)
             .collect();
-        if let Some(fit) = fit_sphere(line_integrals, c, r, r0, &others, noise) {
+        if let Some(fit) = fit_sphere(line_integrals, c, r, r0, &others, noise, None, None) {
             fits.push(fit);
         }
     }
@@ -180,13 +180,17 @@ fn local_maxima(smooth: &Image, noise: f64, expected: usize) -> Vec<(usize, usiz
     maxima.into_iter().map(|(_, c, r)| (c, r)).collect()
 }
 
-const PARAMS: usize = 10;
+/// Profile parameters: centre, radius, amplitude, six quadratic background terms and the
+/// scale of an optional known background (the projected tube).
+const PARAMS: usize = 11;
 type Params = SVector<f64, PARAMS>;
 
 /// Residuals and normal equations of the profile model at `p` over the window.
 struct WindowFit<'a> {
     image: &'a Image,
     pixels: Vec<(usize, usize)>,
+    /// The known background per pixel (same order as `pixels`), when there is one.
+    known: Option<Vec<f64>>,
     centre: (f64, f64),
 }
 
@@ -197,8 +201,9 @@ impl WindowFit<'_> {
         let mut cost = 0.0;
         let mut jtj = SMatrix::<f64, PARAMS, PARAMS>::zeros();
         let mut jtr = Params::zeros();
-        for &(c, r) in &self.pixels {
+        for (n, &(c, r)) in self.pixels.iter().enumerate() {
             let (cf, rf) = (c as f64, r as f64);
+            let known = self.known.as_ref().map_or(0.0, |k| k[n]);
             let [pv, gx, gy, gr] = pixel_chord(cf - p[0], rf - p[1], p[2]);
             let dx = cf - self.centre.0;
             let dy = rf - self.centre.1;
@@ -207,6 +212,7 @@ impl WindowFit<'_> {
             for (k, b) in basis.iter().enumerate() {
                 model += p[4 + k] * b;
             }
+            model += p[10] * known;
             let res = model - self.image.at(c, r) as f64;
             cost += res * res;
             let mut j = Params::zeros();
@@ -217,6 +223,7 @@ impl WindowFit<'_> {
             for (k, b) in basis.iter().enumerate() {
                 j[4 + k] = *b;
             }
+            j[10] = known;
             // Only the upper triangle; mirrored below.
             for a in 0..PARAMS {
                 if j[a] == 0.0 {
@@ -233,13 +240,53 @@ impl WindowFit<'_> {
                 jtj[(a, b)] = jtj[(b, a)];
             }
         }
+        if self.known.is_none() {
+            // The unused scale: keep the normal equations regular.
+            jtj[(10, 10)] = 1.0;
+        }
         (cost, jtj, jtr)
     }
 }
 
-/// Fits one sphere profile around candidate pixel (c, r); `others` are nearby candidates
-/// whose pixels are masked out. Returns the detection and its residual RMS, or `None`
-/// when the fit does not look like a sphere.
+/// A known background of the window (line integral per pixel up to a free scale).
+pub type KnownBackground<'a> = &'a dyn Fn(usize, usize) -> f64;
+
+/// Refits a detection with a known background term (e.g. the projected tube at a fitted
+/// pose), starting from its centre; `others` are the other detections, whose pixels are
+/// masked out. `None` when the refit no longer looks like a sphere.
+pub fn refine_detection(
+    image: &Image,
+    detection: &Detection,
+    r0: f64,
+    others: &[(usize, usize)],
+    noise: f64,
+    known: KnownBackground,
+) -> Option<Detection> {
+    let (c, r) = (detection.col.round(), detection.row.round());
+    if c < 0.0 || r < 0.0 || c >= image.cols as f64 || r >= image.rows as f64 {
+        return None;
+    }
+    fit_sphere(
+        image,
+        c as usize,
+        r as usize,
+        r0,
+        others,
+        noise,
+        Some((detection.col, detection.row)),
+        Some(known),
+    )
+    .map(|(d, _)| Detection {
+        crowded: detection.crowded,
+        ..d
+    })
+}
+
+/// Fits one sphere profile in the window around pixel (c, r), starting at `start` (or
+/// the pixel); `others` are nearby candidates whose pixels are masked out. Returns the
+/// detection and its residual RMS relative to the peak, or `None` when the fit does not
+/// look like a sphere.
+#[allow(clippy::too_many_arguments)]
 fn fit_sphere(
     image: &Image,
     c: usize,
@@ -247,6 +294,8 @@ fn fit_sphere(
     r0: f64,
     others: &[(usize, usize)],
     noise: f64,
+    start: Option<(f64, f64)>,
+    known: Option<KnownBackground>,
 ) -> Option<(Detection, f64)> {
     let half = (r0 + 2.5).ceil() as isize;
     let mask_radius = r0 + 1.5;
@@ -267,9 +316,11 @@ fn fit_sphere(
     if pixels.len() < 3 * PARAMS {
         return None;
     }
+    let known = known.map(|k| pixels.iter().map(|&(pc, pr)| k(pc, pr)).collect());
     let fit = WindowFit {
         image,
         pixels,
+        known,
         centre: (c as f64, r as f64),
     };
     // Start: the background from the window's low values, the amplitude from the peak.
@@ -283,8 +334,9 @@ fn fit_sphere(
     let background = *low as f64;
     let peak = image.at(c, r) as f64 - background;
     let mut p = Params::zeros();
-    p[0] = c as f64;
-    p[1] = r as f64;
+    let (x0, y0) = start.unwrap_or((c as f64, r as f64));
+    p[0] = x0;
+    p[1] = y0;
     p[2] = r0;
     p[3] = peak.max(1e-6) / (2.0 * r0);
     p[4] = background;
@@ -328,7 +380,7 @@ fn fit_sphere(
     let n = fit.pixels.len() as f64;
     let residual_rms = (cost / n).sqrt();
     let peak = 2.0 * p[3] * p[2];
-    let shift = (p[0] - c as f64).hypot(p[1] - r as f64);
+    let shift = (p[0] - x0).hypot(p[1] - y0);
     let plausible = converged
         && shift < 2.0
         && p[2] > 0.6 * r0

@@ -130,6 +130,8 @@ pub struct HolderModel {
     pub sphere_radius_mm: f64,
     /// The fitted helix through the spheres (for the helix cost).
     pub helix: Option<crate::holder::Helix>,
+    /// The PLA tube (a known background for the refined sphere fit).
+    pub tube: Option<super::tube::Tube>,
 }
 
 /// One correspondence for the least-squares problem: `a = R0 p` of a holder point (mm),
@@ -272,7 +274,11 @@ fn project_all(camera: &Camera, pose: &Pose, spheres: &[Point3<f64>]) -> Vec<Opt
 
 /// The spheres usable at `pose`: fully on the detector and not touching another sphere's
 /// projection (their blobs merge and bias the centre).
-fn usable_spheres(camera: &Camera, projected: &[Option<Vector2<f64>>], radius_px: f64) -> Vec<bool> {
+fn usable_spheres(
+    camera: &Camera,
+    projected: &[Option<Vector2<f64>>],
+    radius_px: f64,
+) -> Vec<bool> {
     let touch = 2.0 * radius_px + 1.5;
     projected
         .iter()
@@ -298,7 +304,9 @@ fn match_nearest(
 ) -> Vec<(usize, usize, f64)> {
     let mut best_for_detection: Vec<Option<(usize, f64)>> = vec![None; detections.len()];
     for (i, p) in projected.iter().enumerate() {
-        let (Some(p), true) = (p, usable[i]) else { continue };
+        let (Some(p), true) = (p, usable[i]) else {
+            continue;
+        };
         let mut best: Option<(usize, f64)> = None;
         for (j, d) in detections.iter().enumerate() {
             if d.crowded {
@@ -324,7 +332,13 @@ fn match_nearest(
 
 /// The coarse start: the rotation about the holder axis (within ±`search_rad`) and the
 /// image shift that bring most projected spheres onto detections.
-fn coarse_start(camera: &Camera, nominal: &Pose, holder: &HolderModel, detections: &[Detection], search_rad: f64) -> Pose {
+fn coarse_start(
+    camera: &Camera,
+    nominal: &Pose,
+    holder: &HolderModel,
+    detections: &[Detection],
+    search_rad: f64,
+) -> Pose {
     let z = nominal.translation_mm().z.max(1.0);
     let px_per_mm = camera.px_per_mm_at(z);
     let max_shift_px = 12.0 * px_per_mm;
@@ -410,7 +424,7 @@ pub fn fit_frame(
     options: &FitOptions,
 ) -> FrameFit {
     match options.cost {
-        Cost::Spheres => fit_spheres(camera, holder, nominal, detections, options),
+        Cost::Spheres => fit_spheres(camera, holder, nominal, detections, options, None),
         Cost::Helix => helix_cost::fit_helix_cost(camera, holder, nominal, detections, options),
     }
 }
@@ -437,12 +451,15 @@ fn huber_sqrt_weight(r: f64, k: f64) -> f64 {
     }
 }
 
-fn fit_spheres(
+/// The sphere cost from `start` (a pose already close, e.g. from a first pass: no coarse
+/// search, small gates), or from the nominal pose with the coarse search when `None`.
+pub fn fit_spheres(
     camera: &Camera,
     holder: &HolderModel,
     nominal: &Pose,
     detections: &[Detection],
     options: &FitOptions,
+    start: Option<&Pose>,
 ) -> FrameFit {
     let n_det = detections.len();
     let usable_detections = detections.iter().filter(|d| !d.crowded).count();
@@ -457,17 +474,27 @@ fn fit_spheres(
             ),
         );
     }
-    let mut pose = coarse_start(camera, nominal, holder, detections, options.search_rad);
-    let radius_px = holder.sphere_radius_mm * camera.px_per_mm_at(nominal.translation_mm().z.max(1.0));
-    let gates_px = [20.0, 10.0, 5.0, 2.5, 1.5, 1.0, 1.0, 1.0];
+    let (mut pose, gates_px): (Pose, &[f64]) = match start {
+        Some(p) => (*p, &[1.5, 1.0, 1.0, 1.0]),
+        None => (
+            coarse_start(camera, nominal, holder, detections, options.search_rad),
+            &[20.0, 10.0, 5.0, 2.5, 1.5, 1.0, 1.0, 1.0],
+        ),
+    };
+    let stable_from = gates_px.len() - 3;
+    let radius_px =
+        holder.sphere_radius_mm * camera.px_per_mm_at(nominal.translation_mm().z.max(1.0));
     let mut matches: Vec<(usize, usize, f64)> = Vec::new();
     let mut converged = false;
     for (round, &gate) in gates_px.iter().enumerate() {
         let projected = project_all(camera, &pose, &holder.spheres_mm);
         let usable = usable_spheres(camera, &projected, radius_px);
         let new_matches = match_nearest(&projected, &usable, detections, gate);
-        let stable = round >= 5
-            && new_matches.iter().map(|m| (m.0, m.1)).eq(matches.iter().map(|m| (m.0, m.1)));
+        let stable = round >= stable_from
+            && new_matches
+                .iter()
+                .map(|m| (m.0, m.1))
+                .eq(matches.iter().map(|m| (m.0, m.1)));
         matches = new_matches;
         if matches.len() < 4 {
             break;
@@ -502,15 +529,22 @@ fn fit_spheres(
         points.push(holder.spheres_mm[i]);
     }
     let m = matches.len();
-    let rms = if m > 0 { (sq / m as f64).sqrt() } else { f64::NAN };
+    let rms = if m > 0 {
+        (sq / m as f64).sqrt()
+    } else {
+        f64::NAN
+    };
     let dof = (2 * m).saturating_sub(6).max(1) as f64;
     let std = pose_std(camera, &pose, &points, (sq / dof).max(1e-6));
     let (angle, dist) = pose.distance_to(nominal);
     let reason = if m < options.min_matches {
-        Some(format!("too few spheres matched ({m}, need {})", options.min_matches))
+        Some(format!(
+            "too few spheres matched ({m}, need {})",
+            options.min_matches
+        ))
     } else if !converged {
         Some("pose fit did not converge".to_string())
-    } else if !(rms <= options.max_rms_px) {
+    } else if rms.is_nan() || rms > options.max_rms_px {
         Some(format!(
             "RMS reprojection {rms:.3} px above the gate of {} px",
             options.max_rms_px
@@ -542,11 +576,24 @@ fn fit_spheres(
 #[cfg(test)]
 mod tests {
     use crate::calib::frame::FrameOptions;
-    use crate::calib::scenes::{run_scene, SceneSpec};
+    use crate::calib::scenes::{run_scene, SceneResult, SceneSpec, Trajectory};
+    use crate::calib::Cost;
 
     #[test]
     fn default_circular_scan_meets_targets() {
         let r = run_scene(&SceneSpec::default_circular(12), &FrameOptions::default());
+        report(&r);
+        assert!(r.median_um() <= 15.0 && r.p95_um() <= 40.0);
+        assert_eq!(r.ok_worse_than(200.0), 0);
+        assert!(r.detected_ratio() >= 0.97);
+        assert!(
+            r.centre_rms_px() <= 0.05,
+            "centre RMS {}",
+            r.centre_rms_px()
+        );
+    }
+
+    fn report(r: &SceneResult) {
         for (k, (f, e)) in r.fits.iter().zip(&r.errors_um).enumerate() {
             eprintln!(
                 "frame {k}: {} det {} matched {} rms {:.3} px err {e:.1} µm",
@@ -563,8 +610,47 @@ mod tests {
             r.detected_ratio(),
             r.centre_rms_px()
         );
+    }
+
+    #[test]
+    fn random_orientations_meet_targets() {
+        let spec = SceneSpec {
+            trajectory: Trajectory::Random,
+            seed: 23,
+            ..SceneSpec::default_circular(12)
+        };
+        let r = run_scene(&spec, &FrameOptions::default());
+        report(&r);
         assert!(r.median_um() <= 15.0 && r.p95_um() <= 40.0);
         assert_eq!(r.ok_worse_than(200.0), 0);
         assert!(r.detected_ratio() >= 0.97);
+    }
+
+    #[test]
+    fn hard_case_low_dose_large_errors_spheres_off_the_edge() {
+        let spec = SceneSpec {
+            dose: 3000.0,
+            error_mm: 2.0,
+            error_deg: 2.0,
+            edge_shift_every: Some(3),
+            seed: 31,
+            ..SceneSpec::default_circular(12)
+        };
+        let r = run_scene(&spec, &FrameOptions::default());
+        report(&r);
+        assert!(r.median_um() <= 40.0);
+        assert_eq!(r.ok_worse_than(200.0), 0);
+    }
+
+    #[test]
+    fn helix_cost_reproduces_the_papers_weakness() {
+        let mut options = FrameOptions::default();
+        options.fit.cost = Cost::Helix;
+        // The paper reports every converged frame; gate only gross RMS.
+        options.fit.max_rms_px = 5.0;
+        let r = run_scene(&SceneSpec::default_circular(12), &options);
+        report(&r);
+        // Far worse than the sphere cost: the screw motion along the helix is free.
+        assert!(r.median_um() > 50.0, "median {}", r.median_um());
     }
 }

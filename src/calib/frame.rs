@@ -1,8 +1,10 @@
 //! One frame from line integrals to pose: detection, then the pose fit.
 
 use super::camera::Camera;
+use super::detect::refine_detection;
 use super::detect::{detect_spheres, DetectOptions, Detections};
-use super::fit::{fit_frame, FitOptions, FrameFit, HolderModel};
+use super::fit::{fit_frame, fit_spheres, Cost, FitOptions, FrameFit, HolderModel};
+use super::tube::Tube;
 use crate::geometry::Pose;
 use crate::holder::{fit_helix, Holder};
 use crate::io::Image;
@@ -15,18 +17,39 @@ impl HolderModel {
             helix: fit_helix(&spheres_mm).ok().map(|f| f.helix),
             spheres_mm,
             sphere_radius_mm: holder.sphere_radius_mm(),
+            tube: Some(Tube {
+                inner_radius_mm: holder.cylinder.inner_diameter_mm / 2.0,
+                outer_radius_mm: holder.cylinder.outer_diameter_mm / 2.0,
+                half_height_mm: holder.cylinder.height_mm / 2.0,
+            }),
         }
     }
 }
 
 /// Options of a frame's calibration.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FrameOptions {
     /// Apply the paper's 5 × 5 median before detection.
     pub median: bool,
+    /// After a first pose fit, refit the matched spheres with the projected tube as a
+    /// known background and fit the pose again (sphere cost only).
+    pub tube_refinement: bool,
     /// The pose fit.
     pub fit: FitOptions,
 }
+
+impl Default for FrameOptions {
+    fn default() -> Self {
+        FrameOptions {
+            median: false,
+            tube_refinement: true,
+            fit: FitOptions::default(),
+        }
+    }
+}
+
+/// Rays per pixel axis for the tube background (its inner tangent is a square-root ridge).
+const TUBE_SAMPLES: usize = 4;
 
 /// Detects the spheres of one line-integral frame and fits its pose from `nominal`.
 pub fn calibrate_frame(
@@ -36,9 +59,60 @@ pub fn calibrate_frame(
     nominal: &Pose,
     options: &FrameOptions,
 ) -> (Detections, FrameFit) {
-    let detections = detect_frame(line_integrals, camera, holder, nominal, options.median);
+    let mut detections = detect_frame(line_integrals, camera, holder, nominal, options.median);
     let fit = fit_frame(camera, holder, nominal, &detections.spheres, &options.fit);
-    (detections, fit)
+    let refine = options.tube_refinement && options.fit.cost == Cost::Spheres;
+    let (Some(tube), true, false) = (holder.tube, refine, fit.matches.is_empty()) else {
+        return (detections, fit);
+    };
+    let pose = fit.fitted;
+    let r0 = expected_radius_px(camera, holder, nominal);
+    let positions: Vec<(usize, usize)> = detections
+        .spheres
+        .iter()
+        .map(|d| {
+            (
+                d.col.round().max(0.0) as usize,
+                d.row.round().max(0.0) as usize,
+            )
+        })
+        .collect();
+    let known =
+        |c: usize, r: usize| tube.pixel_chord_mm(camera, &pose, c as f64, r as f64, TUBE_SAMPLES);
+    for &(_, j) in &fit.matches {
+        let d = detections.spheres[j];
+        let others: Vec<(usize, usize)> = positions
+            .iter()
+            .enumerate()
+            .filter(|&(k, p)| {
+                k != j && (p.0 as f64 - d.col).abs() < 12.0 && (p.1 as f64 - d.row).abs() < 12.0
+            })
+            .map(|(_, p)| *p)
+            .collect();
+        if let Some(refined) = refine_detection(
+            line_integrals,
+            &d,
+            r0,
+            &others,
+            detections.noise_sigma,
+            &known,
+        ) {
+            detections.spheres[j] = refined;
+        }
+    }
+    let refit = fit_spheres(
+        camera,
+        holder,
+        nominal,
+        &detections.spheres,
+        &options.fit,
+        Some(&pose),
+    );
+    (detections, refit)
+}
+
+fn expected_radius_px(camera: &Camera, holder: &HolderModel, nominal: &Pose) -> f64 {
+    holder.sphere_radius_mm * camera.px_per_mm_at(nominal.translation_mm().z.max(1.0))
 }
 
 /// Detection alone, with the sphere radius expected at the nominal depth.
@@ -49,9 +123,8 @@ pub fn detect_frame(
     nominal: &Pose,
     median: bool,
 ) -> Detections {
-    let z = nominal.translation_mm().z.max(1.0);
     let mut options = DetectOptions::new(
-        holder.sphere_radius_mm * camera.px_per_mm_at(z),
+        expected_radius_px(camera, holder, nominal),
         holder.spheres_mm.len(),
     );
     options.median = median;

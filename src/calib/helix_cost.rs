@@ -140,17 +140,26 @@ pub fn fit_helix_cost(
     }
     let [w0, w1] = helix.w_range_mm;
     let curve: Vec<Vector3<f64>> = (0..HELIX_POINTS)
-        .map(|k| helix.point(w0 + (w1 - w0) * k as f64 / (HELIX_POINTS - 1) as f64).coords)
+        .map(|k| {
+            helix
+                .point(w0 + (w1 - w0) * k as f64 / (HELIX_POINTS - 1) as f64)
+                .coords
+        })
         .collect();
     let problem = HelixProblem {
         camera,
         rotation0: nominal.rotation_matrix(),
         translation_mm: nominal.translation_mm(),
         curve_mm: &curve,
-        detections: detections.iter().map(|d| Vector2::new(d.col, d.row)).collect(),
+        detections: detections
+            .iter()
+            .map(|d| Vector2::new(d.col, d.row))
+            .collect(),
         x: Vector6::zeros(),
     };
-    let (solved, report) = LevenbergMarquardt::new().with_patience(50).minimize(problem);
+    let (solved, report) = LevenbergMarquardt::new()
+        .with_patience(50)
+        .minimize(problem);
     let (rot, t, _) = solved.pose_parts();
     let pose = Pose::new(nalgebra::UnitQuaternion::from_rotation_matrix(&rot), t);
     let Some(residuals) = solved.residuals() else {
@@ -163,11 +172,16 @@ pub fn fit_helix_cost(
         .nearest()
         .map(|(_, idx)| idx.iter().map(|&k| Point3::from(curve[k])).collect())
         .unwrap_or_default();
-    let std = pose_std(camera, &pose, &points, (sq / (2 * m - 6).max(1) as f64).max(1e-6));
+    let std = pose_std(
+        camera,
+        &pose,
+        &points,
+        (sq / (2 * m - 6).max(1) as f64).max(1e-6),
+    );
     let (angle, dist) = pose.distance_to(nominal);
     let reason = if !report.termination.was_successful() {
         Some("pose fit did not converge".to_string())
-    } else if !(rms <= options.max_rms_px) {
+    } else if rms.is_nan() || rms > options.max_rms_px {
         Some(format!(
             "RMS distance to the helix {rms:.3} px above the gate of {} px",
             options.max_rms_px

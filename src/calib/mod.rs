@@ -12,12 +12,13 @@ pub mod helix_cost;
 pub mod preprocess;
 pub mod score;
 pub mod sphere_model;
+pub mod tube;
 
 pub use camera::Camera;
-pub use frame::{calibrate_frame, detect_frame, FrameOptions};
-pub use fit::{fit_frame, Cost, FitOptions, FrameFit, FrameStatus, HolderModel, PoseStd};
 pub use detect::{detect_spheres, DetectOptions, Detection, Detections};
-#[cfg(test)]
-pub(crate) mod synthetic;
+pub use fit::{fit_frame, Cost, FitOptions, FrameFit, FrameStatus, HolderModel, PoseStd};
+pub use frame::{calibrate_frame, detect_frame, FrameOptions};
 #[cfg(test)]
 pub(crate) mod scenes;
+#[cfg(test)]
+pub(crate) mod synthetic;

@@ -94,7 +94,10 @@ pub fn nominal_poses(spec: &SceneSpec) -> Vec<Pose> {
                     n.sample(&mut rng),
                     n.sample(&mut rng),
                 );
-                Pose::new(UnitQuaternion::from_quaternion(q), Vector3::new(0.0, 0.0, 400.0))
+                Pose::new(
+                    UnitQuaternion::from_quaternion(q),
+                    Vector3::new(0.0, 0.0, 400.0),
+                )
             }
         })
         .collect()
@@ -105,16 +108,23 @@ pub fn render_frame(spec: &SceneSpec, setup: &Setup, nominal: &Pose, k: usize) -
     let mut rng = rand::rngs::StdRng::seed_from_u64(spec.seed.wrapping_mul(1000) + k as u64);
     let rot = Normal::new(0.0, spec.error_deg.to_radians()).unwrap();
     let tr = Normal::new(0.0, spec.error_mm).unwrap();
-    let omega = Vector3::new(rot.sample(&mut rng), rot.sample(&mut rng), rot.sample(&mut rng));
-    let mut delta = Vector3::new(tr.sample(&mut rng), tr.sample(&mut rng), tr.sample(&mut rng));
+    let omega = Vector3::new(
+        rot.sample(&mut rng),
+        rot.sample(&mut rng),
+        rot.sample(&mut rng),
+    );
+    let delta = Vector3::new(
+        tr.sample(&mut rng),
+        tr.sample(&mut rng),
+        tr.sample(&mut rng),
+    );
     let mut nominal = *nominal;
-    if spec.edge_shift_every.is_some_and(|n| k % n == 0) {
+    if spec.edge_shift_every.is_some_and(|n| k.is_multiple_of(n)) {
         // Push the holder sideways so its outer spheres leave the detector, in the nominal
         // pose too (the robot was told to go there).
         let side = if rng.random::<bool>() { 1.0 } else { -1.0 };
         let shift = Vector3::new(side * 22.0, 0.0, 0.0);
         nominal = Pose::new(nominal.rotation(), nominal.translation_mm() + shift);
-        delta += Vector3::zeros();
     }
     let truth = increment(&nominal, &omega, &delta);
     let exposure = Exposure {
@@ -131,7 +141,8 @@ pub fn render_frame(spec: &SceneSpec, setup: &Setup, nominal: &Pose, k: usize) -
     };
     let flat = to_image(exposure.flat(cols, rows, spec.seed));
     let dark = to_image(exposure.dark(cols, rows));
-    let li = crate::io::frames::counts_to_line_integrals(&to_image(counts), Some(&flat), Some(&dark));
+    let li =
+        crate::io::frames::counts_to_line_integrals(&to_image(counts), Some(&flat), Some(&dark));
     SceneFrame {
         line_integrals: li.image,
         nominal,
@@ -190,7 +201,13 @@ pub fn run_scene(spec: &SceneSpec, options: &FrameOptions) -> SceneResult {
     };
     for (k, nominal) in nominals.iter().enumerate() {
         let frame = render_frame(spec, &setup, nominal, k);
-        let (det, fit) = calibrate_frame(&frame.line_integrals, &camera, &holder, &frame.nominal, options);
+        let (det, fit) = calibrate_frame(
+            &frame.line_integrals,
+            &camera,
+            &holder,
+            &frame.nominal,
+            options,
+        );
         // Visible: fully on the detector and clear of every other sphere's blob.
         let projected: Vec<_> = holder
             .spheres_mm

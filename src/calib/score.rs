@@ -43,7 +43,12 @@ pub struct PoseError {
 }
 
 /// Compares `calibrated` with `truth` over `grid` (holder frame).
-pub fn pose_error(camera: &Camera, grid: &[Point3<f64>], calibrated: &Pose, truth: &Pose) -> PoseError {
+pub fn pose_error(
+    camera: &Camera,
+    grid: &[Point3<f64>],
+    calibrated: &Pose,
+    truth: &Pose,
+) -> PoseError {
     let mut sq = 0.0;
     let mut reproj = 0.0;
     for p in grid {
@@ -79,14 +84,23 @@ mod tests {
     fn pure_translation_displaces_every_point_equally() {
         let cam = Camera::new(&crate::geometry::Setup::paper());
         let truth = Pose::new(UnitQuaternion::identity(), Vector3::new(0.0, 0.0, 400.0));
-        let moved = Pose::new(UnitQuaternion::identity(), Vector3::new(0.003, 0.004, 400.0));
+        let moved = Pose::new(
+            UnitQuaternion::identity(),
+            Vector3::new(0.003, 0.004, 400.0),
+        );
         let grid = interior_grid();
         let e = pose_error(&cam, &grid, &moved, &truth);
         assert!((e.rms_displacement_mm - 0.005).abs() < 1e-9);
-        assert!(grid.iter().all(|p| p.x.hypot(p.y) <= 17.5 && p.z.abs() <= 28.0));
+        assert!(grid
+            .iter()
+            .all(|p| p.x.hypot(p.y) <= 17.5 && p.z.abs() <= 28.0));
         // A lateral 5 µm shift at 400 mm projects to 5e-3 · 2160/400/0.6 = 0.045 px
         // (points nearer or farther vary slightly).
-        assert!((e.mean_reprojection_px - 0.045).abs() < 0.003, "{}", e.mean_reprojection_px);
+        assert!(
+            (e.mean_reprojection_px - 0.045).abs() < 0.003,
+            "{}",
+            e.mean_reprojection_px
+        );
         assert_eq!(quantile(&[3.0, 1.0, 2.0], 0.5), 2.0);
     }
 }
