@@ -330,89 +330,105 @@ fn match_nearest(
         .collect()
 }
 
-/// The coarse start: the rotation about the holder axis (within ±`search_rad`) and the
-/// image shift that bring most projected spheres onto detections.
-fn coarse_start(
+/// Coarse starts: the nominal pose tilted by each of `tilts_rad` about the holder's u and
+/// v axes, turned about the holder axis within
+/// ±`search_rad`, and shifted by the image offset most detections vote for. Returns the
+/// `keep` best (score = spheres landing within 6 px of a detection; the nominal pose
+/// breaks ties: smaller turns, tilts and shifts win).
+fn coarse_starts(
     camera: &Camera,
     nominal: &Pose,
     holder: &HolderModel,
     detections: &[Detection],
     search_rad: f64,
-) -> Pose {
+    tilts_rad: &[f64],
+    keep: usize,
+) -> Vec<Pose> {
     let z = nominal.translation_mm().z.max(1.0);
     let px_per_mm = camera.px_per_mm_at(z);
     let max_shift_px = 12.0 * px_per_mm;
-    let bin_px = 2.0;
-    let bins = (2.0 * max_shift_px / bin_px).ceil() as usize + 1;
+    let bin_px = 3.0;
+    let bins = (2.0 * max_shift_px / bin_px).ceil() as usize + 2;
+    // Each vote goes into its bin and the eight around it, so the peak of this histogram
+    // is the peak of 3 × 3 bin sums; only touched bins are cleared afterwards.
     let mut histogram = vec![0u32; bins * bins];
+    let mut touched: Vec<usize> = Vec::new();
     let step = 1.5f64.to_radians();
     let n_steps = (search_rad / step).round() as i64;
     let radius_px = holder.sphere_radius_mm * px_per_mm;
-    let mut best: Option<(f64, Pose)> = None;
-    for k in -n_steps..=n_steps {
-        let theta = k as f64 * step;
-        let turned = nominal.compose(&Pose::new(
-            nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), theta),
-            Vector3::zeros(),
-        ));
-        let projected = project_all(camera, &turned, &holder.spheres_mm);
-        histogram.iter_mut().for_each(|h| *h = 0);
-        for p in projected.iter().flatten() {
-            if !camera.inside(p, radius_px) {
-                continue;
-            }
-            for d in detections {
-                let off = Vector2::new(d.col - p.x, d.row - p.y);
-                if off.x.abs() >= max_shift_px || off.y.abs() >= max_shift_px {
-                    continue;
-                }
-                let bx = ((off.x + max_shift_px) / bin_px) as usize;
-                let by = ((off.y + max_shift_px) / bin_px) as usize;
-                histogram[by * bins + bx] += 1;
-            }
-        }
-        // The peak of 3 × 3 bin sums (a shift can straddle bins).
-        let mut peak = (0u32, 0usize, 0usize);
-        for by in 1..bins - 1 {
-            for bx in 1..bins - 1 {
-                let mut s = 0;
-                for yy in by - 1..=by + 1 {
-                    for xx in bx - 1..=bx + 1 {
-                        s += histogram[yy * bins + xx];
+    let mut scored: Vec<(f64, Pose)> = Vec::new();
+    for &tx in tilts_rad {
+        for &ty in tilts_rad {
+            let tilted = nominal.compose(&Pose::new(
+                nalgebra::UnitQuaternion::from_scaled_axis(Vector3::new(tx, ty, 0.0)),
+                Vector3::zeros(),
+            ));
+            for k in -n_steps..=n_steps {
+                let theta = k as f64 * step;
+                let turned = tilted.compose(&Pose::new(
+                    nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), theta),
+                    Vector3::zeros(),
+                ));
+                let projected = project_all(camera, &turned, &holder.spheres_mm);
+                let mut peak = (0u32, 0usize);
+                for p in projected.iter().flatten() {
+                    if !camera.inside(p, radius_px) {
+                        continue;
+                    }
+                    for d in detections {
+                        let (ox, oy) = (d.col - p.x, d.row - p.y);
+                        if ox.abs() >= max_shift_px || oy.abs() >= max_shift_px {
+                            continue;
+                        }
+                        let bx = ((ox + max_shift_px) / bin_px) as usize + 1;
+                        let by = ((oy + max_shift_px) / bin_px) as usize + 1;
+                        for yy in by - 1..=by + 1 {
+                            for xx in bx - 1..=bx + 1 {
+                                let i = yy * bins + xx;
+                                if histogram[i] == 0 {
+                                    touched.push(i);
+                                }
+                                histogram[i] += 1;
+                                if histogram[i] > peak.0 {
+                                    peak = (histogram[i], i);
+                                }
+                            }
+                        }
                     }
                 }
-                if s > peak.0 {
-                    peak = (s, bx, by);
+                for &i in &touched {
+                    histogram[i] = 0;
                 }
+                touched.clear();
+                let shift = Vector2::new(
+                    ((peak.1 % bins) as f64 - 0.5) * bin_px - max_shift_px,
+                    ((peak.1 / bins) as f64 - 0.5) * bin_px - max_shift_px,
+                );
+                let mut matched = 0.0;
+                for p in projected.iter().flatten() {
+                    let target = p + shift;
+                    if detections
+                        .iter()
+                        .any(|d| (d.col - target.x).hypot(d.row - target.y) < 6.0)
+                    {
+                        matched += 1.0;
+                    }
+                }
+                let score = matched
+                    - 0.01 * (theta.abs() / step)
+                    - 0.01 * (tx.abs() + ty.abs()).to_degrees()
+                    - 0.001 * shift.norm();
+                let candidate = Pose::new(
+                    turned.rotation(),
+                    turned.translation_mm()
+                        + Vector3::new(shift.x * z / camera.fu_px, shift.y * z / camera.fv_px, 0.0),
+                );
+                scored.push((score, candidate));
             }
-        }
-        let shift = Vector2::new(
-            (peak.1 as f64 + 0.5) * bin_px - max_shift_px,
-            (peak.2 as f64 + 0.5) * bin_px - max_shift_px,
-        );
-        // Score: spheres with a detection within a few px after the shift; the nominal
-        // pose breaks ties (smaller turn and shift win).
-        let mut matched = 0.0;
-        for p in projected.iter().flatten() {
-            let target = p + shift;
-            if detections
-                .iter()
-                .any(|d| (d.col - target.x).hypot(d.row - target.y) < 6.0)
-            {
-                matched += 1.0;
-            }
-        }
-        let score = matched - 0.01 * (theta.abs() / step) - 0.001 * shift.norm();
-        let candidate = Pose::new(
-            turned.rotation(),
-            turned.translation_mm()
-                + Vector3::new(shift.x * z / camera.fu_px, shift.y * z / camera.fv_px, 0.0),
-        );
-        if best.as_ref().is_none_or(|b| score > b.0) {
-            best = Some((score, candidate));
         }
     }
-    best.map(|b| b.1).unwrap_or(*nominal)
+    scored.sort_by(|a, b| b.0.total_cmp(&a.0));
+    scored.into_iter().take(keep).map(|s| s.1).collect()
 }
 
 /// Fits the pose of one frame from its detections, starting from `nominal`.
@@ -474,13 +490,80 @@ pub fn fit_spheres(
             ),
         );
     }
-    let (mut pose, gates_px): (Pose, &[f64]) = match start {
-        Some(p) => (*p, &[1.5, 1.0, 1.0, 1.0]),
-        None => (
-            coarse_start(camera, nominal, holder, detections, options.search_rad),
-            &[20.0, 10.0, 5.0, 2.5, 1.5, 1.0, 1.0, 1.0],
-        ),
-    };
+    if let Some(p) = start {
+        return icp(
+            camera,
+            holder,
+            nominal,
+            detections,
+            options,
+            *p,
+            &[1.5, 1.0, 1.0, 1.0],
+        );
+    }
+    const GATES_PX: [f64; 8] = [20.0, 10.0, 5.0, 2.5, 1.5, 1.0, 1.0, 1.0];
+    let first = coarse_starts(
+        camera,
+        nominal,
+        holder,
+        detections,
+        options.search_rad,
+        &[0.0],
+        1,
+    );
+    let fit = icp(
+        camera, holder, nominal, detections, options, first[0], &GATES_PX,
+    );
+    if fit.status.is_ok() {
+        return fit;
+    }
+    // The nominal pose may be off by several degrees of tilt too: search wider, refine
+    // the best few starts, keep the one that matches most spheres.
+    let tilts: Vec<f64> = [-6.0f64, -3.0, 0.0, 3.0, 6.0]
+        .iter()
+        .map(|d| d.to_radians())
+        .collect();
+    let starts = coarse_starts(
+        camera,
+        nominal,
+        holder,
+        detections,
+        options.search_rad + 3f64.to_radians(),
+        &tilts,
+        3,
+    );
+    let mut best = fit;
+    for s in starts {
+        let candidate = icp(camera, holder, nominal, detections, options, s, &GATES_PX);
+        let better = match (candidate.status.is_ok(), best.status.is_ok()) {
+            (true, false) => true,
+            (false, true) => false,
+            _ => {
+                candidate.spheres_matched > best.spheres_matched
+                    || (candidate.spheres_matched == best.spheres_matched
+                        && candidate.rms_reprojection_px < best.rms_reprojection_px)
+            }
+        };
+        if better {
+            best = candidate;
+        }
+    }
+    best
+}
+
+/// Rounds of gated nearest-neighbour matching and robust LM from `start`, then the
+/// frame's status.
+fn icp(
+    camera: &Camera,
+    holder: &HolderModel,
+    nominal: &Pose,
+    detections: &[Detection],
+    options: &FitOptions,
+    start: Pose,
+    gates_px: &[f64],
+) -> FrameFit {
+    let n_det = detections.len();
+    let mut pose = start;
     let stable_from = gates_px.len() - 3;
     let radius_px =
         holder.sphere_radius_mm * camera.px_per_mm_at(nominal.translation_mm().z.max(1.0));
