@@ -6,6 +6,7 @@
 
 pub mod camera;
 pub mod detect;
+pub mod export;
 pub mod fit;
 mod frame;
 pub mod helix_cost;
