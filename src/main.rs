@@ -18,6 +18,8 @@ struct Cli {
 enum Command {
     /// Speed figures of a named case (B1, B2: projector and CG throughput).
     Bench(robct::cli::bench::BenchArgs),
+    /// Fit each frame's holder pose from its spheres and write calibration.json.
+    Calibrate(robct::cli::calibrate::CalibrateArgs),
     /// Reconstruct a volume from the frames a calibration.json lists.
     Reconstruct(robct::cli::reconstruct::ReconstructArgs),
 }
@@ -27,6 +29,7 @@ fn main() -> ExitCode {
     let ctx = robct::cli::Context { quiet: cli.quiet };
     let result: anyhow::Result<ExitCode> = match cli.command {
         Command::Bench(args) => robct::cli::bench::run(&ctx, args),
+        Command::Calibrate(args) => robct::cli::calibrate::run(&ctx, args),
         Command::Reconstruct(args) => robct::cli::reconstruct::run(&ctx, args),
     };
     match result {

@@ -13,7 +13,7 @@
 //!   (−(N − 1)/2 × spacing per axis).
 
 use crate::geometry::{Beam, BeamKind, Pose, ProjectionGeometry, Setup};
-use nalgebra::{Matrix3, Matrix3x4, Matrix4, Vector3};
+use nalgebra::{Matrix3, Matrix3x4, Matrix4};
 use std::fmt::Write;
 
 /// One ASTRA `cone_vec` row per pose: source, detector centre, u, v (mm, holder frame).
@@ -174,7 +174,7 @@ pub fn rtk_xml(setup: &Setup, poses: &[Pose]) -> String {
 mod tests {
     use super::*;
     use crate::geometry::PoseJson;
-    use nalgebra::Point3;
+    use nalgebra::{Point3, Vector3};
 
     fn poses() -> Vec<Pose> {
         [

@@ -60,10 +60,31 @@ pub fn calibrate_frame(
     options: &FrameOptions,
 ) -> (Detections, FrameFit) {
     let mut detections = detect_frame(line_integrals, camera, holder, nominal, options.median);
+    let fit = fit_detections(
+        line_integrals,
+        camera,
+        holder,
+        nominal,
+        &mut detections,
+        options,
+    );
+    (detections, fit)
+}
+
+/// The pose fit of a frame's detections; with tube refinement, the matched detections
+/// are refitted over the projected tube and replaced in `detections`.
+pub fn fit_detections(
+    line_integrals: &Image,
+    camera: &Camera,
+    holder: &HolderModel,
+    nominal: &Pose,
+    detections: &mut Detections,
+    options: &FrameOptions,
+) -> FrameFit {
     let fit = fit_frame(camera, holder, nominal, &detections.spheres, &options.fit);
     let refine = options.tube_refinement && options.fit.cost == Cost::Spheres;
     let (Some(tube), true, false) = (holder.tube, refine, fit.matches.is_empty()) else {
-        return (detections, fit);
+        return fit;
     };
     let pose = fit.fitted;
     let r0 = expected_radius_px(camera, holder, nominal);
@@ -100,15 +121,14 @@ pub fn calibrate_frame(
             detections.spheres[j] = refined;
         }
     }
-    let refit = fit_spheres(
+    fit_spheres(
         camera,
         holder,
         nominal,
         &detections.spheres,
         &options.fit,
         Some(&pose),
-    );
-    (detections, refit)
+    )
 }
 
 fn expected_radius_px(camera: &Camera, holder: &HolderModel, nominal: &Pose) -> f64 {

@@ -4,12 +4,14 @@
 //! (candidates and a sub-pixel fit of the projected-sphere profile, [`sphere_model`]),
 //! then pose fitting against the holder's sphere centres.
 
+pub mod bench;
 pub mod camera;
 pub mod detect;
 pub mod export;
 pub mod fit;
 mod frame;
 pub mod helix_cost;
+pub mod overlay;
 pub mod preprocess;
 pub mod score;
 pub mod sphere_model;
@@ -18,8 +20,7 @@ pub mod tube;
 pub use camera::Camera;
 pub use detect::{detect_spheres, DetectOptions, Detection, Detections};
 pub use fit::{fit_frame, Cost, FitOptions, FrameFit, FrameStatus, HolderModel, PoseStd};
-pub use frame::{calibrate_frame, detect_frame, FrameOptions};
-#[cfg(test)]
-pub(crate) mod scenes;
+pub use frame::{calibrate_frame, detect_frame, fit_detections, FrameOptions};
+pub mod scenes;
 #[cfg(test)]
 pub(crate) mod synthetic;

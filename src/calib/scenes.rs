@@ -1,4 +1,4 @@
-//! Simulated test scenes for calibration: the sim renderer (holder spheres, PLA tube,
+//! Simulated scenes for calibration tests and benchmarks: the sim renderer (holder spheres, PLA tube,
 //! walnut), Poisson counts with flat and dark, robot placement errors.
 
 use super::camera::{increment, Camera};

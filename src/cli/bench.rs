@@ -26,7 +26,7 @@ pub struct BenchArgs {
 }
 
 /// The cases `run_case` knows.
-pub const CASES: &[&str] = &["B1", "B2", "ik"];
+pub const CASES: &[&str] = &["B1", "B2", "calibrate", "ik"];
 
 /// One measured number with its unit.
 #[derive(Debug, Clone, PartialEq)]
@@ -116,6 +116,9 @@ fn run_case(args: &BenchArgs) -> anyhow::Result<CaseResult> {
     match args.case.as_str() {
         "B1" | "b1" => projector_case(crate::recon::ProjectorCase::b1()).map(figures),
         "B2" | "b2" => projector_case(crate::recon::ProjectorCase::b2()).map(figures),
+        "calibrate" => Ok(CaseResult::Json(crate::calib::bench::calibrate(
+            args.count.unwrap_or(12),
+        ))),
         "ik" => Ok(CaseResult::Json(crate::robot::bench::ik(
             args.count.unwrap_or(2000),
         ))),

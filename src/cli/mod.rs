@@ -2,6 +2,7 @@
 //! outputs. Every subcommand is `run(&Context, Args) -> anyhow::Result<ExitCode>`.
 
 pub mod bench;
+pub mod calibrate;
 pub mod reconstruct;
 
 /// Options shared by all subcommands.

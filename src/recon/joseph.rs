@@ -242,7 +242,10 @@ impl JosephProjector {
             hi = hi.min(t_source.max(t_pixel));
         }
         // NaN bounds (a degenerate ray) count as empty too.
-        if lo.partial_cmp(&hi).is_none_or(|o| o == std::cmp::Ordering::Greater) {
+        if lo
+            .partial_cmp(&hi)
+            .is_none_or(|o| o == std::cmp::Ordering::Greater)
+        {
             return empty;
         }
         // 1 <= lo <= hi <= n here, so truncation is floor and ceil costs one compare.

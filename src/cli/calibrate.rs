@@ -1,0 +1,328 @@
+//! `robct calibrate scan/ [--out calibration.json] [--overlays dir/] [--threads T]
+//! [--cost spheres|helix] [--median] [--export rtk geometry.xml] [--export astra vectors.txt]`:
+//! detects the holder's spheres in every frame, fits each frame's pose, writes
+//! calibration.json (FORMATS.md), optional overlays and exports. Exits non-zero when any
+//! frame failed, after writing everything.
+
+use super::Context;
+use crate::calib::{self, export, Camera, Cost, FrameOptions, HolderModel};
+use crate::geometry::Pose;
+use crate::io::frames::FrameReader;
+use crate::io::manifest::{relative_path, CalibFrame, CalibrationManifest, HolderRef, LoadedScan};
+use crate::progress;
+use crate::robot::model::{JointVector, RobotModel};
+use anyhow::{bail, Context as _};
+use rayon::prelude::*;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+/// Arguments of `robct calibrate`.
+#[derive(Debug, clap::Args)]
+pub struct CalibrateArgs {
+    /// The scan directory (or its scan.json).
+    pub scan: PathBuf,
+    /// Output calibration file.
+    #[arg(long, default_value = "calibration.json")]
+    pub out: PathBuf,
+    /// Write one overlay PNG per frame into this folder (detections red, nominal blue,
+    /// calibrated green).
+    #[arg(long)]
+    pub overlays: Option<PathBuf>,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Pose-fit cost: the individual spheres (default) or the paper's helix curve.
+    #[arg(long, value_enum, default_value_t = CostArg::Spheres)]
+    pub cost: CostArg,
+    /// Apply the paper's 5 × 5 median filter before detection.
+    #[arg(long)]
+    pub median: bool,
+    /// Export the calibrated geometry: `--export rtk geometry.xml` or
+    /// `--export astra vectors.txt` (repeatable).
+    #[arg(long, num_args = 2, value_names = ["KIND", "PATH"], action = clap::ArgAction::Append)]
+    pub export: Vec<String>,
+}
+
+/// `--cost`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum CostArg {
+    /// 50 individual spheres, gated nearest-neighbour matches, robust loss.
+    Spheres,
+    /// The paper's eq. 10: distance to the projected helix curve.
+    Helix,
+}
+
+/// What one frame produced.
+struct FrameOutcome {
+    frame: CalibFrame,
+    ok: bool,
+}
+
+/// Nominal poses of all frames: the given pose, or the robot's forward kinematics of the
+/// joint reading (`base_pose * FK_flange(q) * holder_in_flange`).
+fn nominal_poses(ctx: &Context, scan: &LoadedScan) -> anyhow::Result<Vec<Pose>> {
+    let setup = &scan.manifest.setup;
+    let needs_robot = scan.manifest.frames.iter().any(|f| f.joints_rad.is_some());
+    let robot = match (&setup.robot, needs_robot) {
+        (Some(r), true) => {
+            if r.urdf.is_some() {
+                None
+            } else {
+                Some((
+                    RobotModel::builtin_panda(),
+                    Pose::from_json(&r.base_pose),
+                    Pose::from_json(&r.holder_in_flange),
+                ))
+            }
+        }
+        _ => None,
+    };
+    let fk = |i: usize, q: &[f64]| -> anyhow::Result<Option<Pose>> {
+        let Some((model, base, mount)) = &robot else {
+            return Ok(None);
+        };
+        if q.len() != 7 {
+            bail!(
+                "{}: frames[{i}]: joints_rad has {} values, the Panda has 7",
+                scan.path.display(),
+                q.len()
+            );
+        }
+        let q = JointVector::from_column_slice(q);
+        Ok(Some(base.compose(&model.flange_pose(&q)).compose(mount)))
+    };
+    let mut poses = Vec::with_capacity(scan.manifest.frames.len());
+    for (i, f) in scan.manifest.frames.iter().enumerate() {
+        let from_joints = match &f.joints_rad {
+            Some(q) => fk(i, q)?,
+            None => None,
+        };
+        match (f.pose.as_ref().map(Pose::from_json), from_joints) {
+            (Some(p), Some(k)) => {
+                let (angle, dist) = p.distance_to(&k);
+                if dist > 1.0 || angle > 0.1f64.to_radians() {
+                    progress::info(
+                        ctx.quiet,
+                        format!(
+                            "warning: {}: frames[{i}] ({}): pose and joints_rad disagree by {dist:.2} mm / {:.2}°; using pose",
+                            scan.path.display(),
+                            f.file,
+                            angle.to_degrees()
+                        ),
+                    );
+                }
+                poses.push(p);
+            }
+            (Some(p), None) => poses.push(p),
+            (None, Some(k)) => poses.push(k),
+            (None, None) => bail!(
+                "{}: frames[{i}] ({}) has only joints_rad, and the setup has no built-in robot to turn them into a pose",
+                scan.path.display(),
+                f.file
+            ),
+        }
+    }
+    Ok(poses)
+}
+
+/// Runs `robct calibrate`.
+pub fn run(ctx: &Context, args: CalibrateArgs) -> anyhow::Result<ExitCode> {
+    let threads = args
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    if threads == 0 {
+        bail!("--threads must be at least 1");
+    }
+    if args.export.len() % 2 != 0 {
+        bail!("--export takes a kind and a path, e.g. --export rtk geometry.xml");
+    }
+    for pair in args.export.chunks(2) {
+        if pair[0] != "rtk" && pair[0] != "astra" {
+            bail!("--export {}: unknown kind (expected rtk or astra)", pair[0]);
+        }
+    }
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .context("cannot start the worker threads")?;
+    pool.install(|| calibrate(ctx, &args))
+}
+
+fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
+    let scan = LoadedScan::load(&args.scan)?;
+    let holder_desc = scan.holder()?;
+    let holder = HolderModel::new(&holder_desc);
+    let setup = scan.manifest.setup.clone();
+    let camera = Camera::new(&setup);
+    let nominals = nominal_poses(ctx, &scan)?;
+    let reader = FrameReader::new(&scan)?;
+    let mut options = FrameOptions {
+        median: args.median,
+        ..FrameOptions::default()
+    };
+    options.fit.cost = match args.cost {
+        CostArg::Spheres => Cost::Spheres,
+        CostArg::Helix => Cost::Helix,
+    };
+    if let Some(dir) = &args.overlays {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    let n = scan.manifest.frames.len();
+    let bar = progress::bar(n as u64, "calibrate", ctx.quiet);
+    let outcomes: Vec<anyhow::Result<FrameOutcome>> = (0..n)
+        .into_par_iter()
+        .map(|i| {
+            let out = calibrate_one(
+                &scan,
+                &reader,
+                &camera,
+                &holder,
+                &nominals[i],
+                i,
+                &options,
+                args.overlays.as_deref(),
+            );
+            bar.inc(1);
+            out
+        })
+        .collect();
+    bar.finish_and_clear();
+    let mut frames = Vec::with_capacity(n);
+    let mut failed = Vec::new();
+    for outcome in outcomes {
+        let o = outcome?;
+        if !o.ok {
+            failed.push(format!("{}: {}", o.frame.file, o.frame.status));
+        }
+        frames.push(o.frame);
+    }
+    let out_dir = match args.out.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    let holder_ref = match scan.manifest.holder.relocated(&scan.dir) {
+        HolderRef::Path(p) => HolderRef::Path(relative_path(Path::new(&p), &out_dir)),
+        inline => inline,
+    };
+    let manifest = CalibrationManifest {
+        setup: setup.clone(),
+        holder: holder_ref,
+        scan: relative_path(&scan.path, &out_dir),
+        frames,
+    };
+    crate::io::write_json(&args.out, &manifest)?;
+    let poses: Vec<Pose> = manifest
+        .frames
+        .iter()
+        .map(|f| Pose::from_json(&f.pose))
+        .collect();
+    for pair in args.export.chunks(2) {
+        let path = Path::new(&pair[1]);
+        let text = if pair[0] == "rtk" {
+            export::rtk_xml(&setup, &poses)
+        } else {
+            export::astra_text(&setup, &poses)
+        };
+        crate::io::atomic_write_bytes(path, text.as_bytes())?;
+    }
+    progress::info(
+        ctx.quiet,
+        format!(
+            "{n} frames: {} ok, {} failed; wrote {}",
+            n - failed.len(),
+            failed.len(),
+            args.out.display()
+        ),
+    );
+    for f in &failed {
+        eprintln!("  {f}");
+    }
+    Ok(if failed.is_empty() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    })
+}
+
+#[allow(clippy::too_many_arguments)]
+fn calibrate_one(
+    scan: &LoadedScan,
+    reader: &FrameReader,
+    camera: &Camera,
+    holder: &HolderModel,
+    nominal: &Pose,
+    index: usize,
+    options: &FrameOptions,
+    overlays: Option<&Path>,
+) -> anyhow::Result<FrameOutcome> {
+    let file = scan.manifest.frames[index].file.clone();
+    let failed = |reason: String| FrameOutcome {
+        frame: CalibFrame {
+            file: file.clone(),
+            status: format!("failed: {reason}"),
+            pose: nominal.to_json(),
+            nominal: Some(nominal.to_json()),
+            circles_detected: None,
+            spheres_matched: None,
+            rms_reprojection_px: None,
+            extra: serde_json::Map::new(),
+        },
+        ok: false,
+    };
+    let line_integrals = match reader.read_frame(scan, index) {
+        Ok(li) => li.image,
+        Err(e) => return Ok(failed(format!("cannot read the frame ({e})"))),
+    };
+    let (detections, fit) =
+        calib::calibrate_frame(&line_integrals, camera, holder, nominal, options);
+    let mut extra = serde_json::Map::new();
+    if let Some(std) = &fit.pose_std {
+        extra.insert(
+            "pose_std".to_string(),
+            serde_json::json!({
+                "rotation_deg": std.rotation_rad.map(f64::to_degrees),
+                "t_mm": std.translation_mm,
+            }),
+        );
+    }
+    extra.insert(
+        "fitted".to_string(),
+        serde_json::to_value(fit.fitted.to_json())?,
+    );
+    let frame = CalibFrame {
+        file: file.clone(),
+        status: fit.status.as_string(),
+        pose: fit.pose.to_json(),
+        nominal: Some(nominal.to_json()),
+        circles_detected: Some(fit.circles_detected),
+        spheres_matched: Some(fit.spheres_matched),
+        rms_reprojection_px: fit
+            .rms_reprojection_px
+            .is_finite()
+            .then_some(fit.rms_reprojection_px),
+        extra,
+    };
+    if let Some(dir) = overlays {
+        let radius_px =
+            holder.sphere_radius_mm * camera.px_per_mm_at(nominal.translation_mm().z.max(1.0));
+        let calibrated = fit.status.is_ok().then_some(&fit.pose);
+        let img = calib::overlay::overlay(
+            &line_integrals,
+            camera,
+            &holder.spheres_mm,
+            &detections.spheres,
+            nominal,
+            calibrated,
+            radius_px,
+        );
+        let stem = Path::new(&file).file_stem().map_or_else(
+            || format!("frame_{index:04}"),
+            |s| s.to_string_lossy().to_string(),
+        );
+        crate::io::png::write_rgb_png(&dir.join(format!("{stem}.png")), &img)?;
+    }
+    Ok(FrameOutcome {
+        ok: fit.status.is_ok(),
+        frame,
+    })
+}
