@@ -5,6 +5,7 @@
 //! arguments a user would type.
 
 pub mod bench;
+pub mod calibrate;
 pub mod holder;
 pub mod plan;
 pub mod reconstruct;
@@ -39,6 +40,8 @@ pub enum Command {
     Plan(plan::PlanArgs),
     /// Simulate an acquisition into a scan directory (or import a lab's frames).
     Scan(Box<scan::ScanArgs>),
+    /// Find the holder's spheres in every frame and fit each frame's pose.
+    Calibrate(Box<calibrate::CalibrateArgs>),
     /// Reconstruct a volume from the frames a calibration.json lists.
     Reconstruct(reconstruct::ReconstructArgs),
     /// Fit the holder's sphere helix; write the holder mesh as STL.
@@ -52,6 +55,7 @@ pub fn run_command(ctx: &Context, command: Command) -> anyhow::Result<ExitCode> 
     match command {
         Command::Plan(args) => plan::run(ctx, args),
         Command::Scan(args) => scan::run(ctx, *args),
+        Command::Calibrate(args) => calibrate::run(ctx, *args),
         Command::Reconstruct(args) => reconstruct::run(ctx, args),
         Command::Holder(args) => holder::run(ctx, args),
         Command::Bench(args) => bench::run(ctx, args),
