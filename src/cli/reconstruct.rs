@@ -48,6 +48,10 @@ pub struct ReconstructArgs {
     /// Worker threads (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Average B × B blocks of line integrals before reconstructing (a coarser, faster
+    /// detector; the principal point and pitch follow FORMATS.md's binning rule).
+    #[arg(long, default_value_t = 1)]
+    pub bin: usize,
 }
 
 /// `--geometry`.
@@ -114,6 +118,9 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
     let calibration = LoadedCalibration::load(&args.calibration)?;
     let scan = LoadedScan::load(&calibration.scan_path())
         .with_context(|| format!("{}: field \"scan\"", calibration.path.display()))?;
+    if args.bin == 0 {
+        bail!("--bin must be at least 1");
+    }
     let setup = &calibration.manifest.setup;
     let scan_detector = &scan.manifest.setup.detector;
     if (setup.detector.cols, setup.detector.rows) != (scan_detector.cols, scan_detector.rows) {
@@ -152,6 +159,20 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
         SolverArg::Cg => SolverKind::ConjugateGradient,
         SolverArg::Nonneg => SolverKind::NonNegative,
     };
+    let mut binned_setup = setup.clone();
+    if args.bin > 1 {
+        let d = &setup.detector;
+        if !d.cols.is_multiple_of(args.bin) || !d.rows.is_multiple_of(args.bin) {
+            bail!(
+                "--bin {}: the detector's {} × {} pixels are not a multiple of it",
+                args.bin,
+                d.cols,
+                d.rows
+            );
+        }
+        binned_setup.detector = d.binned(args.bin);
+    }
+    let setup = &binned_setup;
     let pixels = setup.detector.cols * setup.detector.rows;
     let needed = recon::memory_needed_bytes(&grid, pixels * frames.len(), threads, solver);
     if let Some(available) = available_memory_bytes() {
@@ -186,7 +207,8 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
         .zip(frames.par_iter())
         .map(|(out, frame)| {
             let line = reader.read(&scan.dir.join(&frame.file))?;
-            out.copy_from_slice(&line.image.data);
+            let image = crate::sim::binned(&line.image, args.bin)?;
+            out.copy_from_slice(&image.data);
             reading.inc(1);
             Ok(line.clamped)
         })
