@@ -7,6 +7,7 @@
 
 pub mod calib;
 pub mod cli;
+pub mod demo;
 pub mod error;
 pub mod eval;
 pub mod geometry;

@@ -6,6 +6,7 @@
 
 pub mod bench;
 pub mod calibrate;
+pub mod demo;
 pub mod holder;
 pub mod plan;
 pub mod reconstruct;
@@ -44,6 +45,8 @@ pub enum Command {
     Calibrate(Box<calibrate::CalibrateArgs>),
     /// Reconstruct a volume from the frames a calibration.json lists.
     Reconstruct(reconstruct::ReconstructArgs),
+    /// The whole chain on built-in defaults, with a report.
+    Demo(demo::DemoArgs),
     /// Fit the holder's sphere helix; write the holder mesh as STL.
     Holder(holder::HolderArgs),
     /// Speed figures of a named case (B1, B2, ik, collision, plan, render, calibrate).
@@ -57,6 +60,7 @@ pub fn run_command(ctx: &Context, command: Command) -> anyhow::Result<ExitCode> 
         Command::Scan(args) => scan::run(ctx, *args),
         Command::Calibrate(args) => calibrate::run(ctx, *args),
         Command::Reconstruct(args) => reconstruct::run(ctx, args),
+        Command::Demo(args) => demo::run(ctx, args),
         Command::Holder(args) => holder::run(ctx, args),
         Command::Bench(args) => bench::run(ctx, args),
     }

@@ -53,12 +53,18 @@ mod tests {
     #[test]
     fn figure_has_one_column_per_volume() {
         let grid = VolumeGrid::centred([6, 5, 4], 1.0, [0.0; 3]).unwrap();
-        let a = Volume { grid, data: (0..grid.len()).map(|i| i as f32).collect() };
+        let a = Volume {
+            grid,
+            data: (0..grid.len()).map(|i| i as f32).collect(),
+        };
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("fig.png");
         write_side_by_side(&p, &[&a, &a, &a], 2).unwrap();
         let img = image::open(&p).unwrap();
         assert_eq!(img.width(), 3 * (12 + GAP_PX) + GAP_PX);
-        assert_eq!(img.height(), (10 + GAP_PX) + (8 + GAP_PX) + (8 + GAP_PX) + GAP_PX);
+        assert_eq!(
+            img.height(),
+            (10 + GAP_PX) + (8 + GAP_PX) + (8 + GAP_PX) + GAP_PX
+        );
     }
 }

@@ -1,0 +1,501 @@
+//! `robct demo`: the whole chain on built-in defaults, file to file, as a user would run it —
+//! plan a trajectory in the default lab, scan the built-in walnut with robot placement
+//! errors, calibrate, and reconstruct three ways (true poses = what a precision rotation
+//! stage gives, nominal poses = the uncalibrated robot, calibrated poses), then score each
+//! against the phantom inside the holder and write a report.
+
+use super::Context;
+use crate::calib::score::{interior_grid, pose_error, quantile};
+use crate::calib::Camera;
+use crate::demo::{write_side_by_side, StagingDir};
+use crate::eval::{compare, cylinder_mask, Scores};
+use crate::geometry::{Pose, VolumeGrid};
+use crate::io::manifest::{load_truth, LoadedCalibration};
+use crate::io::{mhd, write_json};
+use crate::progress::info;
+use crate::sim::AnalyticPhantom;
+use anyhow::{bail, Context as _};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+/// How big a demo.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum DemoSize {
+    /// A few minutes on 2 cores: 720 × 720 frames, coarse volume from 4 × 4 binned frames.
+    Small,
+    /// The paper's sizes: 720 × 720 frames, 1000 projections, a 720³ volume of 0.1 mm.
+    Paper,
+}
+
+/// Which trajectory the robot runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum DemoTrajectory {
+    /// The paper's circle about the vertical holder axis.
+    Circle,
+    /// Viewing directions over the full sphere (what a rotation stage cannot do).
+    Sphere,
+}
+
+/// Arguments of `robct demo`.
+#[derive(Debug, clap::Args)]
+pub struct DemoArgs {
+    /// Output folder; refused when it exists and is not empty, unless --force.
+    #[arg(long, default_value = "demo-out")]
+    pub out: PathBuf,
+    /// small (minutes) or paper (the paper's sizes; hours).
+    #[arg(long, value_enum, default_value_t = DemoSize::Small)]
+    pub size: DemoSize,
+    /// circle (the paper's experiment) or sphere (full-sphere orientations).
+    #[arg(long, value_enum, default_value_t = DemoTrajectory::Circle)]
+    pub trajectory: DemoTrajectory,
+    /// Seed of the robot placement errors and the photon noise.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Number of projections (default: 120 small circle, 150 small sphere, 1000 paper).
+    #[arg(long)]
+    pub projections: Option<usize>,
+    /// Replace a non-empty output folder.
+    #[arg(long)]
+    pub force: bool,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+/// The sizes of one demo run.
+#[derive(Debug, Clone, Copy)]
+struct Sizes {
+    projections: usize,
+    recon_bin: usize,
+    volume: [usize; 3],
+    voxel_mm: f64,
+    iterations: usize,
+    error_mm: f64,
+    error_deg: f64,
+}
+
+impl Sizes {
+    fn new(args: &DemoArgs) -> Sizes {
+        let (projections, recon_bin, volume, voxel_mm) = match (args.size, args.trajectory) {
+            // The holder is 40 mm wide and 56 mm tall: the volume covers all of it so that
+            // the tube and spheres that every frame sees are inside the reconstruction.
+            (DemoSize::Small, DemoTrajectory::Circle) => (120, 4, [108, 108, 148], 0.4),
+            (DemoSize::Small, DemoTrajectory::Sphere) => (150, 4, [108, 108, 148], 0.4),
+            (DemoSize::Paper, _) => (1000, 1, [720, 720, 720], 0.1),
+        };
+        Sizes {
+            projections: args.projections.unwrap_or(projections),
+            recon_bin,
+            volume,
+            voxel_mm,
+            iterations: 50,
+            error_mm: 0.5,
+            error_deg: 0.5,
+        }
+    }
+}
+
+/// One row of the result table.
+#[derive(Debug, Clone, serde::Serialize)]
+struct Row {
+    name: &'static str,
+    poses: &'static str,
+    rmse_per_mm: f64,
+    psnr_db: f64,
+    ssim: f64,
+    pose_error_median_um: f64,
+    pose_error_p95_um: f64,
+}
+
+/// Runs one subcommand with the arguments a user would type, timing it.
+fn stage(
+    ctx: &Context,
+    times: &mut Vec<(String, f64)>,
+    name: &str,
+    argv: &[String],
+) -> anyhow::Result<ExitCode> {
+    info(ctx.quiet, format!("\n== {name}: robct {}", argv.join(" ")));
+    let start = Instant::now();
+    let code = super::dispatch(ctx, argv).with_context(|| format!("demo stage {name}"))?;
+    times.push((name.to_string(), start.elapsed().as_secs_f64()));
+    Ok(code)
+}
+
+fn s(p: &Path) -> String {
+    p.display().to_string()
+}
+
+/// Writes a calibration.json that gives every frame the pose `pick` chooses, so that
+/// `robct reconstruct` can run on true or nominal poses exactly as on calibrated ones.
+fn write_pose_variant(
+    calibration: &LoadedCalibration,
+    out: &Path,
+    pick: impl Fn(&crate::io::manifest::CalibFrame) -> anyhow::Result<crate::geometry::PoseJson>,
+) -> anyhow::Result<()> {
+    let mut manifest = calibration.manifest.clone();
+    for f in &mut manifest.frames {
+        f.pose = pick(f)?;
+        f.status = "ok".into();
+    }
+    write_json(out, &manifest)?;
+    Ok(())
+}
+
+/// Runs `robct demo`.
+pub fn run(ctx: &Context, args: DemoArgs) -> anyhow::Result<ExitCode> {
+    let sizes = Sizes::new(&args);
+    if sizes.projections < 8 {
+        bail!("--projections must be at least 8");
+    }
+    if args.size == DemoSize::Paper {
+        print_paper_estimate(&sizes);
+    }
+    let staging = StagingDir::new(&args.out, args.force)?;
+    let dir = staging.path().to_path_buf();
+    let threads: Vec<String> = args
+        .threads
+        .map(|t| vec!["--threads".to_string(), t.to_string()])
+        .unwrap_or_default();
+    let total = Instant::now();
+    let mut times = Vec::new();
+
+    // 1. The trajectory, as a user would write it.
+    let trajectory = dir.join("trajectory.json");
+    let spec = match args.trajectory {
+        DemoTrajectory::Circle => {
+            serde_json::json!({"kind": "circle", "count": sizes.projections, "range_deg": 360.0})
+        }
+        DemoTrajectory::Sphere => serde_json::json!({"kind": "sphere", "count": sizes.projections}),
+    };
+    write_json(&trajectory, &spec)?;
+
+    // 2. Plan it in the default lab.
+    let plan = dir.join("plan.json");
+    let mut argv = vec![
+        "plan".into(),
+        "--trajectory".into(),
+        s(&trajectory),
+        "--out".into(),
+        s(&plan),
+    ];
+    argv.extend(["--preview".into(), s(&dir.join("plan.png"))]);
+    if args.trajectory == DemoTrajectory::Sphere {
+        argv.push("--skip-unreachable".into());
+    }
+    stage(ctx, &mut times, "plan", &argv)?;
+
+    // 3. Scan the walnut with robot placement errors.
+    let scan = dir.join("scan");
+    let mut argv = vec![
+        "scan".into(),
+        "--plan".into(),
+        s(&plan),
+        "--out".into(),
+        s(&scan),
+    ];
+    argv.extend([
+        "--seed".into(),
+        args.seed.to_string(),
+        "--error-mm".into(),
+        sizes.error_mm.to_string(),
+        "--error-deg".into(),
+        sizes.error_deg.to_string(),
+    ]);
+    argv.extend(threads.iter().cloned());
+    stage(ctx, &mut times, "scan", &argv)?;
+
+    // 4. Calibrate (a failed frame is reported and keeps its nominal pose).
+    let calibration = dir.join("calibration.json");
+    let overlays = dir.join("overlays");
+    let mut argv = vec![
+        "calibrate".into(),
+        s(&scan),
+        "--out".into(),
+        s(&calibration),
+    ];
+    argv.extend(["--overlays".into(), s(&overlays)]);
+    argv.extend(threads.iter().cloned());
+    let calib_code = stage(ctx, &mut times, "calibrate", &argv)?;
+    let loaded = LoadedCalibration::load(&calibration)?;
+    let failed = loaded.manifest.frames.iter().filter(|f| !f.is_ok()).count();
+    keep_first_overlay(&overlays)?;
+
+    // 5. Reconstruct with true, nominal and calibrated poses.
+    let truth = load_truth(&scan.join("truth.json"))?;
+    let variants = [
+        (
+            "reference",
+            "true poses (precision stage)",
+            dir.join("poses_true.json"),
+        ),
+        (
+            "uncalibrated",
+            "nominal robot poses",
+            dir.join("poses_nominal.json"),
+        ),
+        ("calibrated", "calibrated poses", calibration.clone()),
+    ];
+    write_pose_variant(&loaded, &variants[0].2, |f| {
+        truth
+            .get(&f.file)
+            .copied()
+            .with_context(|| format!("truth.json has no pose for {}", f.file))
+    })?;
+    write_pose_variant(&loaded, &variants[1].2, |f| {
+        f.nominal
+            .with_context(|| format!("calibration.json: {} has no nominal pose", f.file))
+    })?;
+    let size = format!(
+        "{},{},{}",
+        sizes.volume[0], sizes.volume[1], sizes.volume[2]
+    );
+    let mut volumes = Vec::new();
+    for (name, _, poses) in &variants {
+        let out = dir.join(format!("vol_{name}.raw"));
+        let mut argv = vec![
+            "reconstruct".into(),
+            "--calibration".into(),
+            s(poses),
+            "--out".into(),
+            s(&out),
+        ];
+        argv.extend([
+            "--size".into(),
+            size.clone(),
+            "--voxel-mm".into(),
+            sizes.voxel_mm.to_string(),
+        ]);
+        argv.extend([
+            "--iterations".into(),
+            sizes.iterations.to_string(),
+            "--bin".into(),
+            sizes.recon_bin.to_string(),
+        ]);
+        argv.extend(threads.iter().cloned());
+        stage(ctx, &mut times, &format!("reconstruct ({name})"), &argv)?;
+        volumes.push(mhd::read_volume(&out)?);
+    }
+
+    // 6. Score against the phantom inside the holder.
+    let grid = VolumeGrid::centred(sizes.volume, sizes.voxel_mm, [0.0; 3])?;
+    let phantom = AnalyticPhantom::walnut().voxelise(&grid, 4);
+    mhd::write_volume(&dir.join("phantom.raw"), &phantom)?;
+    let holder = crate::holder::Holder::builtin();
+    let mask = cylinder_mask(
+        &grid,
+        holder.cylinder.inner_diameter_mm / 2.0,
+        holder.cylinder.height_mm,
+    );
+    let camera = Camera::new(&loaded.manifest.setup);
+    let pose_grid = interior_grid();
+    let mut rows = Vec::new();
+    for ((name, label, poses), volume) in variants.iter().zip(&volumes) {
+        let Scores {
+            rmse,
+            psnr_db,
+            ssim,
+        } = compare(volume, &phantom, &mask);
+        let used = LoadedCalibration::load(poses)?;
+        let errors_um: Vec<f64> = used
+            .manifest
+            .frames
+            .iter()
+            .filter_map(|f| {
+                let t = truth.get(&f.file)?;
+                let e = pose_error(
+                    &camera,
+                    &pose_grid,
+                    &Pose::from_json(&f.pose),
+                    &Pose::from_json(t),
+                );
+                Some(e.rms_displacement_mm * 1000.0)
+            })
+            .collect();
+        rows.push(Row {
+            name,
+            poses: label,
+            rmse_per_mm: rmse,
+            psnr_db,
+            ssim,
+            pose_error_median_um: quantile(&errors_um, 0.5),
+            pose_error_p95_um: quantile(&errors_um, 0.95),
+        });
+    }
+    let refs: Vec<&crate::geometry::Volume> = volumes.iter().chain([&phantom]).collect();
+    write_side_by_side(&dir.join("figure_slices.png"), &refs, 3)?;
+    let total_s = total.elapsed().as_secs_f64();
+    times.push(("total".into(), total_s));
+
+    let frames = loaded.manifest.frames.len();
+    write_json(
+        &dir.join("metrics.json"),
+        &serde_json::json!({
+            "trajectory": spec, "seed": args.seed, "frames": frames, "failed_frames": failed,
+            "volume_size": sizes.volume, "voxel_mm": sizes.voxel_mm, "iterations": sizes.iterations,
+            "reconstruction_bin": sizes.recon_bin, "error_mm": sizes.error_mm, "error_deg": sizes.error_deg,
+            "mask": {"radius_mm": holder.cylinder.inner_diameter_mm / 2.0, "height_mm": holder.cylinder.height_mm},
+            "rows": rows,
+        }),
+    )?;
+    let table = table_markdown(&rows);
+    let timing = timing_markdown(&times);
+    write_report(
+        &dir,
+        &args,
+        &sizes,
+        frames,
+        failed,
+        &table,
+        &timing,
+        calib_code != ExitCode::SUCCESS,
+    )?;
+    let done = staging.finish()?;
+    println!("\n{table}\n{timing}");
+    println!(
+        "{frames} frames, {failed} failed calibration; report: {}",
+        done.join("report.md").display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Keeps the overlay of the first frame only (the report shows one; a folder of hundreds
+/// of 720 × 720 PNGs would dwarf the rest of the demo).
+fn keep_first_overlay(dir: &Path) -> anyhow::Result<()> {
+    let mut names: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("reading {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "png"))
+        .collect();
+    names.sort();
+    for extra in names.iter().skip(1) {
+        std::fs::remove_file(extra).with_context(|| format!("removing {}", extra.display()))?;
+    }
+    Ok(())
+}
+
+fn table_markdown(rows: &[Row]) -> String {
+    let mut t = String::from(
+        "| reconstruction | poses | RMSE (1/mm) | PSNR (dB) | SSIM | pose error median (µm) | p95 (µm) |\n|---|---|---|---|---|---|---|\n",
+    );
+    for r in rows {
+        let _ = writeln!(
+            t,
+            "| {} | {} | {:.5} | {:.2} | {:.4} | {:.1} | {:.1} |",
+            r.name,
+            r.poses,
+            r.rmse_per_mm,
+            r.psnr_db,
+            r.ssim,
+            r.pose_error_median_um,
+            r.pose_error_p95_um
+        );
+    }
+    t
+}
+
+fn timing_markdown(times: &[(String, f64)]) -> String {
+    let mut t = String::from("| stage | time (s) |\n|---|---|\n");
+    for (name, secs) in times {
+        let _ = writeln!(t, "| {name} | {secs:.1} |");
+    }
+    t
+}
+
+#[allow(clippy::too_many_arguments)]
+fn write_report(
+    dir: &Path,
+    args: &DemoArgs,
+    sizes: &Sizes,
+    frames: usize,
+    failed: usize,
+    table: &str,
+    timing: &str,
+    any_failed: bool,
+) -> anyhow::Result<()> {
+    let overlay = std::fs::read_dir(dir.join("overlays"))
+        .ok()
+        .and_then(|mut d| d.next())
+        .and_then(|e| e.ok())
+        .map(|e| format!("overlays/{}", e.file_name().to_string_lossy()));
+    let mut r = String::new();
+    let _ = writeln!(
+        r,
+        "# robct demo — {:?} trajectory, {:?} size, seed {}\n",
+        args.trajectory, args.size, args.seed
+    );
+    let _ = writeln!(
+        r,
+        "{frames} projections of the built-in walnut in the calibration holder, robot placement \
+         errors σ {} mm and {}° per axis; reconstructions of {}×{}×{} voxels of {} mm from frames \
+         binned {}×{}, {} CG iterations; scores inside the holder interior (radius 17.5 mm).\n",
+        sizes.error_mm,
+        sizes.error_deg,
+        sizes.volume[0],
+        sizes.volume[1],
+        sizes.volume[2],
+        sizes.voxel_mm,
+        sizes.recon_bin,
+        sizes.recon_bin,
+        sizes.iterations
+    );
+    let _ = writeln!(r, "## Against the phantom\n\n{table}");
+    let _ =
+        writeln!(
+        r,
+        "Pose error: RMS 3-D displacement of a grid filling the holder interior between the poses \
+         used and the true poses. {failed} of {frames} frames failed calibration{}.\n",
+        if any_failed { " and kept their nominal poses" } else { "" }
+    );
+    let _ = writeln!(
+        r,
+        "## Centre slices\n\nColumns: reference (true poses), uncalibrated (nominal poses), calibrated, \
+         phantom. Rows: xy, xz, yz planes through the holder centre (one gray window for all).\n\n\
+         ![centre slices](figure_slices.png)\n"
+    );
+    if let Some(o) = overlay {
+        let _ = writeln!(
+            r,
+            "## Calibration of one frame\n\nRed crosses: detected spheres; blue: the holder's spheres \
+             projected at the nominal pose; green: at the calibrated pose.\n\n![overlay]({o})\n"
+        );
+    }
+    let _ = writeln!(
+        r,
+        "## The plan\n\n![plan](plan.png)\n\n## Time per stage\n\n{timing}"
+    );
+    let _ = writeln!(
+        r,
+        "Files: `trajectory.json` → `plan.json` → `scan/` → `calibration.json` → `vol_*.raw/.mhd`; \
+         `poses_true.json` and `poses_nominal.json` are calibration files with the true and nominal \
+         poses; `metrics.json` holds the numbers of the table; `phantom.raw` is the voxelised phantom."
+    );
+    crate::io::atomic_write_bytes(&dir.join("report.md"), r.as_bytes())?;
+    Ok(())
+}
+
+/// Prints how long the paper-size demo will take, from the benchmark throughputs of this
+/// kind of machine scaled to the paper's sizes, before anything starts.
+fn print_paper_estimate(sizes: &Sizes) {
+    let frames = sizes.projections as f64;
+    let pixels = 720.0 * 720.0;
+    let updates = frames * pixels * sizes.volume[0] as f64;
+    // Figures measured with `robct bench` on 2 cores (README "Performance").
+    let (render_s, calib_s, forward_rate, back_rate) = (0.25, 0.025, 1.5e9, 1.0e9);
+    let recon_s = sizes.iterations as f64 * (updates / forward_rate + updates / back_rate);
+    let total_s = frames * (render_s + calib_s) + 3.0 * recon_s;
+    let volume_gb = sizes.volume.iter().product::<usize>() as f64 * 4.0 / 1e9;
+    eprintln!(
+        "paper size: {} frames of 720 × 720, {}³ volume of {} mm ({volume_gb:.1} GB per volume).\n\
+         Estimated time on 2 cores: scan {:.0} min, calibrate {:.0} min, three reconstructions \
+         {:.1} h each — about {:.1} h in all.",
+        sizes.projections,
+        sizes.volume[0],
+        sizes.voxel_mm,
+        frames * render_s / 60.0,
+        frames * calib_s / 60.0,
+        recon_s / 3600.0,
+        total_s / 3600.0
+    );
+}
