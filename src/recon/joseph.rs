@@ -39,11 +39,25 @@ pub struct JosephProjector {
     offsets: Vec<usize>,
     /// Padded voxel counts (n + 2 per axis).
     padded: [usize; 3],
-    /// Element strides of the padded grid along x, y, z.
-    strides: [usize; 3],
-    /// Whether the AVX2 forward kernel may be used.
-    simd: bool,
+    /// Which CPU kernels the forward projection may use.
+    simd: Simd,
 }
+
+/// The forward kernels this CPU can run (ordered: each includes the ones before).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+enum Simd {
+    /// Plain scalar code.
+    None,
+    /// Eight rays in AVX2 lanes with masked gathers.
+    Avx2,
+    /// As `Avx2`, but where the eight rays cross a plane close together the two volume
+    /// rows they touch are loaded whole and the samples picked with AVX-512 permutes.
+    Avx512,
+}
+
+/// Extra zero floats after each padded volume, so that a 16-float window load that
+/// starts at a valid voxel never leaves the allocation.
+const WINDOW_SLACK: usize = 16;
 
 /// One frame's geometry in padded voxel coordinates (voxel (i, j, k) of the grid sits at
 /// (i + 1, j + 1, k + 1)).
@@ -102,7 +116,6 @@ impl JosephProjector {
                 grid.size
             )));
         }
-        let strides = [1, padded[0], padded[0] * padded[1]];
         let to_voxel_point = |p: [f64; 3]| {
             [
                 (p[0] - grid.origin_mm[0]) / grid.voxel_mm[0] + 1.0,
@@ -164,7 +177,6 @@ impl JosephProjector {
             frames,
             offsets,
             padded,
-            strides,
             simd: simd_available(),
         })
     }
@@ -242,7 +254,10 @@ impl JosephProjector {
             hi = hi.min(t_source.max(t_pixel));
         }
         // NaN bounds (a degenerate ray) count as empty too.
-        if lo.partial_cmp(&hi).is_none_or(|o| o == std::cmp::Ordering::Greater) {
+        if lo
+            .partial_cmp(&hi)
+            .is_none_or(|o| o == std::cmp::Ordering::Greater)
+        {
             return empty;
         }
         // 1 <= lo <= hi <= n here, so truncation is floor and ceil costs one compare.
@@ -283,18 +298,26 @@ impl JosephProjector {
         ray
     }
 
-    /// Strides (driving, a, b) of a ray's axes in the padded grid.
-    fn ray_strides(&self, axis: usize) -> (usize, usize, usize) {
-        let (ia, ib) = OTHER_AXES[axis];
-        (self.strides[axis], self.strides[ia], self.strides[ib])
+    /// Where the rays of driving axis `axis` read and write: (in the transposed copy?,
+    /// stride of the driving axis, stride of axis b). Axis a always has stride 1, so the
+    /// bilinear pairs are adjacent: x-driven rays use a copy stored y fastest (then x, z);
+    /// the others use the grid's own order (x fastest).
+    fn layout(&self, axis: usize) -> (bool, usize, usize) {
+        let [px, py, _] = self.padded;
+        match axis {
+            0 => (true, py, py * px),
+            1 => (false, px, px * py),
+            _ => (false, px * py, px),
+        }
     }
 
-    /// The volume copied into the zero-padded grid.
-    fn padded_copy(&self, x: &[f32]) -> Vec<f32> {
+    /// The volume copied into the zero-padded grid, in the grid's order (x fastest) or,
+    /// with `transposed`, y fastest.
+    fn padded_copy(&self, x: &[f32], transposed: bool) -> Vec<f32> {
         let [nx, ny, nz] = self.grid.size;
         let [px, py, _] = self.padded;
-        let mut padded = vec![0.0f32; self.padded_len()];
-        padded
+        let mut padded = vec![0.0f32; self.padded_len() + WINDOW_SLACK];
+        padded[..self.padded_len()]
             .par_chunks_mut(px * py)
             .enumerate()
             .filter(|(kp, _)| (1..=nz).contains(kp))
@@ -302,14 +325,20 @@ impl JosephProjector {
                 let k = kp - 1;
                 for j in 0..ny {
                     let src = &x[(k * ny + j) * nx..(k * ny + j + 1) * nx];
-                    slab[(j + 1) * px + 1..(j + 1) * px + 1 + nx].copy_from_slice(src);
+                    if transposed {
+                        for (i, &v) in src.iter().enumerate() {
+                            slab[(i + 1) * py + j + 1] = v;
+                        }
+                    } else {
+                        slab[(j + 1) * px + 1..(j + 1) * px + 1 + nx].copy_from_slice(src);
+                    }
                 }
             });
         padded
     }
 
-    /// Forward-projects one detector row.
-    fn forward_row(&self, padded: &[f32], frame: &FrameRays, row: usize, out: &mut [f32]) {
+    /// Forward-projects one detector row from the padded copies (native, transposed).
+    fn forward_row(&self, volumes: [&[f32]; 2], frame: &FrameRays, row: usize, out: &mut [f32]) {
         let mut col = 0;
         while col < frame.cols {
             let count = LANES.min(frame.cols - col);
@@ -318,25 +347,43 @@ impl JosephProjector {
                 *ray = self.ray(frame, col + lane, row);
             }
             #[cfg(target_arch = "x86_64")]
-            if self.simd && count == LANES && rays.iter().all(|r| r.axis == rays[0].axis) {
-                let (sd, sa, sb) = self.ray_strides(rays[0].axis);
-                // SAFETY: AVX2 was detected at construction; every ray's plane range was
-                // verified in bounds of the padded grid by `ray`.
-                let values = unsafe { avx2::forward_rays(padded, &rays, sd, sa, sb) };
+            if self.simd != Simd::None
+                && count == LANES
+                && rays.iter().all(|r| r.axis == rays[0].axis)
+            {
+                let (transposed, sd, sb) = self.layout(rays[0].axis);
+                let volume = volumes[transposed as usize];
+                // SAFETY: the kernel's CPU features were detected at construction; every
+                // ray's plane range was verified in bounds of the padded grid by `ray`, and
+                // the copies carry WINDOW_SLACK floats after the grid.
+                let values = unsafe {
+                    if self.simd == Simd::Avx512 {
+                        avx512::forward_rays(volume, &rays, sd, sb)
+                    } else {
+                        avx2::forward_rays(volume, &rays, sd, sb)
+                    }
+                };
                 out[col..col + LANES].copy_from_slice(&values);
                 col += count;
                 continue;
             }
             for (lane, ray) in rays.iter().enumerate().take(count) {
-                let (sd, sa, sb) = self.ray_strides(ray.axis);
-                out[col + lane] = forward_ray(padded, ray, sd, sa, sb);
+                let (transposed, sd, sb) = self.layout(ray.axis);
+                out[col + lane] = forward_ray(volumes[transposed as usize], ray, sd, sb);
             }
             col += count;
         }
     }
 
-    /// Back-projects frames `frames` of `proj` into the padded `volume` (accumulating).
-    fn back_frames(&self, proj: &[f32], frames: std::ops::Range<usize>, volume: &mut [f32]) {
+    /// Back-projects frames `frames` of `proj` into the padded volumes (accumulating); the
+    /// transposed one is allocated when the first x-driven ray needs it.
+    fn back_frames(
+        &self,
+        proj: &[f32],
+        frames: std::ops::Range<usize>,
+        native: &mut [f32],
+        transposed: &mut Vec<f32>,
+    ) {
         for f in frames {
             let frame = &self.frames[f];
             let data = &proj[self.frame_range(f)];
@@ -347,17 +394,25 @@ impl JosephProjector {
                         continue;
                     }
                     let ray = self.ray(frame, col, row);
-                    let (sd, sa, sb) = self.ray_strides(ray.axis);
-                    back_ray(volume, &ray, value, sd, sa, sb);
+                    let (in_transposed, sd, sb) = self.layout(ray.axis);
+                    let volume = if in_transposed {
+                        if transposed.is_empty() {
+                            *transposed = vec![0.0f32; self.padded_len()];
+                        }
+                        &mut transposed[..]
+                    } else {
+                        &mut native[..]
+                    };
+                    back_ray(volume, &ray, value, sd, sb);
                 }
             }
         }
     }
 
-    /// Forces the scalar forward kernel (to compare it with the SIMD one).
+    /// Restricts the forward kernels (to compare them with each other).
     #[cfg(test)]
-    fn without_simd(mut self) -> Self {
-        self.simd = false;
+    fn with_simd_at_most(mut self, simd: Simd) -> Self {
+        self.simd = simd.min(self.simd);
         self
     }
 }
@@ -374,7 +429,8 @@ impl LinearOperator for JosephProjector {
     fn forward(&self, x: &[f32], y: &mut [f32]) {
         assert_eq!(x.len(), self.domain_len(), "forward: volume length");
         assert_eq!(y.len(), self.range_len(), "forward: projection length");
-        let padded = self.padded_copy(x);
+        let native = self.padded_copy(x, false);
+        let transposed = self.padded_copy(x, true);
         let mut rows: Vec<(usize, usize, &mut [f32])> = Vec::new();
         let mut rest = y;
         for (f, frame) in self.frames.iter().enumerate() {
@@ -385,7 +441,7 @@ impl LinearOperator for JosephProjector {
             }
         }
         rows.into_par_iter().for_each(|(f, row, data)| {
-            self.forward_row(&padded, &self.frames[f], row, data);
+            self.forward_row([&native, &transposed], &self.frames[f], row, data);
         });
     }
 
@@ -394,13 +450,14 @@ impl LinearOperator for JosephProjector {
         assert_eq!(x.len(), self.domain_len(), "adjoint: volume length");
         let n_frames = self.frames.len();
         let parts = rayon::current_num_threads().clamp(1, n_frames);
-        let partials: Vec<Vec<f32>> = (0..parts)
+        let partials: Vec<(Vec<f32>, Vec<f32>)> = (0..parts)
             .into_par_iter()
             .map(|p| {
-                let mut volume = vec![0.0f32; self.padded_len()];
+                let mut native = vec![0.0f32; self.padded_len()];
+                let mut transposed = Vec::new();
                 let frames = p * n_frames / parts..(p + 1) * n_frames / parts;
-                self.back_frames(y, frames, &mut volume);
-                volume
+                self.back_frames(y, frames, &mut native, &mut transposed);
+                (native, transposed)
             })
             .collect();
         let [nx, ny, _] = self.grid.size;
@@ -409,10 +466,17 @@ impl LinearOperator for JosephProjector {
             for j in 0..ny {
                 let start = ((k + 1) * py + j + 1) * px + 1;
                 let out = &mut slab[j * nx..(j + 1) * nx];
-                out.copy_from_slice(&partials[0][start..start + nx]);
-                for part in &partials[1..] {
-                    for (o, v) in out.iter_mut().zip(&part[start..start + nx]) {
+                out.copy_from_slice(&partials[0].0[start..start + nx]);
+                for (native, _) in &partials[1..] {
+                    for (o, v) in out.iter_mut().zip(&native[start..start + nx]) {
                         *o += v;
+                    }
+                }
+                // The transposed partials hold voxel (i, j, k) at
+                // ((k + 1) * px + i + 1) * py + j + 1.
+                for (_, transposed) in partials.iter().filter(|p| !p.1.is_empty()) {
+                    for (i, o) in out.iter_mut().enumerate() {
+                        *o += transposed[((k + 1) * px + i + 1) * py + j + 1];
                     }
                 }
             }
@@ -438,21 +502,35 @@ fn clip(lo: &mut f64, hi: &mut f64, c0: f64, dc: f64, upper: f64) {
     *hi = hi.min(tmax);
 }
 
-/// Whether the AVX2 forward kernel can run on this CPU.
-fn simd_available() -> bool {
+/// The best forward kernel this CPU runs.
+fn simd_available() -> Simd {
     #[cfg(target_arch = "x86_64")]
     {
-        std::arch::is_x86_feature_detected!("avx2") && std::env::var_os("NOSIMD").is_none()
+        if std::env::var_os("NOSIMD").is_some() {
+            return Simd::None;
+        }
+        if std::env::var_os("NOAVX512").is_none()
+            && std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx512vl")
+            && std::arch::is_x86_feature_detected!("avx2")
+        {
+            Simd::Avx512
+        } else if std::arch::is_x86_feature_detected!("avx2") {
+            Simd::Avx2
+        } else {
+            Simd::None
+        }
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
-        false
+        Simd::None
     }
 }
 
-/// Bilinear sample at plane t of a ray; returns the base index and the two fractions.
+/// Bilinear footprint at plane t of a ray: base index (axis a has stride 1) and the two
+/// fractions.
 #[inline(always)]
-fn footprint(ray: &Ray, t: i32, sd: usize, sa: usize, sb: usize) -> (usize, f32, f32) {
+fn footprint(ray: &Ray, t: i32, sd: usize, sb: usize) -> (usize, f32, f32) {
     let tf = t as f32;
     let a = ray.a0 + tf * ray.da;
     let b = ray.b0 + tf * ray.db;
@@ -461,26 +539,22 @@ fn footprint(ray: &Ray, t: i32, sd: usize, sa: usize, sb: usize) -> (usize, f32,
     let (ia, ib) = unsafe { (a.to_int_unchecked::<i32>(), b.to_int_unchecked::<i32>()) };
     let fa = a - ia as f32;
     let fb = b - ib as f32;
-    (
-        t as usize * sd + ia as usize * sa + ib as usize * sb,
-        fa,
-        fb,
-    )
+    (t as usize * sd + ia as usize + ib as usize * sb, fa, fb)
 }
 
-/// The line integral of one ray through the padded volume.
-fn forward_ray(padded: &[f32], ray: &Ray, sd: usize, sa: usize, sb: usize) -> f32 {
+/// The line integral of one ray through a padded volume.
+fn forward_ray(padded: &[f32], ray: &Ray, sd: usize, sb: usize) -> f32 {
     let sample = |t: i32| {
-        let (base, fa, fb) = footprint(ray, t, sd, sa, sb);
-        debug_assert!(base + sa + sb < padded.len());
+        let (base, fa, fb) = footprint(ray, t, sd, sb);
+        debug_assert!(base + 1 + sb < padded.len());
         // SAFETY: `JosephProjector::ray` verified that every plane in t_lo..=t_hi has its
         // footprint inside the padded grid, which `padded` spans.
         let (v00, v10, v01, v11) = unsafe {
             (
                 *padded.get_unchecked(base),
-                *padded.get_unchecked(base + sa),
+                *padded.get_unchecked(base + 1),
                 *padded.get_unchecked(base + sb),
-                *padded.get_unchecked(base + sa + sb),
+                *padded.get_unchecked(base + 1 + sb),
             )
         };
         let v0 = v00 + fa * (v10 - v00);
@@ -501,13 +575,13 @@ fn forward_ray(padded: &[f32], ray: &Ray, sd: usize, sa: usize, sb: usize) -> f3
     (even + odd) * ray.weight_mm
 }
 
-/// Adds `value` times the ray's weights into the padded volume (the transpose of
+/// Adds `value` times the ray's weights into a padded volume (the transpose of
 /// [`forward_ray`]).
-fn back_ray(padded: &mut [f32], ray: &Ray, value: f32, sd: usize, sa: usize, sb: usize) {
+fn back_ray(padded: &mut [f32], ray: &Ray, value: f32, sd: usize, sb: usize) {
     let r = value * ray.weight_mm;
     for t in ray.t_lo..=ray.t_hi {
-        let (base, fa, fb) = footprint(ray, t, sd, sa, sb);
-        debug_assert!(base + sa + sb < padded.len());
+        let (base, fa, fb) = footprint(ray, t, sd, sb);
+        debug_assert!(base + 1 + sb < padded.len());
         let rb1 = r * fb;
         let rb0 = r - rb1;
         let w10 = rb0 * fa;
@@ -515,32 +589,37 @@ fn back_ray(padded: &mut [f32], ray: &Ray, value: f32, sd: usize, sa: usize, sb:
         // SAFETY: as in `forward_ray`, the footprint is in bounds for every plane.
         unsafe {
             *padded.get_unchecked_mut(base) += rb0 - w10;
-            *padded.get_unchecked_mut(base + sa) += w10;
+            *padded.get_unchecked_mut(base + 1) += w10;
             *padded.get_unchecked_mut(base + sb) += rb1 - w11;
-            *padded.get_unchecked_mut(base + sa + sb) += w11;
+            *padded.get_unchecked_mut(base + 1 + sb) += w11;
         }
     }
 }
 
+/// Eight rays in AVX2 lanes: their constants, and one masked-gather sample step.
 #[cfg(target_arch = "x86_64")]
-mod avx2 {
+mod lanes {
     use super::{Ray, LANES};
     use std::arch::x86_64::*;
 
-    /// Line integrals of eight rays that share a driving axis, one per AVX2 lane; lanes
-    /// outside their own plane range are masked off (no load), so they add nothing.
-    ///
-    /// # Safety
-    /// The CPU must support AVX2 and every ray's planes must have their footprint inside
-    /// `padded` (as `JosephProjector::ray` guarantees).
+    /// Per-lane constants of eight rays that share a driving axis.
+    pub(super) struct Lanes {
+        pub a0: __m256,
+        pub da: __m256,
+        pub b0: __m256,
+        pub db: __m256,
+        pub t_lo: __m256i,
+        pub t_hi: __m256i,
+        /// Planes any lane visits: `first..=last` (empty when first > last).
+        pub first: i32,
+        pub last: i32,
+        /// Planes every lane visits: `common_lo..=common_hi`.
+        pub common_lo: i32,
+        pub common_hi: i32,
+    }
+
     #[target_feature(enable = "avx2")]
-    pub(super) unsafe fn forward_rays(
-        padded: &[f32],
-        rays: &[Ray; LANES],
-        sd: usize,
-        sa: usize,
-        sb: usize,
-    ) -> [f32; LANES] {
+    pub(super) fn load(rays: &[Ray; LANES]) -> Lanes {
         let lanes = |f: fn(&Ray) -> f32| {
             let mut v = [0.0f32; LANES];
             for (o, r) in v.iter_mut().zip(rays) {
@@ -557,6 +636,7 @@ mod avx2 {
         let mut t_lo = [0i32; LANES];
         let mut t_hi = [0i32; LANES];
         let (mut first, mut last) = (i32::MAX, i32::MIN);
+        let (mut common_lo, mut common_hi) = (i32::MIN, i32::MAX);
         for (lane, r) in rays.iter().enumerate() {
             t_lo[lane] = r.t_lo;
             t_hi[lane] = r.t_hi;
@@ -564,55 +644,218 @@ mod avx2 {
                 first = first.min(r.t_lo);
                 last = last.max(r.t_hi);
             }
+            common_lo = common_lo.max(r.t_lo);
+            common_hi = common_hi.min(r.t_hi);
         }
-        let mut acc = _mm256_setzero_ps();
-        if first <= last {
-            let a0 = _mm256_loadu_ps(a0.as_ptr());
-            let da = _mm256_loadu_ps(da.as_ptr());
-            let b0 = _mm256_loadu_ps(b0.as_ptr());
-            let db = _mm256_loadu_ps(db.as_ptr());
-            let t_lo = _mm256_loadu_si256(t_lo.as_ptr() as *const __m256i);
-            let t_hi = _mm256_loadu_si256(t_hi.as_ptr() as *const __m256i);
-            let sa_v = _mm256_set1_epi32(sa as i32);
-            let sb_v = _mm256_set1_epi32(sb as i32);
-            let ones = _mm256_set1_epi32(-1);
-            let zero = _mm256_setzero_ps();
-            let p00 = padded.as_ptr();
-            let p10 = p00.add(sa);
-            let p01 = p00.add(sb);
-            let p11 = p00.add(sa + sb);
-            for t in first..=last {
-                let tv = _mm256_set1_epi32(t);
-                let outside =
-                    _mm256_or_si256(_mm256_cmpgt_epi32(t_lo, tv), _mm256_cmpgt_epi32(tv, t_hi));
-                let mask = _mm256_castsi256_ps(_mm256_xor_si256(outside, ones));
-                let tf = _mm256_set1_ps(t as f32);
-                let a = _mm256_add_ps(a0, _mm256_mul_ps(tf, da));
-                let b = _mm256_add_ps(b0, _mm256_mul_ps(tf, db));
-                let ia = _mm256_cvttps_epi32(a);
-                let ib = _mm256_cvttps_epi32(b);
-                let fa = _mm256_sub_ps(a, _mm256_cvtepi32_ps(ia));
-                let fb = _mm256_sub_ps(b, _mm256_cvtepi32_ps(ib));
-                let idx = _mm256_add_epi32(
-                    _mm256_add_epi32(_mm256_mullo_epi32(ia, sa_v), _mm256_mullo_epi32(ib, sb_v)),
-                    _mm256_set1_epi32(t * sd as i32),
-                );
-                let v00 = _mm256_mask_i32gather_ps::<4>(zero, p00, idx, mask);
-                let v10 = _mm256_mask_i32gather_ps::<4>(zero, p10, idx, mask);
-                let v01 = _mm256_mask_i32gather_ps::<4>(zero, p01, idx, mask);
-                let v11 = _mm256_mask_i32gather_ps::<4>(zero, p11, idx, mask);
-                let v0 = _mm256_add_ps(v00, _mm256_mul_ps(fa, _mm256_sub_ps(v10, v00)));
-                let v1 = _mm256_add_ps(v01, _mm256_mul_ps(fa, _mm256_sub_ps(v11, v01)));
-                let v = _mm256_add_ps(v0, _mm256_mul_ps(fb, _mm256_sub_ps(v1, v0)));
-                acc = _mm256_add_ps(acc, v);
+        // SAFETY: unaligned loads from local arrays of eight elements.
+        unsafe {
+            Lanes {
+                a0: _mm256_loadu_ps(a0.as_ptr()),
+                da: _mm256_loadu_ps(da.as_ptr()),
+                b0: _mm256_loadu_ps(b0.as_ptr()),
+                db: _mm256_loadu_ps(db.as_ptr()),
+                t_lo: _mm256_loadu_si256(t_lo.as_ptr() as *const __m256i),
+                t_hi: _mm256_loadu_si256(t_hi.as_ptr() as *const __m256i),
+                first,
+                last,
+                common_lo,
+                common_hi,
             }
         }
+    }
+
+    /// (ia, ib, fa, fb) of all lanes at plane t, with the scalar kernel's arithmetic.
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    pub(super) fn coords(l: &Lanes, t: i32) -> (__m256i, __m256i, __m256, __m256) {
+        let tf = _mm256_set1_ps(t as f32);
+        let a = _mm256_add_ps(l.a0, _mm256_mul_ps(tf, l.da));
+        let b = _mm256_add_ps(l.b0, _mm256_mul_ps(tf, l.db));
+        let ia = _mm256_cvttps_epi32(a);
+        let ib = _mm256_cvttps_epi32(b);
+        let fa = _mm256_sub_ps(a, _mm256_cvtepi32_ps(ia));
+        let fb = _mm256_sub_ps(b, _mm256_cvtepi32_ps(ib));
+        (ia, ib, fa, fb)
+    }
+
+    /// Bilinear interpolation of the four corner samples.
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    pub(super) fn bilinear(
+        v00: __m256,
+        v10: __m256,
+        v01: __m256,
+        v11: __m256,
+        fa: __m256,
+        fb: __m256,
+    ) -> __m256 {
+        let v0 = _mm256_add_ps(v00, _mm256_mul_ps(fa, _mm256_sub_ps(v10, v00)));
+        let v1 = _mm256_add_ps(v01, _mm256_mul_ps(fa, _mm256_sub_ps(v11, v01)));
+        _mm256_add_ps(v0, _mm256_mul_ps(fb, _mm256_sub_ps(v1, v0)))
+    }
+
+    /// The samples of all lanes at plane t; lanes outside their own plane range are
+    /// masked off (no load) and give 0.
+    ///
+    /// # Safety
+    /// Every lane's footprint at its own planes must lie inside the volume at `p`.
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    pub(super) unsafe fn gather_sample(
+        p: *const f32,
+        l: &Lanes,
+        t: i32,
+        sd: usize,
+        sb: usize,
+    ) -> __m256 {
+        let tv = _mm256_set1_epi32(t);
+        let outside = _mm256_or_si256(
+            _mm256_cmpgt_epi32(l.t_lo, tv),
+            _mm256_cmpgt_epi32(tv, l.t_hi),
+        );
+        let mask = _mm256_castsi256_ps(_mm256_xor_si256(outside, _mm256_set1_epi32(-1)));
+        let (ia, ib, fa, fb) = coords(l, t);
+        let idx = _mm256_add_epi32(
+            _mm256_add_epi32(ia, _mm256_mullo_epi32(ib, _mm256_set1_epi32(sb as i32))),
+            _mm256_set1_epi32(t * sd as i32),
+        );
+        let zero = _mm256_setzero_ps();
+        // SAFETY: only lanes inside their verified plane range load.
+        unsafe {
+            let v00 = _mm256_mask_i32gather_ps::<4>(zero, p, idx, mask);
+            let v10 = _mm256_mask_i32gather_ps::<4>(zero, p.add(1), idx, mask);
+            let v01 = _mm256_mask_i32gather_ps::<4>(zero, p.add(sb), idx, mask);
+            let v11 = _mm256_mask_i32gather_ps::<4>(zero, p.add(sb + 1), idx, mask);
+            bilinear(v00, v10, v01, v11, fa, fb)
+        }
+    }
+
+    /// The lane sums times each ray's step length.
+    #[target_feature(enable = "avx2")]
+    pub(super) fn finish(acc: __m256, rays: &[Ray; LANES]) -> [f32; LANES] {
         let mut out = [0.0f32; LANES];
-        _mm256_storeu_ps(out.as_mut_ptr(), acc);
+        // SAFETY: unaligned store into a local array of eight elements.
+        unsafe { _mm256_storeu_ps(out.as_mut_ptr(), acc) };
         for (o, r) in out.iter_mut().zip(rays) {
             *o *= r.weight_mm;
         }
         out
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use super::lanes::{finish, gather_sample, load};
+    use super::{Ray, LANES};
+    use std::arch::x86_64::*;
+
+    /// Line integrals of eight rays that share a driving axis, by masked gathers.
+    ///
+    /// # Safety
+    /// The CPU must support AVX2 and every ray's planes must have their footprint inside
+    /// `padded` (as `JosephProjector::ray` guarantees).
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn forward_rays(
+        padded: &[f32],
+        rays: &[Ray; LANES],
+        sd: usize,
+        sb: usize,
+    ) -> [f32; LANES] {
+        let l = load(rays);
+        let mut acc = _mm256_setzero_ps();
+        for t in l.first..=l.last {
+            // SAFETY: the caller's guarantee.
+            acc = _mm256_add_ps(acc, unsafe {
+                gather_sample(padded.as_ptr(), &l, t, sd, sb)
+            });
+        }
+        finish(acc, rays)
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use super::lanes::{bilinear, coords, finish, gather_sample, load};
+    use super::{Ray, LANES};
+    use std::arch::x86_64::*;
+
+    /// Largest lane spread |a_7 − a_0| (voxels) for which a 16-float window, started one
+    /// voxel below the lower end, holds every lane's pair even if f32 rounding moves a
+    /// lane's floor by one.
+    const MAX_SPREAD: f32 = 11.0;
+
+    /// Line integrals of eight rays that share a driving axis. On planes that all lanes
+    /// visit, with all lanes in one row b and within [`MAX_SPREAD`] along a, rows b and
+    /// b + 1 are loaded as 16-float windows and the samples picked by permutes; other
+    /// planes use masked gathers.
+    ///
+    /// # Safety
+    /// The CPU must support AVX2, AVX-512F and AVX-512VL; every ray's planes must have
+    /// their footprint inside `padded`, and `padded` must extend WINDOW_SLACK floats past
+    /// the grid.
+    #[target_feature(enable = "avx2,avx512f,avx512vl")]
+    pub(super) unsafe fn forward_rays(
+        padded: &[f32],
+        rays: &[Ray; LANES],
+        sd: usize,
+        sb: usize,
+    ) -> [f32; LANES] {
+        let p = padded.as_ptr();
+        let l = load(rays);
+        let mut acc = _mm256_setzero_ps();
+        let spread = |t: i32| {
+            let tf = t as f32;
+            let (r0, r7) = (&rays[0], &rays[LANES - 1]);
+            ((r7.a0 + tf * r7.da) - (r0.a0 + tf * r0.da)).abs()
+        };
+        let fast = l.common_lo <= l.common_hi
+            && spread(l.common_lo) <= MAX_SPREAD
+            && spread(l.common_hi) <= MAX_SPREAD;
+        if !fast {
+            for t in l.first..=l.last {
+                // SAFETY: the caller's guarantee.
+                acc = _mm256_add_ps(acc, unsafe { gather_sample(p, &l, t, sd, sb) });
+            }
+            return finish(acc, rays);
+        }
+        for t in (l.first..l.common_lo).chain(l.common_hi + 1..=l.last) {
+            // SAFETY: the caller's guarantee.
+            acc = _mm256_add_ps(acc, unsafe { gather_sample(p, &l, t, sd, sb) });
+        }
+        let one = _mm256_set1_epi32(1);
+        for t in l.common_lo..=l.common_hi {
+            let (ia, ib, fa, fb) = coords(&l, t);
+            let ib0 = _mm256_cvtsi256_si32(ib);
+            if _mm256_cmpeq_epi32_mask(ib, _mm256_set1_epi32(ib0)) != 0xFF {
+                // SAFETY: the caller's guarantee.
+                acc = _mm256_add_ps(acc, unsafe { gather_sample(p, &l, t, sd, sb) });
+                continue;
+            }
+            let base = _mm256_cvtsi256_si32(ia).min(_mm256_extract_epi32::<7>(ia)) - 1;
+            // base + 1 is a valid voxel of this plane and row, so the start is at worst the
+            // last padding voxel of the previous row (sd >= 1, t >= 1).
+            let start = t as usize * sd + ib0 as usize * sb + base as isize as usize;
+            let rel = _mm256_sub_epi32(ia, _mm256_set1_epi32(base));
+            let rel1 = _mm256_add_epi32(rel, one);
+            // SAFETY: both windows start inside the padded grid and end at most
+            // WINDOW_SLACK floats past it.
+            let (r0lo, r0hi, r1lo, r1hi) = unsafe {
+                let row0 = p.add(start);
+                let row1 = row0.add(sb);
+                (
+                    _mm256_loadu_ps(row0),
+                    _mm256_loadu_ps(row0.add(8)),
+                    _mm256_loadu_ps(row1),
+                    _mm256_loadu_ps(row1.add(8)),
+                )
+            };
+            let v00 = _mm256_permutex2var_ps(r0lo, rel, r0hi);
+            let v10 = _mm256_permutex2var_ps(r0lo, rel1, r0hi);
+            let v01 = _mm256_permutex2var_ps(r1lo, rel, r1hi);
+            let v11 = _mm256_permutex2var_ps(r1lo, rel1, r1hi);
+            acc = _mm256_add_ps(acc, bilinear(v00, v10, v01, v11, fa, fb));
+        }
+        finish(acc, rays)
     }
 }
 
@@ -699,7 +942,11 @@ mod tests {
             .collect();
         let projector = JosephProjector::new(&geometries, anisotropic_grid()).unwrap();
         assert_adjoint(&projector, "cone");
-        assert_adjoint(&projector.without_simd(), "cone, scalar");
+        assert_adjoint(
+            &projector.clone().with_simd_at_most(Simd::Avx2),
+            "cone, AVX2",
+        );
+        assert_adjoint(&projector.with_simd_at_most(Simd::None), "cone, scalar");
     }
 
     #[test]
@@ -723,17 +970,37 @@ mod tests {
             .iter()
             .map(|p| ProjectionGeometry::from_pose(&setup, p, BeamKind::Cone))
             .collect();
-        let projector = JosephProjector::new(&geometries, anisotropic_grid()).unwrap();
-        let x = random_vec(projector.domain_len(), 3);
-        let mut fast = vec![0.0; projector.range_len()];
-        let mut plain = vec![0.0; projector.range_len()];
-        projector.forward(&x, &mut fast);
-        projector.clone().without_simd().forward(&x, &mut plain);
-        for (i, (f, p)) in fast.iter().zip(&plain).enumerate() {
-            assert!(
-                (f - p).abs() <= 1e-5 * p.abs().max(1.0),
-                "ray {i}: {f} vs {p}"
-            );
+        // Plus a circular scan whose rays are one voxel apart (the permute path's case).
+        let circle = small_setup(40, 40, 2.7, [19.5, 19.5]);
+        let geometries: Vec<_> = geometries
+            .into_iter()
+            .chain((0..12).map(|i| {
+                let pose = circular_pose(i as f64 * 0.5, 400.0);
+                ProjectionGeometry::from_pose(&circle, &pose, BeamKind::Cone)
+            }))
+            .collect();
+        let grid = VolumeGrid::centred([30, 30, 30], 0.5, [0.0; 3]).unwrap();
+        for grid in [anisotropic_grid(), grid] {
+            let projector = JosephProjector::new(&geometries, grid).unwrap();
+            let x = random_vec(projector.domain_len(), 3);
+            let mut fast = vec![0.0; projector.range_len()];
+            let mut plain = vec![0.0; projector.range_len()];
+            projector
+                .clone()
+                .with_simd_at_most(Simd::None)
+                .forward(&x, &mut plain);
+            for level in [Simd::Avx2, Simd::Avx512] {
+                projector
+                    .clone()
+                    .with_simd_at_most(level)
+                    .forward(&x, &mut fast);
+                for (i, (f, p)) in fast.iter().zip(&plain).enumerate() {
+                    assert!(
+                        (f - p).abs() <= 1e-5 * p.abs().max(1.0),
+                        "{level:?} ray {i}: {f} vs {p}"
+                    );
+                }
+            }
         }
     }
 
