@@ -376,7 +376,8 @@ impl JosephProjector {
     }
 
     /// Back-projects frames `frames` of `proj` into the padded volumes (accumulating); the
-    /// transposed one is allocated when the first x-driven ray needs it.
+    /// transposed one is allocated when the first x-driven ray needs it. Both carry
+    /// WINDOW_SLACK floats after the grid for the AVX-512 window stores.
     fn back_frames(
         &self,
         proj: &[f32],
@@ -388,28 +389,64 @@ impl JosephProjector {
             let frame = &self.frames[f];
             let data = &proj[self.frame_range(f)];
             for row in 0..frame.rows {
-                for col in 0..frame.cols {
-                    let value = data[row * frame.cols + col];
-                    if value == 0.0 {
+                let values = &data[row * frame.cols..(row + 1) * frame.cols];
+                let mut col = 0;
+                while col < frame.cols {
+                    let count = LANES.min(frame.cols - col);
+                    let group = &values[col..col + count];
+                    if group.iter().all(|&v| v == 0.0) {
+                        col += count;
                         continue;
                     }
-                    let ray = self.ray(frame, col, row);
-                    let (in_transposed, sd, sb) = self.layout(ray.axis);
-                    let volume = if in_transposed {
-                        if transposed.is_empty() {
-                            *transposed = vec![0.0f32; self.padded_len()];
+                    let mut rays = [Ray::default(); LANES];
+                    for (lane, ray) in rays.iter_mut().enumerate().take(count) {
+                        *ray = self.ray(frame, col + lane, row);
+                    }
+                    #[cfg(target_arch = "x86_64")]
+                    if self.simd == Simd::Avx512
+                        && count == LANES
+                        && rays.iter().all(|r| r.axis == rays[0].axis)
+                    {
+                        let (volume, sd, sb) = self.volume_for(rays[0].axis, native, transposed);
+                        let mut lane_values = [0.0f32; LANES];
+                        lane_values.copy_from_slice(group);
+                        // SAFETY: AVX-512 was detected at construction; the rays' planes
+                        // were verified in bounds by `ray`; the volume has WINDOW_SLACK.
+                        unsafe { avx512::back_rays(volume, &rays, &lane_values, sd, sb) };
+                        col += count;
+                        continue;
+                    }
+                    for (ray, &value) in rays.iter().zip(group) {
+                        if value != 0.0 {
+                            let (volume, sd, sb) = self.volume_for(ray.axis, native, transposed);
+                            back_ray(volume, ray, value, sd, sb);
                         }
-                        &mut transposed[..]
-                    } else {
-                        &mut native[..]
-                    };
-                    back_ray(volume, &ray, value, sd, sb);
+                    }
+                    col += count;
                 }
             }
         }
     }
 
-    /// Restricts the forward kernels (to compare them with each other).
+    /// The partial volume (native or transposed, allocating the latter on first use) and
+    /// the strides for rays of driving axis `axis`.
+    fn volume_for<'a>(
+        &self,
+        axis: usize,
+        native: &'a mut [f32],
+        transposed: &'a mut Vec<f32>,
+    ) -> (&'a mut [f32], usize, usize) {
+        let (in_transposed, sd, sb) = self.layout(axis);
+        if !in_transposed {
+            return (native, sd, sb);
+        }
+        if transposed.is_empty() {
+            *transposed = vec![0.0f32; self.padded_len() + WINDOW_SLACK];
+        }
+        (&mut transposed[..], sd, sb)
+    }
+
+    /// Restricts the SIMD kernels (to compare them with each other).
     #[cfg(test)]
     fn with_simd_at_most(mut self, simd: Simd) -> Self {
         self.simd = simd.min(self.simd);
@@ -453,7 +490,7 @@ impl LinearOperator for JosephProjector {
         let partials: Vec<(Vec<f32>, Vec<f32>)> = (0..parts)
             .into_par_iter()
             .map(|p| {
-                let mut native = vec![0.0f32; self.padded_len()];
+                let mut native = vec![0.0f32; self.padded_len() + WINDOW_SLACK];
                 let mut transposed = Vec::new();
                 let frames = p * n_frames / parts..(p + 1) * n_frames / parts;
                 self.back_frames(y, frames, &mut native, &mut transposed);
@@ -857,6 +894,110 @@ mod avx512 {
         }
         finish(acc, rays)
     }
+
+    /// Adds `values` times the weights of eight rays that share a driving axis into
+    /// `padded` (the transpose of [`forward_rays`]). Where all lanes share row b and lie
+    /// within [`MAX_SPREAD`], each lane's four weights are summed into two 16-float
+    /// register windows (rows b and b + 1) by masked adds, which handles lanes that hit
+    /// the same voxel, and each window is added to memory once; other planes go lane by
+    /// lane.
+    ///
+    /// # Safety
+    /// As [`forward_rays`]; `padded` is written, and must extend WINDOW_SLACK floats past
+    /// the grid (the windows are stored back whole).
+    #[target_feature(enable = "avx2,avx512f,avx512vl")]
+    pub(super) unsafe fn back_rays(
+        padded: &mut [f32],
+        rays: &[Ray; LANES],
+        values: &[f32; LANES],
+        sd: usize,
+        sb: usize,
+    ) {
+        let l = load(rays);
+        let mut r = [0.0f32; LANES];
+        for ((r, ray), &v) in r.iter_mut().zip(rays).zip(values) {
+            *r = v * ray.weight_mm;
+        }
+        let spread = |t: i32| {
+            let tf = t as f32;
+            let (r0, r7) = (&rays[0], &rays[LANES - 1]);
+            ((r7.a0 + tf * r7.da) - (r0.a0 + tf * r0.da)).abs()
+        };
+        let fast = l.common_lo <= l.common_hi
+            && spread(l.common_lo) <= MAX_SPREAD
+            && spread(l.common_hi) <= MAX_SPREAD;
+        let p = padded.as_mut_ptr();
+        let lane_by_lane = |t: i32| {
+            for (ray, &r) in rays.iter().zip(&r) {
+                if t < ray.t_lo || t > ray.t_hi || r == 0.0 {
+                    continue;
+                }
+                let (base, fa, fb) = super::footprint(ray, t, sd, sb);
+                let rb1 = r * fb;
+                let rb0 = r - rb1;
+                let w10 = rb0 * fa;
+                let w11 = rb1 * fa;
+                // SAFETY: the ray's footprint at its own planes is in bounds.
+                unsafe {
+                    *p.add(base) += rb0 - w10;
+                    *p.add(base + 1) += w10;
+                    *p.add(base + sb) += rb1 - w11;
+                    *p.add(base + 1 + sb) += w11;
+                }
+            }
+        };
+        if !fast {
+            for t in l.first..=l.last {
+                lane_by_lane(t);
+            }
+            return;
+        }
+        for t in (l.first..l.common_lo).chain(l.common_hi + 1..=l.last) {
+            lane_by_lane(t);
+        }
+        // SAFETY: unaligned load from a local array of eight elements.
+        let r_v = unsafe { _mm256_loadu_ps(r.as_ptr()) };
+        let iota = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+        let iota_minus_one = _mm512_sub_epi32(iota, _mm512_set1_epi32(1));
+        for t in l.common_lo..=l.common_hi {
+            let (ia, ib, fa, fb) = coords(&l, t);
+            let ib0 = _mm256_cvtsi256_si32(ib);
+            if _mm256_cmpeq_epi32_mask(ib, _mm256_set1_epi32(ib0)) != 0xFF {
+                lane_by_lane(t);
+                continue;
+            }
+            let base = _mm256_cvtsi256_si32(ia).min(_mm256_extract_epi32::<7>(ia)) - 1;
+            let start = t as usize * sd + ib0 as usize * sb + base as isize as usize;
+            let rel = _mm512_castsi256_si512(_mm256_sub_epi32(ia, _mm256_set1_epi32(base)));
+            let rb1 = _mm256_mul_ps(r_v, fb);
+            let rb0 = _mm256_sub_ps(r_v, rb1);
+            let w10 = _mm256_mul_ps(rb0, fa);
+            let w11 = _mm256_mul_ps(rb1, fa);
+            let w00 = _mm512_castps256_ps512(_mm256_sub_ps(rb0, w10));
+            let w01 = _mm512_castps256_ps512(_mm256_sub_ps(rb1, w11));
+            let (w10, w11) = (_mm512_castps256_ps512(w10), _mm512_castps256_ps512(w11));
+            let mut row0 = _mm512_setzero_ps();
+            let mut row1 = _mm512_setzero_ps();
+            for lane in 0..LANES as i32 {
+                let pick = _mm512_set1_epi32(lane);
+                let at = _mm512_permutexvar_epi32(pick, rel);
+                let here = _mm512_cmpeq_epi32_mask(iota, at);
+                let next = _mm512_cmpeq_epi32_mask(iota_minus_one, at);
+                row0 = _mm512_mask_add_ps(row0, here, row0, _mm512_permutexvar_ps(pick, w00));
+                row0 = _mm512_mask_add_ps(row0, next, row0, _mm512_permutexvar_ps(pick, w10));
+                row1 = _mm512_mask_add_ps(row1, here, row1, _mm512_permutexvar_ps(pick, w01));
+                row1 = _mm512_mask_add_ps(row1, next, row1, _mm512_permutexvar_ps(pick, w11));
+            }
+            // SAFETY: both windows start inside the padded grid and end at most
+            // WINDOW_SLACK floats past it; this thread owns the volume.
+            unsafe {
+                let at0 = p.add(start);
+                let at1 = at0.add(sb);
+                _mm512_storeu_ps(at0, _mm512_add_ps(_mm512_loadu_ps(at0), row0));
+                _mm512_storeu_ps(at1, _mm512_add_ps(_mm512_loadu_ps(at1), row1));
+            }
+        }
+    }
 }
 
 #[cfg(test)]
@@ -989,6 +1130,20 @@ mod tests {
                 .clone()
                 .with_simd_at_most(Simd::None)
                 .forward(&x, &mut plain);
+            let y = random_vec(projector.range_len(), 4);
+            let mut back_plain = vec![0.0; projector.domain_len()];
+            let mut back_fast = vec![0.0; projector.domain_len()];
+            projector
+                .clone()
+                .with_simd_at_most(Simd::None)
+                .adjoint(&y, &mut back_plain);
+            projector.adjoint(&y, &mut back_fast);
+            for (i, (f, p)) in back_fast.iter().zip(&back_plain).enumerate() {
+                assert!(
+                    (f - p).abs() <= 1e-5 * p.abs().max(1.0),
+                    "back projection, voxel {i}: {f} vs {p}"
+                );
+            }
             for level in [Simd::Avx2, Simd::Avx512] {
                 projector
                     .clone()
