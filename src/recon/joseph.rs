@@ -16,11 +16,18 @@
 //! - each ray's plane range is clipped once, analytically, and then verified with the very
 //!   f32 arithmetic that the loop uses (the per-plane coordinate `a0 + t * da` is monotone
 //!   in t under IEEE rounding, so checking the two ends proves every step in bounds);
-//! - forward projection runs eight adjacent rays of a detector row in AVX2 lanes (masked
-//!   gathers) where the CPU has AVX2, scalar otherwise;
-//! - back projection scatters into one padded partial volume per thread (no atomics), each
-//!   thread taking a contiguous block of frames; the partials are summed in thread order, so
-//!   the result is reproducible for a given thread count.
+//! - axis a (along which bilinear pairs lie) always has stride 1: rays driven along x
+//!   read a copy stored y fastest, the others the grid's own order (x fastest);
+//! - eight adjacent rays of a detector row run in SIMD lanes. With AVX-512, on planes where
+//!   the eight rays cross close together in one volume row, the forward projection loads
+//!   rows b and b + 1 as 16-float windows and picks its samples by permutes, and the back
+//!   projection sums the eight rays' weights into such windows in registers (masked adds,
+//!   so lanes that hit the same voxel add up) and adds each window to memory once; other
+//!   planes use AVX2 masked gathers (forward) or go ray by ray (back); scalar code
+//!   elsewhere;
+//! - back projection writes into one padded partial volume per thread (no atomics), each
+//!   thread taking a contiguous block of frames; the partials are summed in thread order,
+//!   so the result is reproducible for a given thread count.
 
 use super::LinearOperator;
 use crate::error::{Error, Result};
@@ -39,11 +46,12 @@ pub struct JosephProjector {
     offsets: Vec<usize>,
     /// Padded voxel counts (n + 2 per axis).
     padded: [usize; 3],
-    /// Which CPU kernels the forward projection may use.
+    /// Which CPU kernels the projections may use.
     simd: Simd,
 }
 
-/// The forward kernels this CPU can run (ordered: each includes the ones before).
+/// The kernels this CPU can run (ordered: each includes the ones before).
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 enum Simd {
     /// Plain scalar code.
@@ -543,11 +551,7 @@ fn clip(lo: &mut f64, hi: &mut f64, c0: f64, dc: f64, upper: f64) {
 fn simd_available() -> Simd {
     #[cfg(target_arch = "x86_64")]
     {
-        if std::env::var_os("NOSIMD").is_some() {
-            return Simd::None;
-        }
-        if std::env::var_os("NOAVX512").is_none()
-            && std::arch::is_x86_feature_detected!("avx512f")
+        if std::arch::is_x86_feature_detected!("avx512f")
             && std::arch::is_x86_feature_detected!("avx512vl")
             && std::arch::is_x86_feature_detected!("avx2")
         {

@@ -82,9 +82,9 @@ pub fn reconstruct_with_progress(
 }
 
 /// Bytes a reconstruction holds at its peak: the solver's volume-sized vectors (3), the
-/// projector's padded copy for a forward pass and one padded partial volume per thread
-/// for a back projection, and the projection-sized vectors (the data plus the solver's 2,
-/// or 3 for the non-negative solver).
+/// projector's scratch (two padded layouts per thread during a back projection, which
+/// is more than the two copies of a forward pass), and the projection-sized vectors (the
+/// data plus the solver's 2, or 3 for the non-negative solver).
 pub fn memory_needed_bytes(
     grid: &VolumeGrid,
     projection_values: usize,
@@ -97,7 +97,7 @@ pub fn memory_needed_bytes(
         SolverKind::ConjugateGradient => 3,
         SolverKind::NonNegative => 4,
     };
-    grid.bytes() * 3 + padded * (1 + threads as u128) + projection * range_vectors
+    grid.bytes() * 3 + padded * 2 * threads.max(1) as u128 + projection * range_vectors
 }
 
 #[cfg(test)]
