@@ -111,6 +111,22 @@ fn projector_case(case: crate::recon::ProjectorCase) -> anyhow::Result<Vec<Figur
         Figure::new("forward_s_per_pass", t.forward_s_per_pass, "s"),
         Figure::new("back_s_per_pass", t.back_s_per_pass, "s"),
         Figure::new("cg_s_per_iteration", t.cg_s_per_iteration, "s"),
+        Figure::new(
+            "forward_cpu_s_per_pass",
+            t.forward_cpu_s_per_pass,
+            "s (all threads)",
+        ),
+        Figure::new(
+            "back_cpu_s_per_pass",
+            t.back_cpu_s_per_pass,
+            "s (all threads)",
+        ),
+        Figure::new(
+            "cg_cpu_s_per_iteration",
+            t.cg_cpu_s_per_iteration,
+            "s (all threads)",
+        ),
+        Figure::new("cpu_share", t.cpu_share, "of the threads' cores"),
     ])
 }
 

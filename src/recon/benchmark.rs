@@ -45,6 +45,41 @@ pub struct ProjectorTimings {
     pub back_updates_per_s: f64,
     /// Seconds per CG iteration (mean over the timed iterations).
     pub cg_s_per_iteration: f64,
+    /// Processor time (all threads) per forward pass, s; NaN where unknown. On a shared
+    /// machine wall time includes waiting for the cores; this does not.
+    pub forward_cpu_s_per_pass: f64,
+    /// Processor time per back projection pass, s.
+    pub back_cpu_s_per_pass: f64,
+    /// Processor time per CG iteration, s.
+    pub cg_cpu_s_per_iteration: f64,
+    /// Processor time of the whole run / (wall time × threads): 1 when the threads had the
+    /// cores to themselves.
+    pub cpu_share: f64,
+}
+
+/// Processor time (user + system) this process has used, s, from /proc/self/stat; `None`
+/// where that file does not exist.
+fn process_cpu_s() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the parenthesised command name; utime and stime are fields 14 and 15,
+    // in clock ticks of 1/100 s (USER_HZ).
+    let rest = stat.rsplit_once(')')?.1;
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = fields.get(11)?.parse::<f64>().ok()? + fields.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
+}
+
+/// Wall and processor seconds of `f`.
+fn timed(f: &mut dyn FnMut()) -> (f64, f64) {
+    let cpu = process_cpu_s();
+    let start = Instant::now();
+    f();
+    let wall = start.elapsed().as_secs_f64();
+    let cpu = match (cpu, process_cpu_s()) {
+        (Some(a), Some(b)) => b - a,
+        _ => f64::NAN,
+    };
+    (wall, cpu)
 }
 
 impl ProjectorCase {
@@ -100,15 +135,17 @@ impl ProjectorCase {
         // Warm-up pass each way (page faults, caches), then the timed ones.
         projector.forward(&volume, &mut projections);
         projector.adjoint(&projections, &mut back);
-        let time = |f: &mut dyn FnMut()| {
-            let start = Instant::now();
+        let reps = self.repetitions as f64;
+        let (forward_s, forward_cpu_s) = timed(&mut || {
             for _ in 0..self.repetitions {
-                f();
+                projector.forward(&volume, &mut projections);
             }
-            start.elapsed().as_secs_f64() / self.repetitions as f64
-        };
-        let forward_s = time(&mut || projector.forward(&volume, &mut projections));
-        let back_s = time(&mut || projector.adjoint(&projections, &mut back));
+        });
+        let (back_s, back_cpu_s) = timed(&mut || {
+            for _ in 0..self.repetitions {
+                projector.adjoint(&projections, &mut back);
+            }
+        });
         drop(back);
         let options = SolverOptions {
             iterations: self.cg_iterations,
@@ -118,26 +155,33 @@ impl ProjectorCase {
         let mut started = None;
         let mut finished = None;
         conjugate_gradient(&projector, &projections, None, &options, &mut |report| {
-            let now = Instant::now();
+            let now = (Instant::now(), process_cpu_s().unwrap_or(f64::NAN));
             if report.iteration == 0 {
                 started = Some(now);
             }
             finished = Some((report.iteration, now));
         })?;
-        let cg_s = match (started, finished) {
-            (Some(s), Some((iterations, f))) if iterations > 0 => {
-                (f - s).as_secs_f64() / iterations as f64
-            }
-            _ => f64::NAN,
+        let (cg_s, cg_cpu_s) = match (started, finished) {
+            (Some(s), Some((iterations, f))) if iterations > 0 => (
+                (f.0 - s.0).as_secs_f64() / iterations as f64,
+                (f.1 - s.1) / iterations as f64,
+            ),
+            _ => (f64::NAN, f64::NAN),
         };
+        let wall = forward_s + back_s + cg_s * self.cg_iterations as f64;
+        let cpu = forward_cpu_s + back_cpu_s + cg_cpu_s * self.cg_iterations as f64;
         let updates = (self.frames * n * n * self.voxels) as f64;
         Ok(ProjectorTimings {
             updates_per_pass: updates,
-            forward_s_per_pass: forward_s,
-            back_s_per_pass: back_s,
-            forward_updates_per_s: updates / forward_s,
-            back_updates_per_s: updates / back_s,
+            forward_s_per_pass: forward_s / reps,
+            back_s_per_pass: back_s / reps,
+            forward_updates_per_s: updates * reps / forward_s,
+            back_updates_per_s: updates * reps / back_s,
             cg_s_per_iteration: cg_s,
+            forward_cpu_s_per_pass: forward_cpu_s / reps,
+            back_cpu_s_per_pass: back_cpu_s / reps,
+            cg_cpu_s_per_iteration: cg_cpu_s,
+            cpu_share: cpu / (wall * rayon::current_num_threads() as f64),
         })
     }
 }
