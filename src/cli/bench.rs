@@ -20,10 +20,13 @@ pub struct BenchArgs {
     /// Worker threads (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Problem size where a case has one (ik: number of poses).
+    #[arg(long)]
+    pub count: Option<usize>,
 }
 
 /// The cases `run_case` knows.
-pub const CASES: &[&str] = &["B1", "B2"];
+pub const CASES: &[&str] = &["B1", "B2", "calibrate", "ik"];
 
 /// One measured number with its unit.
 #[derive(Debug, Clone, PartialEq)]
@@ -61,36 +64,64 @@ pub fn run(ctx: &Context, args: BenchArgs) -> anyhow::Result<ExitCode> {
             format!("bench {} on {threads} threads", args.case),
         );
     }
-    let mut figures = pool.install(|| run_case(&args.case))?;
-    figures.push(Figure::new(
-        "peak_rss_mb",
-        peak_rss_mb().unwrap_or(f64::NAN),
-        "MB",
-    ));
+    let result = pool.install(|| run_case(&args))?;
+    let mut object = serde_json::Map::new();
+    object.insert("case".into(), args.case.clone().into());
+    object.insert("threads".into(), threads.into());
+    match result {
+        CaseResult::Figures(mut figures) => {
+            figures.push(Figure::new(
+                "peak_rss_mb",
+                peak_rss_mb().unwrap_or(f64::NAN),
+                "MB",
+            ));
+            if !args.json {
+                for f in &figures {
+                    println!("{:<24} {:>12.4e} {}", f.name, f.value, f.unit);
+                }
+                return Ok(ExitCode::SUCCESS);
+            }
+            for f in &figures {
+                let value = serde_json::Number::from_f64(f.value)
+                    .map(serde_json::Value::Number)
+                    .unwrap_or(serde_json::Value::Null);
+                object.insert(f.name.into(), value);
+            }
+        }
+        CaseResult::Json(value) => {
+            object.insert("results".into(), value);
+            if let Some(mb) = peak_rss_mb() {
+                object.insert("peak_rss_mb".into(), mb.into());
+            }
+        }
+    }
+    let value = serde_json::Value::Object(object);
     if args.json {
-        let mut object = serde_json::Map::new();
-        object.insert("case".into(), args.case.clone().into());
-        object.insert("threads".into(), threads.into());
-        for f in &figures {
-            let value = serde_json::Number::from_f64(f.value)
-                .map(serde_json::Value::Number)
-                .unwrap_or(serde_json::Value::Null);
-            object.insert(f.name.into(), value);
-        }
-        println!("{}", serde_json::Value::Object(object));
+        println!("{value}");
     } else {
-        for f in &figures {
-            println!("{:<24} {:>12.4e} {}", f.name, f.value, f.unit);
-        }
+        println!("{}", serde_json::to_string_pretty(&value)?);
     }
     Ok(ExitCode::SUCCESS)
 }
 
+/// What a case measured: flat figures with units, or a structured JSON report.
+enum CaseResult {
+    Figures(Vec<Figure>),
+    Json(serde_json::Value),
+}
+
 /// Runs one case by name.
-fn run_case(case: &str) -> anyhow::Result<Vec<Figure>> {
-    match case {
-        "B1" | "b1" => projector_case(crate::recon::ProjectorCase::b1()),
-        "B2" | "b2" => projector_case(crate::recon::ProjectorCase::b2()),
+fn run_case(args: &BenchArgs) -> anyhow::Result<CaseResult> {
+    let figures = CaseResult::Figures;
+    match args.case.as_str() {
+        "B1" | "b1" => projector_case(crate::recon::ProjectorCase::b1()).map(figures),
+        "B2" | "b2" => projector_case(crate::recon::ProjectorCase::b2()).map(figures),
+        "calibrate" => Ok(CaseResult::Json(crate::calib::bench::calibrate(
+            args.count.unwrap_or(12),
+        ))),
+        "ik" => Ok(CaseResult::Json(crate::robot::bench::ik(
+            args.count.unwrap_or(2000),
+        ))),
         other => bail!(
             "unknown bench case \"{other}\", expected one of: {}",
             CASES.join(", ")
