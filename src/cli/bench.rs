@@ -26,7 +26,7 @@ pub struct BenchArgs {
 }
 
 /// The cases `run_case` knows.
-pub const CASES: &[&str] = &["B1", "B2", "calibrate", "ik"];
+pub const CASES: &[&str] = &["B1", "B2", "calibrate", "collision", "ik", "plan"];
 
 /// One measured number with its unit.
 #[derive(Debug, Clone, PartialEq)]
@@ -121,6 +121,12 @@ fn run_case(args: &BenchArgs) -> anyhow::Result<CaseResult> {
         ))),
         "ik" => Ok(CaseResult::Json(crate::robot::bench::ik(
             args.count.unwrap_or(2000),
+        ))),
+        "collision" => Ok(CaseResult::Json(crate::robot::bench_scene::collision(
+            args.count.unwrap_or(360),
+        ))),
+        "plan" => Ok(CaseResult::Json(crate::robot::bench_scene::plan(
+            args.count.unwrap_or(1000),
         ))),
         other => bail!(
             "unknown bench case \"{other}\", expected one of: {}",

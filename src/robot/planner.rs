@@ -12,6 +12,7 @@
 
 use super::occlusion::BeamCone;
 use super::scene::{Clearance, PlacedBody, RobotBody, Scene};
+use super::timing::{time_path, TimingLimits};
 use super::trajectory::Trajectory;
 use super::{
     model::{PANDA_FLANGE_LINK, PANDA_HOLDER_LINK},
@@ -35,10 +36,11 @@ pub struct PlanOptions {
     pub skip_unreachable: bool,
     /// Largest robot motion (mm) between two collision checks along a path.
     pub check_step_mm: f64,
-    /// Fraction of the joint velocity limits used by the timing (libfranka's rate limiter
-    /// needs headroom below the table values).
+    /// Fraction of the joint velocity limits (after libfranka's margins) used by the
+    /// timing, in (0, 1].
     pub velocity_scale: f64,
-    /// Fraction of the joint acceleration limits used by the timing.
+    /// Fraction of the joint acceleration and jerk limits (after libfranka's margins) used
+    /// by the timing, in (0, 1].
     pub acceleration_scale: f64,
     /// Outer diameter and height (mm) of the holder cylinder whose beam cone links must
     /// not enter.
@@ -52,8 +54,8 @@ impl Default for PlanOptions {
             margin_mm: 10.0,
             skip_unreachable: false,
             check_step_mm: super::DEFAULT_MAX_STEP_MM,
-            velocity_scale: 0.5,
-            acceleration_scale: 0.3,
+            velocity_scale: 0.9,
+            acceleration_scale: 0.9,
             holder_cylinder_mm: (holder.cylinder.outer_diameter_mm, holder.cylinder.height_mm),
         }
     }
@@ -105,8 +107,8 @@ pub struct Segment {
     /// Duration (s).
     pub duration_s: f64,
     /// The path's corner configurations with their times; the arm moves along straight
-    /// joint-space lines between them, stopping at each (a trapezoidal speed profile per
-    /// line, synchronised over the joints).
+    /// joint-space lines between them, stopping at each (a jerk-limited rest-to-rest
+    /// profile per line, the same for all joints: see `robot::timing`).
     pub points: Vec<TimedPoint>,
 }
 
@@ -267,18 +269,30 @@ struct Solved {
     reconfiguration: bool,
 }
 
-/// IK along the waypoints from `start_seed`; returns solutions and rejections. With
-/// `check`, each solution is collision- and occlusion-checked.
+/// What the IK chain checks each waypoint against.
+struct Checks<'a> {
+    robot: &'a PlacedRobot,
+    scene: &'a Scene,
+    solver: &'a IkSolver<'a>,
+    options: &'a PlanOptions,
+    sdd_mm: f64,
+}
+
+/// IK along the waypoints from `start_seed`; returns solutions and rejections. Every
+/// solution is collision-checked, and with `check_beam` also occlusion-checked.
 fn chain(
-    robot: &PlacedRobot,
-    scene: &Scene,
-    solver: &IkSolver,
+    checks: &Checks,
     targets: &[Pose],
     start_seed: &JointVector,
-    options: &PlanOptions,
-    sdd_mm: f64,
     check_beam: bool,
 ) -> (Vec<Solved>, Vec<Rejection>) {
+    let Checks {
+        robot,
+        scene,
+        solver,
+        options,
+        sdd_mm,
+    } = *checks;
     let base_inv = robot.base.inverse();
     let mut seed = *start_seed;
     let mut solved = Vec::with_capacity(targets.len());
@@ -346,22 +360,6 @@ fn start_seeds() -> Vec<JointVector> {
     seeds
 }
 
-/// Time (s) of a straight joint move with a trapezoidal (or triangular) speed profile,
-/// synchronised so every joint starts and stops together: the slowest joint sets it.
-fn move_time_s(delta: &JointVector, v_max: &JointVector, a_max: &JointVector) -> f64 {
-    (0..DOF)
-        .map(|j| {
-            let d = delta[j].abs();
-            let (v, a) = (v_max[j], a_max[j]);
-            if d <= v * v / a {
-                2.0 * (d / a).sqrt()
-            } else {
-                d / v + v / a
-            }
-        })
-        .fold(0.0, f64::max)
-}
-
 /// Plans `trajectory` in `setup`: every waypoint reachable, collision-free (margin
 /// `options.margin_mm`) and out of the beam, every path between them checked; or an error
 /// listing each waypoint that is not (index and reason). With
@@ -383,39 +381,44 @@ pub fn plan_in(
     trajectory
         .validate()
         .map_err(|m| Error::invalid(format!("trajectory: {m}")))?;
+    for (name, x) in [
+        ("velocity_scale", options.velocity_scale),
+        ("acceleration_scale", options.acceleration_scale),
+    ] {
+        if !(x > 0.0 && x <= 1.0) {
+            return Err(Error::invalid(format!(
+                "{name} must be in (0, 1] (got {x})"
+            )));
+        }
+    }
+    if !(options.check_step_mm > 0.0 && options.check_step_mm.is_finite()) {
+        return Err(Error::invalid(format!(
+            "check_step_mm must be a positive length (got {})",
+            options.check_step_mm
+        )));
+    }
     let targets = trajectory.poses();
     let solver = IkSolver::new(&robot.model, Tip::Holder, IkOptions::default());
+    let checks = Checks {
+        robot,
+        scene,
+        solver: &solver,
+        options,
+        sdd_mm: setup.sdd_mm,
+    };
     // Pick the start seed whose chain plans the most waypoints with the fewest
     // reconfigurations (IK and collisions only: cheap), then plan with it in full.
     let scores: Vec<(usize, usize, usize)> = start_seeds()
         .par_iter()
         .enumerate()
         .map(|(k, seed)| {
-            let (solved, _) = chain(
-                robot,
-                scene,
-                &solver,
-                &targets,
-                seed,
-                options,
-                setup.sdd_mm,
-                false,
-            );
+            let (solved, _) = chain(&checks, &targets, seed, false);
             let reconfigurations = solved.iter().filter(|s| s.reconfiguration).count();
             (usize::MAX - solved.len(), reconfigurations, k)
         })
         .collect();
     let best = scores.iter().min().expect("there are start seeds").2;
-    let (solved, mut rejected) = chain(
-        robot,
-        scene,
-        &solver,
-        &targets,
-        &start_seeds()[best],
-        options,
-        setup.sdd_mm,
-        true,
-    );
+    let (solved, mut rejected) = chain(&checks, &targets, &start_seeds()[best], true);
 
     // Paths between consecutive solved waypoints, in parallel.
     let checker = SegmentChecker::with_max_step(&robot.model, options.check_step_mm);
@@ -532,24 +535,26 @@ pub fn plan_in(
         })
         .collect();
 
-    // Timing.
-    let v_max = robot.model.velocity_limits_rad_s() * options.velocity_scale;
-    let a_max = robot.model.acceleration_limits_rad_s2() * options.acceleration_scale;
+    // Timing: each straight piece rest to rest with a jerk-limited profile.
+    let limits = TimingLimits::with_margins(
+        &robot.model,
+        options.velocity_scale,
+        options.acceleration_scale,
+    );
     let mut t = 0.0;
     let mut segments = Vec::with_capacity(segment_paths.len());
     for (w, (path, rrt)) in kept.windows(2).zip(segment_paths) {
+        let timed = time_path(&path, &limits);
         let start_s = t;
         let mut points = vec![TimedPoint {
             t_s: t,
             joints_rad: path[0].into(),
         }];
-        for pair in path.windows(2) {
-            t += move_time_s(&(pair[1] - pair[0]), &v_max, &a_max);
-            points.push(TimedPoint {
-                t_s: t,
-                joints_rad: pair[1].into(),
-            });
-        }
+        points.extend(timed.segments.iter().map(|s| TimedPoint {
+            t_s: start_s + s.start_s + s.duration_s(),
+            joints_rad: s.to.into(),
+        }));
+        t += timed.duration_s();
         segments.push(Segment {
             from_index: w[0].index,
             to_index: w[1].index,
@@ -734,6 +739,28 @@ mod tests {
             .collect();
         assert!(path.len() > 2 && checker.path_valid(&path, valid));
         assert!(detour.segments[0].duration_s > free.segments[0].duration_s);
+    }
+
+    #[test]
+    fn shipped_examples_load() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples");
+        let setup = Setup::load(&dir.join("setup.json")).unwrap();
+        // (serde_json's default float parsing may be off by one ulp: compare to 1e-9.)
+        assert_eq!(
+            format!("{setup:.9?}"),
+            format!("{:.9?}", Setup::paper()),
+            "examples/setup.json is the built-in lab"
+        );
+        let with_camera = Setup::load(&dir.join("setup_with_camera.json")).unwrap();
+        let scene = Scene::from_setup(&with_camera, 10.0).unwrap();
+        let (name, points) = scene.clouds().next().unwrap();
+        assert_eq!((name, points.len()), ("camera_wall", 2000));
+        // The camera's metres became mm in the source frame: the wall is at x ≈ −1000 mm.
+        assert!(points.iter().all(|p| (p[0] + 1000.0).abs() < 5.0));
+        for kind in ["circle", "helix", "orientations", "sphere"] {
+            let t = Trajectory::load(&dir.join(format!("trajectory_{kind}.json"))).unwrap();
+            assert_eq!(t.kind(), kind);
+        }
     }
 
     #[test]
