@@ -16,6 +16,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Speed benchmarks (`--case ik`, `--case render`).
+    Bench(robct::cli::bench::Args),
     /// Fit the holder's sphere helix; write the holder mesh as STL.
     Holder(robct::cli::holder::HolderArgs),
     /// Simulate an acquisition into a scan directory.
@@ -26,6 +28,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let ctx = robct::cli::Context { quiet: cli.quiet };
     let result: anyhow::Result<ExitCode> = match cli.command {
+        Command::Bench(args) => robct::cli::bench::run(&ctx, args),
         Command::Holder(args) => robct::cli::holder::run(&ctx, args),
         Command::Scan(args) => robct::cli::scan::run(&ctx, *args),
     };

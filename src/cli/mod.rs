@@ -1,6 +1,7 @@
 //! One module per subcommand: each reads its inputs, calls the library and writes its
 //! outputs. Every subcommand is `run(&Context, Args) -> anyhow::Result<ExitCode>`.
 
+pub mod bench;
 pub mod holder;
 pub mod scan;
 
