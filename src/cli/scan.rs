@@ -1,15 +1,26 @@
-//! `robct scan`: a simulated acquisition written as a scan directory.
+//! `robct scan`: a simulated acquisition written as a scan directory, or (`--import`) a
+//! lab's own frames and recorded joint angles turned into one.
 //!
-//! The nominal poses come from a pose list (`--poses poses.json`):
+//! Simulation takes its nominal poses from a pose list (`--poses poses.json`):
 //! `{"poses": [{"rz_ry_rx_deg": [a, b, c], "t_mm": [x, y, z], "joints_rad": [...]}, ...]}`
 //! (holder → source poses in FORMATS.md's convention; `joints_rad` optional, copied into
 //! scan.json).
+//!
+//! Import reads a folder of TIFF frames (sorted by file name) and one joint reading per
+//! frame (`--joints`: CSV with 7 angles in rad per row, an optional header row; or JSON,
+//! `[[q1..q7], ...]` or `{"joints_rad": [[...], ...]}`), and writes scan.json with the
+//! nominal pose of each frame from forward kinematics of the setup's robot:
+//! `base_pose ∘ FK_flange(q) ∘ holder_in_flange`.
 
 use crate::cli::Context;
 use crate::geometry::{Pose, PoseJson, Setup};
 use crate::holder::Holder;
-use crate::io::manifest::{relative_path, HolderRef};
+use crate::io::manifest::{relative_path, HolderRef, ScanFrame, ScanManifest, ValuesKind};
+use crate::io::tiff::read_tiff;
+use crate::io::write_json;
 use crate::progress;
+use crate::robot::model::{PANDA_FLANGE_LINK, PANDA_HOLDER_LINK};
+use crate::robot::{JointVector, RobotModel};
 use crate::sim::{
     simulate_scan, AnalyticPhantom, Exposure, NominalFrame, PlacementModel, PoseError,
     RenderOptions, Sample, ScanSpec,
@@ -24,10 +35,31 @@ use std::process::ExitCode;
 /// pose (nominal pose plus the robot's placement error), add photon noise, and write
 /// frame_NNNN.tif, flat.tif, dark.tif, truth.json and scan.json.
 #[derive(Debug, clap::Args)]
+#[command(group(clap::ArgGroup::new("input").required(true).args(["poses", "import"])))]
 pub struct ScanArgs {
     /// Nominal holder poses: {"poses": [{"rz_ry_rx_deg": [..], "t_mm": [..]}, ...]}.
     #[arg(long, value_name = "poses.json")]
-    pub poses: PathBuf,
+    pub poses: Option<PathBuf>,
+    /// Import a lab's acquisition instead of simulating: a folder of TIFF frames.
+    #[arg(long, value_name = "FRAMES_DIR", requires = "joints")]
+    pub import: Option<PathBuf>,
+    /// With --import: the recorded joint angles, one reading of 7 rad per frame (CSV or JSON).
+    #[arg(long, value_name = "joints.csv", requires = "import")]
+    pub joints: Option<PathBuf>,
+    /// With --import: what the frames hold.
+    #[arg(
+        long,
+        default_value = "counts",
+        value_name = "counts|transmission|line_integral",
+        requires = "import"
+    )]
+    pub values: String,
+    /// With --import: the open-beam (flat) frame.
+    #[arg(long, value_name = "flat.tif", requires = "import")]
+    pub flat: Option<PathBuf>,
+    /// With --import: the dark frame.
+    #[arg(long, value_name = "dark.tif", requires = "import")]
+    pub dark: Option<PathBuf>,
     /// Output scan directory.
     #[arg(long, value_name = "DIR")]
     pub out: PathBuf,
@@ -47,7 +79,7 @@ pub struct ScanArgs {
     pub dose: f64,
     /// Dark offset (counts).
     #[arg(long, default_value_t = 100.0)]
-    pub dark: f64,
+    pub dark_counts: f64,
     /// σ of the per-frame placement error, translation per holder axis (mm).
     #[arg(long, default_value_t = 0.5)]
     pub error_mm: f64,
@@ -144,21 +176,20 @@ pub fn load_phantom(name: &str) -> anyhow::Result<Sample> {
 
 /// Runs `robct scan`.
 pub fn run(ctx: &Context, args: ScanArgs) -> anyhow::Result<ExitCode> {
-    let frames = load_pose_list(&args.poses)?;
     let setup = match &args.setup {
         Some(p) => Setup::load(p)?,
         None => Setup::paper(),
     };
-    let (holder, holder_ref) = match &args.holder {
-        Some(p) => {
-            let holder = Holder::load(p)?;
-            (holder, HolderRef::Path(relative_path(p, &args.out)))
-        }
-        None => {
-            let holder = Holder::builtin();
-            (holder.clone(), HolderRef::Inline(Box::new(holder)))
-        }
-    };
+    let (holder, holder_ref) = holder_of(&args)?;
+    if let Some(frames_dir) = &args.import {
+        let joints_path = args.joints.as_ref().context("--import needs --joints")?;
+        return run_import(ctx, &args, frames_dir, joints_path, setup, holder_ref);
+    }
+    let poses = args
+        .poses
+        .as_ref()
+        .context("scan needs --poses or --import")?;
+    let frames = load_pose_list(poses)?;
     let sample = load_phantom(&args.phantom)?;
     let vec3 = |v: &Option<Vec<f64>>| {
         v.as_ref()
@@ -185,7 +216,7 @@ pub fn run(ctx: &Context, args: ScanArgs) -> anyhow::Result<ExitCode> {
         },
         exposure: Exposure {
             open_beam_counts: args.dose,
-            dark_counts: args.dark,
+            dark_counts: args.dark_counts,
             ..Exposure::default()
         },
         placement,
@@ -211,4 +242,240 @@ pub fn run(ctx: &Context, args: ScanArgs) -> anyhow::Result<ExitCode> {
         ),
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// The holder of `--holder` (named by a path relative to the output directory), or the
+/// built-in one (written inline).
+fn holder_of(args: &ScanArgs) -> anyhow::Result<(Holder, HolderRef)> {
+    Ok(match &args.holder {
+        Some(p) => (
+            Holder::load(p)?,
+            HolderRef::Path(relative_path(p, &args.out)),
+        ),
+        None => {
+            let holder = Holder::builtin();
+            (holder.clone(), HolderRef::Inline(Box::new(holder)))
+        }
+    })
+}
+
+/// Parses recorded joint angles: CSV/whitespace rows of 7 numbers (rad) with an optional
+/// header row and `#` comments, or JSON (`[[...], ...]` or `{"joints_rad": [[...], ...]}`).
+pub fn parse_joints(text: &str, path: &Path) -> anyhow::Result<Vec<[f64; 7]>> {
+    let rows: Vec<Vec<f64>> = if text.trim_start().starts_with(['[', '{']) {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum JointsJson {
+            List(Vec<Vec<f64>>),
+            Object { joints_rad: Vec<Vec<f64>> },
+        }
+        match serde_json::from_str(text)
+            .with_context(|| format!("{}: not a JSON list of joint readings", path.display()))?
+        {
+            JointsJson::List(rows) | JointsJson::Object { joints_rad: rows } => rows,
+        }
+    } else {
+        let mut rows = Vec::new();
+        for (n, line) in text.lines().enumerate() {
+            let line = line.trim();
+            if line.is_empty() || line.starts_with('#') {
+                continue;
+            }
+            let fields: Vec<&str> = line
+                .split(|c: char| c == ',' || c == ';' || c.is_whitespace())
+                .filter(|f| !f.is_empty())
+                .collect();
+            match fields
+                .iter()
+                .map(|f| f.parse::<f64>())
+                .collect::<Result<Vec<f64>, _>>()
+            {
+                Ok(values) => rows.push(values),
+                Err(_) if rows.is_empty() => continue,
+                Err(e) => bail!("{} line {}: not a number ({e})", path.display(), n + 1),
+            }
+        }
+        rows
+    };
+    if rows.is_empty() {
+        bail!("{}: no joint readings", path.display());
+    }
+    rows.iter()
+        .enumerate()
+        .map(|(i, r)| {
+            let q: [f64; 7] = r.as_slice().try_into().map_err(|_| {
+                anyhow::anyhow!(
+                    "{} reading {}: {} angles, expected 7 (rad)",
+                    path.display(),
+                    i + 1,
+                    r.len()
+                )
+            })?;
+            if !q.iter().all(|x| x.is_finite()) {
+                bail!("{} reading {}: not finite", path.display(), i + 1);
+            }
+            Ok(q)
+        })
+        .collect()
+}
+
+/// The nominal holder pose of each joint reading: `base_pose ∘ FK_flange(q) ∘
+/// holder_in_flange` with the setup's robot (its URDF, or the built-in Panda).
+pub fn poses_from_joints(
+    setup: &Setup,
+    joints: &[[f64; 7]],
+    what: &str,
+) -> anyhow::Result<Vec<Pose>> {
+    let robot = setup
+        .robot
+        .as_ref()
+        .with_context(|| format!("{what}: the setup has no \"robot\" (base_pose, holder_in_flange) for forward kinematics"))?;
+    let mut model = match &robot.urdf {
+        Some(urdf) => RobotModel::load(Path::new(urdf), PANDA_FLANGE_LINK, PANDA_HOLDER_LINK)?,
+        None => RobotModel::builtin_panda(),
+    };
+    model.set_holder_in_flange(&Pose::from_json(&robot.holder_in_flange).iso);
+    let base = Pose::from_json(&robot.base_pose);
+    Ok(joints
+        .iter()
+        .map(|q| base.compose(&model.holder_pose(&JointVector::from_column_slice(q))))
+        .collect())
+}
+
+/// `robct scan --import`: scan.json for a folder of real frames and their joint readings.
+fn run_import(
+    ctx: &Context,
+    args: &ScanArgs,
+    frames_dir: &Path,
+    joints_path: &Path,
+    setup: Setup,
+    holder_ref: HolderRef,
+) -> anyhow::Result<ExitCode> {
+    let values = ValuesKind::parse(&args.values, Path::new("--values"))?;
+    let skip: Vec<PathBuf> = [&args.flat, &args.dark]
+        .into_iter()
+        .flatten()
+        .filter_map(|p| std::fs::canonicalize(p).ok())
+        .collect();
+    let mut files: Vec<PathBuf> = std::fs::read_dir(frames_dir)
+        .with_context(|| format!("cannot read the frame folder {}", frames_dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.extension()
+                .and_then(|e| e.to_str())
+                .is_some_and(|e| e.eq_ignore_ascii_case("tif") || e.eq_ignore_ascii_case("tiff"))
+        })
+        .filter(|p| std::fs::canonicalize(p).map_or(true, |c| !skip.contains(&c)))
+        .collect();
+    files.sort();
+    if files.is_empty() {
+        bail!("{}: no .tif frames in this folder", frames_dir.display());
+    }
+    let text = std::fs::read_to_string(joints_path)
+        .with_context(|| format!("cannot read the joint readings {}", joints_path.display()))?;
+    let joints = parse_joints(&text, joints_path)?;
+    if joints.len() != files.len() {
+        bail!(
+            "{} has {} joint readings but {} holds {} frames (name its flat and dark frames with --flat and --dark)",
+            joints_path.display(),
+            joints.len(),
+            frames_dir.display(),
+            files.len()
+        );
+    }
+    let poses = poses_from_joints(&setup, &joints, &joints_path.display().to_string())?;
+    let d = &setup.detector;
+    let bar = progress::bar(files.len() as u64, "check", ctx.quiet);
+    for f in files.iter().chain(args.flat.iter()).chain(args.dark.iter()) {
+        let image = read_tiff(f)?;
+        if (image.cols, image.rows) != (d.cols, d.rows) {
+            bail!(
+                "{}: {} × {} pixels, but the setup's detector is {} × {}",
+                f.display(),
+                image.cols,
+                image.rows,
+                d.cols,
+                d.rows
+            );
+        }
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    let manifest_path = args.out.join("scan.json");
+    if manifest_path.exists() && !args.force {
+        bail!(
+            "{}: a scan is already here; pass --force to overwrite it",
+            manifest_path.display()
+        );
+    }
+    let rel = |p: &Path| relative_path(p, &args.out);
+    let manifest = ScanManifest {
+        setup,
+        holder: holder_ref,
+        values: values.as_str().to_string(),
+        flat: args.flat.as_deref().map(rel),
+        dark: args.dark.as_deref().map(rel),
+        frames: files
+            .iter()
+            .zip(&poses)
+            .zip(&joints)
+            .map(|((f, p), q)| ScanFrame {
+                file: rel(f),
+                pose: Some(p.to_json()),
+                joints_rad: Some(q.to_vec()),
+            })
+            .collect(),
+    };
+    write_json(&manifest_path, &manifest)?;
+    progress::info(
+        ctx.quiet,
+        format!(
+            "wrote {} for {} frames of {}",
+            manifest_path.display(),
+            files.len(),
+            frames_dir.display()
+        ),
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::RobotSetup;
+
+    #[test]
+    fn joint_readings_parse_from_csv_with_header_and_json() {
+        let csv = "q1,q2,q3,q4,q5,q6,q7\n0,0.1,0.2,-1.5,0,1.6,0.7\n# comment\n1 2 3 4 5 6 7\n";
+        let rows = parse_joints(csv, Path::new("j.csv")).unwrap();
+        assert_eq!(rows.len(), 2);
+        assert_eq!(rows[1], [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0]);
+        let json = r#"{"joints_rad": [[0,0,0,-1,0,1,0]]}"#;
+        assert_eq!(parse_joints(json, Path::new("j.json")).unwrap().len(), 1);
+        let bad = parse_joints("1,2,3\n", Path::new("j.csv"))
+            .unwrap_err()
+            .to_string();
+        assert!(bad.contains("j.csv") && bad.contains("expected 7"), "{bad}");
+    }
+
+    #[test]
+    fn forward_kinematics_of_zero_joints_is_the_published_flange_pose() {
+        // PANDA.md: q = 0 puts the flange at (88, 0, 926) mm with R = diag(1, -1, -1).
+        let identity = Pose::identity().to_json();
+        let mut setup = Setup::paper();
+        setup.robot = Some(RobotSetup {
+            urdf: None,
+            base_pose: identity,
+            holder_in_flange: identity,
+        });
+        let pose = poses_from_joints(&setup, &[[0.0; 7]], "test").unwrap()[0];
+        assert!((pose.translation_mm() - Vector3::new(88.0, 0.0, 926.0)).norm() < 1e-6);
+        let r = pose.rotation_matrix();
+        let expected = nalgebra::Matrix3::from_diagonal(&Vector3::new(1.0, -1.0, -1.0));
+        assert!((r.matrix() - expected).norm() < 1e-9);
+        setup.robot = None;
+        assert!(poses_from_joints(&setup, &[[0.0; 7]], "test").is_err());
+    }
 }
