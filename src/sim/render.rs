@@ -690,6 +690,42 @@ mod tests {
     }
 
     #[test]
+    fn voxel_sample_through_joseph_agrees_with_the_analytic_walnut() {
+        let walnut = AnalyticPhantom::walnut();
+        let grid = VolumeGrid::centred([112, 104, 124], 0.25, [0.0, 0.0, 0.0]).unwrap();
+        let volume = walnut.voxelise(&grid, 2);
+        let setup = small_setup(200, [99.5, 99.5]);
+        let p = pose([10.0, 30.0, 80.0], [0.5, -0.3, 400.0]);
+        let render = |sample| {
+            Renderer::new(None, sample, RenderOptions::default())
+                .unwrap()
+                .line_integrals(&setup, &p)
+                .unwrap()
+        };
+        let exact = render(Sample::Analytic(walnut));
+        let voxels = render(Sample::Voxels(volume));
+        let n = exact.data.len() as f64;
+        let mean_exact = exact.data.iter().map(|&v| v as f64).sum::<f64>() / n;
+        let mean_abs_diff = exact
+            .data
+            .iter()
+            .zip(&voxels.data)
+            .map(|(a, b)| (a - b).abs() as f64)
+            .sum::<f64>()
+            / n;
+        assert!(mean_exact > 0.3, "{mean_exact}");
+        assert!(
+            mean_abs_diff < 0.02 * mean_exact,
+            "{mean_abs_diff} vs mean {mean_exact}"
+        );
+        let centre = (exact.at(100, 100) - voxels.at(100, 100)).abs();
+        assert!(
+            centre < 0.01 * exact.at(100, 100),
+            "centre differs by {centre}"
+        );
+    }
+
+    #[test]
     fn holder_behind_source_or_off_detector_is_an_error() {
         let r = Renderer::new(
             Some(&Holder::builtin()),

@@ -253,6 +253,67 @@ mod tests {
     }
 
     #[test]
+    fn truth_differs_from_nominal_by_the_configured_error_statistics() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("scan");
+        let mut spec = small_spec();
+        // A coarse 16 × 16 detector: this test is about poses, not pixels.
+        spec.setup.detector = Detector {
+            cols: 16,
+            rows: 16,
+            pixel_mm: [30.0, 30.0],
+            principal_px: [7.5, 7.5],
+        };
+        spec.sample = Sample::Empty;
+        spec.placement = PlacementModel::isotropic(1.0, 2.0);
+        spec.placement.systematic.translation_mm = nalgebra::Vector3::new(0.0, 0.0, 1.5);
+        let n = 200;
+        let nominal: Vec<NominalFrame> = (0..n)
+            .map(|i| NominalFrame {
+                pose: Pose::from_json(&PoseJson {
+                    rz_ry_rx_deg: [0.0, 1.8 * i as f64, 90.0],
+                    t_mm: [0.0, 0.0, 400.0],
+                }),
+                joints_rad: None,
+            })
+            .collect();
+        simulate_scan(&spec, &nominal, &out, false, &ProgressBar::hidden()).unwrap();
+        let scan = LoadedScan::load(&out).unwrap();
+        let truth = load_truth(&out.join("truth.json")).unwrap();
+        let (mut t_sum, mut t_sq, mut r_sq) = (
+            nalgebra::Vector3::zeros(),
+            nalgebra::Vector3::zeros(),
+            nalgebra::Vector3::zeros(),
+        );
+        for f in &scan.manifest.frames {
+            let nom = Pose::from_json(f.pose.as_ref().unwrap());
+            let tru = Pose::from_json(&truth[&f.file]);
+            let e = nom.inverse().compose(&tru);
+            let t = e.translation_mm();
+            let r = e.rotation().scaled_axis().map(f64::to_degrees);
+            t_sum += t;
+            t_sq += t.component_mul(&t);
+            r_sq += r.component_mul(&r);
+        }
+        let nf = n as f64;
+        for a in 0..3 {
+            let mean = t_sum[a] / nf;
+            let sd = (t_sq[a] / nf - mean * mean).sqrt();
+            let expected_mean = if a == 2 { 1.5 } else { 0.0 };
+            assert!(
+                (mean - expected_mean).abs() < 4.0 / nf.sqrt(),
+                "axis {a}: mean {mean}"
+            );
+            assert!((sd - 1.0).abs() < 0.2, "axis {a}: translation sd {sd}");
+            let rot_sd = (r_sq[a] / nf).sqrt();
+            assert!(
+                (rot_sd - 2.0).abs() < 0.4,
+                "axis {a}: rotation sd {rot_sd} deg"
+            );
+        }
+    }
+
+    #[test]
     fn bad_poses_and_doses_are_refused_before_writing() {
         let dir = tempfile::tempdir().unwrap();
         let out = dir.path().join("scan");
