@@ -16,8 +16,10 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Speed benchmarks (`--case ik`, `--case render`).
-    Bench(robct::cli::bench::Args),
+    /// Speed figures of a named case (B1, B2: projector and CG throughput).
+    Bench(robct::cli::bench::BenchArgs),
+    /// Reconstruct a volume from the frames a calibration.json lists.
+    Reconstruct(robct::cli::reconstruct::ReconstructArgs),
     /// Fit the holder's sphere helix; write the holder mesh as STL.
     Holder(robct::cli::holder::HolderArgs),
     /// Simulate an acquisition into a scan directory.
@@ -29,6 +31,7 @@ fn main() -> ExitCode {
     let ctx = robct::cli::Context { quiet: cli.quiet };
     let result: anyhow::Result<ExitCode> = match cli.command {
         Command::Bench(args) => robct::cli::bench::run(&ctx, args),
+        Command::Reconstruct(args) => robct::cli::reconstruct::run(&ctx, args),
         Command::Holder(args) => robct::cli::holder::run(&ctx, args),
         Command::Scan(args) => robct::cli::scan::run(&ctx, *args),
     };

@@ -3,6 +3,7 @@
 
 pub mod bench;
 pub mod holder;
+pub mod reconstruct;
 pub mod scan;
 
 /// Options shared by all subcommands.
