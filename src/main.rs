@@ -24,6 +24,8 @@ enum Command {
     Holder(robct::cli::holder::HolderArgs),
     /// Simulate an acquisition into a scan directory.
     Scan(Box<robct::cli::scan::ScanArgs>),
+    /// Plan a trajectory: IK, collision and beam checks, joint paths, timing -> plan.json.
+    Plan(robct::cli::plan::PlanArgs),
 }
 
 fn main() -> ExitCode {
@@ -34,6 +36,7 @@ fn main() -> ExitCode {
         Command::Reconstruct(args) => robct::cli::reconstruct::run(&ctx, args),
         Command::Holder(args) => robct::cli::holder::run(&ctx, args),
         Command::Scan(args) => robct::cli::scan::run(&ctx, *args),
+        Command::Plan(args) => robct::cli::plan::run(&ctx, args),
     };
     match result {
         Ok(code) => code,

@@ -1,13 +1,20 @@
 //! The robot: URDF model, kinematics, collision scene, planner.
 
 pub mod bench;
+pub mod bench_scene;
 pub mod ik;
 pub mod kinematics;
 pub mod model;
+pub mod occlusion;
 pub mod path;
+pub mod planner;
+pub mod pointcloud;
+pub mod preview;
 pub mod rrt;
+pub mod scene;
 pub mod shapes;
 pub mod timing;
+pub mod trajectory;
 
 pub use ik::{
     neutral_q, IkFailure, IkOptions, IkSolution, IkSolver, SequenceFailure, SequenceStop,
