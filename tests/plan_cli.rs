@@ -24,12 +24,23 @@ fn plan_writes_plan_json_and_preview() {
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&run.stdout);
-    assert!(run.status.success(), "{stdout}{}", String::from_utf8_lossy(&run.stderr));
-    assert!(stdout.contains("planned 36 of 36") && stdout.contains("min clearance"), "{stdout}");
-    let plan: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert!(
+        run.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert!(
+        stdout.contains("planned 36 of 36") && stdout.contains("min clearance"),
+        "{stdout}"
+    );
+    let plan: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
     assert_eq!(plan["format"], "robct-plan");
     assert_eq!(plan["waypoints"].as_array().unwrap().len(), 36);
-    assert_eq!(plan["waypoints"][0]["joints_rad"].as_array().unwrap().len(), 7);
+    assert_eq!(
+        plan["waypoints"][0]["joints_rad"].as_array().unwrap().len(),
+        7
+    );
     assert!(plan["setup"]["robot"]["base_pose"]["t_mm"].is_array());
     assert!(std::fs::metadata(&png).unwrap().len() > 1000);
 }
@@ -56,9 +67,16 @@ fn unplannable_trajectory_fails_listing_waypoints_and_writes_nothing() {
         .unwrap();
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert!(!run.status.success());
-    assert!(stderr.contains("far.json") && stderr.contains("waypoint 1: unreachable"), "{stderr}");
+    assert!(
+        stderr.contains("far.json") && stderr.contains("waypoint 1: unreachable"),
+        "{stderr}"
+    );
     assert!(!out.exists());
-    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1, "no temp files left");
+    assert_eq!(
+        std::fs::read_dir(dir.path()).unwrap().count(),
+        1,
+        "no temp files left"
+    );
     // With --skip-unreachable the rest is planned and the dropped one is named.
     let run = robct()
         .args(["--quiet", "plan", "--skip-unreachable", "--trajectory"])
@@ -68,8 +86,15 @@ fn unplannable_trajectory_fails_listing_waypoints_and_writes_nothing() {
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&run.stdout);
-    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
-    assert!(stdout.contains("dropped 1") && stdout.contains("waypoint 1"), "{stdout}");
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert!(
+        stdout.contains("dropped 1") && stdout.contains("waypoint 1"),
+        "{stdout}"
+    );
     assert!(out.exists());
 }
 
@@ -77,7 +102,11 @@ fn unplannable_trajectory_fails_listing_waypoints_and_writes_nothing() {
 fn bad_trajectory_names_file_and_field() {
     let dir = tempfile::tempdir().unwrap();
     let traj = dir.path().join("bad.json");
-    std::fs::write(&traj, r#"{"kind": "circle", "count": 10, "range_deg": 720}"#).unwrap();
+    std::fs::write(
+        &traj,
+        r#"{"kind": "circle", "count": 10, "range_deg": 720}"#,
+    )
+    .unwrap();
     let run = robct()
         .args(["plan", "--trajectory"])
         .arg(&traj)
@@ -87,6 +116,9 @@ fn bad_trajectory_names_file_and_field() {
         .unwrap();
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert!(!run.status.success());
-    assert!(stderr.contains("bad.json") && stderr.contains("range_deg"), "{stderr}");
+    assert!(
+        stderr.contains("bad.json") && stderr.contains("range_deg"),
+        "{stderr}"
+    );
     assert!(!Path::new(&dir.path().join("p.json")).exists());
 }

@@ -91,3 +91,48 @@ fn scan_writes_a_directory_the_readers_accept_and_refuses_bad_input() {
     let phantom = run(&["--force", "--phantom", "missing.mhd"]);
     assert!(String::from_utf8_lossy(&phantom.stderr).contains("missing.mhd"));
 }
+
+#[test]
+fn scan_plans_a_trajectory_and_records_the_joint_readings() {
+    let dir = tempfile::tempdir().unwrap();
+    let trajectory = dir.path().join("t.json");
+    std::fs::write(
+        &trajectory,
+        r#"{"kind": "circle", "count": 3, "start_deg": 0, "range_deg": 20,
+            "axis": [0, -1, 0], "isocentre_mm": [0, 0, 400]}"#,
+    )
+    .unwrap();
+    // The built-in lab with a small detector.
+    let mut lab = robct::geometry::Setup::paper();
+    lab.detector = robct::geometry::Detector {
+        cols: 120,
+        rows: 120,
+        pixel_mm: [1.8, 1.8],
+        principal_px: [59.5, 59.5],
+    };
+    let setup = dir.path().join("setup.json");
+    std::fs::write(&setup, serde_json::to_string(&lab).unwrap()).unwrap();
+    let out_dir = dir.path().join("scan");
+    let out = robct()
+        .arg("scan")
+        .arg("--trajectory")
+        .arg(&trajectory)
+        .arg("--setup")
+        .arg(&setup)
+        .arg("--out")
+        .arg(&out_dir)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let scan = LoadedScan::load(&out_dir).unwrap();
+    assert_eq!(scan.manifest.frames.len(), 3);
+    for f in &scan.manifest.frames {
+        assert_eq!(f.joints_rad.as_ref().unwrap().len(), 7);
+        let t = f.pose.unwrap().t_mm;
+        assert!((t[2] - 400.0).abs() < 1e-3, "{t:?}");
+    }
+}

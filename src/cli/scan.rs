@@ -1,7 +1,9 @@
 //! `robct scan`: a simulated acquisition written as a scan directory, or (`--import`) a
 //! lab's own frames and recorded joint angles turned into one.
 //!
-//! Simulation takes its nominal poses from a pose list (`--poses poses.json`):
+//! Simulation takes its nominal poses from a trajectory (`--trajectory`, planned first
+//! with `robot::planner::plan`), from a plan (`--plan plan.json`, its waypoints' joints
+//! and forward-kinematics poses), or from a pose list (`--poses poses.json`):
 //! `{"poses": [{"rz_ry_rx_deg": [a, b, c], "t_mm": [x, y, z], "joints_rad": [...]}, ...]}`
 //! (holder → source poses in FORMATS.md's convention; `joints_rad` optional, copied into
 //! scan.json).
@@ -20,6 +22,8 @@ use crate::io::tiff::read_tiff;
 use crate::io::write_json;
 use crate::progress;
 use crate::robot::model::{PANDA_FLANGE_LINK, PANDA_HOLDER_LINK};
+use crate::robot::planner::{plan, Plan, PlanOptions};
+use crate::robot::trajectory::Trajectory;
 use crate::robot::{JointVector, RobotModel};
 use crate::sim::{
     simulate_scan, AnalyticPhantom, Exposure, NominalFrame, PlacementModel, PoseError,
@@ -35,8 +39,17 @@ use std::process::ExitCode;
 /// pose (nominal pose plus the robot's placement error), add photon noise, and write
 /// frame_NNNN.tif, flat.tif, dark.tif, truth.json and scan.json.
 #[derive(Debug, clap::Args)]
-#[command(group(clap::ArgGroup::new("input").required(true).args(["poses", "import"])))]
+#[command(group(clap::ArgGroup::new("input").required(true).args(["trajectory", "plan", "poses", "import"])))]
 pub struct ScanArgs {
+    /// A trajectory to plan first (robct plan's input); the frames are the planned
+    /// waypoints, with their joint readings.
+    #[arg(long, value_name = "trajectory.json")]
+    pub trajectory: Option<PathBuf>,
+    /// A plan (robct plan's output): the frames are its waypoints (nominal pose = forward
+    /// kinematics of the joints, which scan.json records too). Its setup is used unless
+    /// --setup is given.
+    #[arg(long, value_name = "plan.json")]
+    pub plan: Option<PathBuf>,
     /// Nominal holder poses: {"poses": [{"rz_ry_rx_deg": [..], "t_mm": [..]}, ...]}.
     #[arg(long, value_name = "poses.json")]
     pub poses: Option<PathBuf>,
@@ -176,20 +189,50 @@ pub fn load_phantom(name: &str) -> anyhow::Result<Sample> {
 
 /// Runs `robct scan`.
 pub fn run(ctx: &Context, args: ScanArgs) -> anyhow::Result<ExitCode> {
-    let setup = match &args.setup {
-        Some(p) => Setup::load(p)?,
-        None => Setup::paper(),
+    let given_setup = match &args.setup {
+        Some(p) => Some(Setup::load(p)?),
+        None => None,
     };
     let (holder, holder_ref) = holder_of(&args)?;
     if let Some(frames_dir) = &args.import {
         let joints_path = args.joints.as_ref().context("--import needs --joints")?;
+        let setup = given_setup.unwrap_or_else(Setup::paper);
         return run_import(ctx, &args, frames_dir, joints_path, setup, holder_ref);
     }
-    let poses = args
-        .poses
-        .as_ref()
-        .context("scan needs --poses or --import")?;
-    let frames = load_pose_list(poses)?;
+    let (setup, frames) = if let Some(path) = &args.plan {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read the plan {}", path.display()))?;
+        let plan: Plan = serde_json::from_str(&text)
+            .with_context(|| format!("{}: not a plan (robct plan's plan.json)", path.display()))?;
+        (
+            given_setup.unwrap_or_else(|| plan.setup.clone()),
+            frames_of_plan(&plan, path)?,
+        )
+    } else if let Some(path) = &args.trajectory {
+        let setup = given_setup.unwrap_or_else(Setup::paper);
+        let trajectory = Trajectory::load(path)?;
+        progress::info(
+            ctx.quiet,
+            format!(
+                "planning {} waypoints ({})",
+                trajectory.poses().len(),
+                trajectory.kind()
+            ),
+        );
+        let plan = plan(&setup, &trajectory, &PlanOptions::default())
+            .with_context(|| format!("cannot plan {}", path.display()))?;
+        let frames = frames_of_plan(&plan, path)?;
+        (setup, frames)
+    } else {
+        let poses = args
+            .poses
+            .as_ref()
+            .context("scan needs --trajectory, --plan, --poses or --import")?;
+        (
+            given_setup.unwrap_or_else(Setup::paper),
+            load_pose_list(poses)?,
+        )
+    };
     let sample = load_phantom(&args.phantom)?;
     let vec3 = |v: &Option<Vec<f64>>| {
         v.as_ref()
@@ -242,6 +285,21 @@ pub fn run(ctx: &Context, args: ScanArgs) -> anyhow::Result<ExitCode> {
         ),
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// The frames of a plan: each waypoint's forward-kinematics pose and joint reading.
+fn frames_of_plan(plan: &Plan, path: &Path) -> anyhow::Result<Vec<NominalFrame>> {
+    if plan.waypoints.is_empty() {
+        bail!("{}: the plan has no waypoints", path.display());
+    }
+    Ok(plan
+        .waypoints
+        .iter()
+        .map(|w| NominalFrame {
+            pose: Pose::from_json(&w.pose),
+            joints_rad: Some(w.joints_rad.to_vec()),
+        })
+        .collect())
 }
 
 /// The holder of `--holder` (named by a path relative to the output directory), or the
