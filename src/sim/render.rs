@@ -8,9 +8,12 @@
 //!
 //! The detector integrates intensity over a pixel, so sharp parts are supersampled:
 //! the holder (6-px spheres, tube edges) with `supersample²` rays per pixel, averaging
-//! `exp(-p)`; the smooth sample with `sample_supersample²` rays (default 1). Only pixels
-//! inside a part's projected bounding box trace rays for it. The pixel transmission is
-//! `T = T_sample × T_holder`, then an optional Gaussian blur and B × B binning.
+//! `exp(-p)`; the smooth sample with `sample_supersample²` rays (default 1). Tube pixels
+//! that no sphere touches and whose line integral barely varies over centre and corners
+//! (no silhouette or rim inside) use the centre-and-corners rule instead of every ray.
+//! Only pixels inside a part's projected bounding box trace rays for it. The pixel
+//! transmission is `T = T_sample × T_holder`, then an optional Gaussian blur and B × B
+//! binning.
 
 use super::chord::{sphere_chord, tube_chord, unit_sphere_chord_scaled};
 use super::detector::{binned, blurred};
