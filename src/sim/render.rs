@@ -8,9 +8,12 @@
 //!
 //! The detector integrates intensity over a pixel, so sharp parts are supersampled:
 //! the holder (6-px spheres, tube edges) with `supersample²` rays per pixel, averaging
-//! `exp(-p)`; the smooth sample with `sample_supersample²` rays (default 1). Only pixels
-//! inside a part's projected bounding box trace rays for it. The pixel transmission is
-//! `T = T_sample × T_holder`, then an optional Gaussian blur and B × B binning.
+//! `exp(-p)`; the smooth sample with `sample_supersample²` rays (default 1). Tube pixels
+//! that no sphere touches and whose line integral barely varies over centre and corners
+//! (no silhouette or rim inside) use the centre-and-corners rule instead of every ray.
+//! Only pixels inside a part's projected bounding box trace rays for it. The pixel
+//! transmission is `T = T_sample × T_holder`, then an optional Gaussian blur and B × B
+//! binning.
 
 use super::chord::{sphere_chord, tube_chord, unit_sphere_chord_scaled};
 use super::detector::{binned, blurred};
@@ -49,6 +52,10 @@ impl Default for RenderOptions {
     }
 }
 
+/// Largest spread of the tube's line integral over a pixel's centre and corners for which
+/// the pixel counts as smooth (no silhouette or rim inside it): 0.01 ≈ 0.1 mm of PLA.
+const SMOOTH_LINE_INTEGRAL_SPREAD: f64 = 0.01;
+
 /// One holder sphere as the renderer sees it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct SphereSolid {
@@ -84,6 +91,20 @@ pub struct Renderer {
     holder: Option<HolderSolids>,
     sample: Sample,
     options: RenderOptions,
+}
+
+impl HolderSolids {
+    /// Chord (mm) of the ray `o + s d` through the PLA tube.
+    #[inline]
+    fn tube_chord(&self, o: &Point3<f64>, d: &Vector3<f64>) -> f64 {
+        tube_chord(
+            o,
+            d,
+            self.inner_radius_mm,
+            self.outer_radius_mm,
+            self.half_height_mm,
+        )
+    }
 }
 
 /// A part's footprint on the detector: inclusive pixel ranges, or nothing.
@@ -251,6 +272,14 @@ impl Renderer {
 
     /// The transmission image on the setup's own detector, before blur and binning.
     fn render_unbinned(&self, setup: &Setup, pose: &Pose) -> Result<Image> {
+        self.render_unbinned_with(setup, pose, self.options.supersample > 1)
+    }
+
+    /// [`Self::render_unbinned`]; `adaptive` integrates tube pixels whose line integral
+    /// varies by at most [`SMOOTH_LINE_INTEGRAL_SPREAD`] over centre and corners with the
+    /// centre-and-corners rule instead of the full `supersample²` rays (pixels a sphere
+    /// touches always get every ray).
+    fn render_unbinned_with(&self, setup: &Setup, pose: &Pose, adaptive: bool) -> Result<Image> {
         let g = ProjectionGeometry::from_pose(setup, pose, BeamKind::Cone);
         let (cols, rows) = (g.cols, g.rows);
         let source = pose.inverse().apply(&Point3::origin());
@@ -308,6 +337,23 @@ impl Renderer {
                     .filter(|(_, f)| (f.rows.0..=f.rows.1).contains(&row))
                     .collect();
                 let mut local: Vec<usize> = Vec::with_capacity(8);
+                // Tube line integrals at the pixel corners above and below this row.
+                let corner_line = |dr: f64| -> Vec<f64> {
+                    match (&self.holder, holder_fp) {
+                        (Some(h), Some(fp))
+                            if adaptive && (fp.rows.0..=fp.rows.1).contains(&row) =>
+                        {
+                            (fp.cols.0..=fp.cols.1 + 1)
+                                .map(|c| {
+                                    let d = base + u * (c as f64 - 0.5) + v * (row as f64 + dr);
+                                    h.pla_per_mm * h.tube_chord(&source, &d)
+                                })
+                                .collect()
+                        }
+                        _ => Vec::new(),
+                    }
+                };
+                let (top, bottom) = (corner_line(-0.5), corner_line(0.5));
                 for (col, o) in out.iter_mut().enumerate() {
                     let mut t = voxel_transmission
                         .as_ref()
@@ -331,27 +377,41 @@ impl Renderer {
                                     .filter(|(_, f)| (f.cols.0..=f.cols.1).contains(&col))
                                     .map(|(i, _)| *i),
                             );
-                            let mut sum = 0.0;
-                            for &dr in &holder_offsets {
-                                for &dc in &holder_offsets {
-                                    let d = base + u * (col as f64 + dc) + v * (row as f64 + dr);
-                                    let mut p = h.pla_per_mm
-                                        * tube_chord(
-                                            &source,
-                                            &d,
-                                            h.inner_radius_mm,
-                                            h.outer_radius_mm,
-                                            h.half_height_mm,
-                                        );
-                                    for &i in &local {
-                                        let s = &h.spheres[i];
-                                        p += s.excess_attenuation_per_mm
-                                            * sphere_chord(&source, &d, &s.centre, s.radius_mm);
+                            let tube = |dc: f64, dr: f64| {
+                                let d = base + u * (col as f64 + dc) + v * (row as f64 + dr);
+                                (d, h.pla_per_mm * h.tube_chord(&source, &d))
+                            };
+                            let smooth = if adaptive && local.is_empty() {
+                                let (_, centre) = tube(0.0, 0.0);
+                                let k = col - fp.cols.0;
+                                let corners = [top[k], top[k + 1], bottom[k], bottom[k + 1]];
+                                let (lo, hi) = corners
+                                    .iter()
+                                    .fold((centre, centre), |(lo, hi), &c| (lo.min(c), hi.max(c)));
+                                // Pixel mean of a smooth function: 2/3 centre + 1/3 corner
+                                // mean (exact up to the fourth-order terms).
+                                (hi - lo <= SMOOTH_LINE_INTEGRAL_SPREAD).then(|| {
+                                    let corner_mean = corners.iter().sum::<f64>() / 4.0;
+                                    (-(2.0 * centre + corner_mean) / 3.0).exp()
+                                })
+                            } else {
+                                None
+                            };
+                            t *= smooth.unwrap_or_else(|| {
+                                let mut sum = 0.0;
+                                for &dr in &holder_offsets {
+                                    for &dc in &holder_offsets {
+                                        let (d, mut p) = tube(dc, dr);
+                                        for &i in &local {
+                                            let s = &h.spheres[i];
+                                            p += s.excess_attenuation_per_mm
+                                                * sphere_chord(&source, &d, &s.centre, s.radius_mm);
+                                        }
+                                        sum += (-p).exp();
                                     }
-                                    sum += (-p).exp();
                                 }
-                            }
-                            t *= sum / (holder_offsets.len() * holder_offsets.len()) as f64;
+                                sum / (holder_offsets.len() * holder_offsets.len()) as f64
+                            });
                         }
                     }
                     *o = t as f32;
@@ -590,6 +650,82 @@ mod tests {
             img.at(360, 360)
         );
         assert!(img.data.iter().all(|v| v.is_finite() && *v >= 0.0));
+    }
+
+    #[test]
+    fn adaptive_tube_integration_is_as_good_as_full_supersampling() {
+        let r = Renderer::new(
+            Some(&Holder::builtin()),
+            Sample::Empty,
+            RenderOptions::default(),
+        )
+        .unwrap();
+        let fine = Renderer::new(
+            Some(&Holder::builtin()),
+            Sample::Empty,
+            RenderOptions {
+                supersample: 9,
+                ..RenderOptions::default()
+            },
+        )
+        .unwrap();
+        let mut setup = small_setup(300, [149.5, 149.5]);
+        setup.detector.pixel_mm = [1.0, 1.0];
+        for p in [
+            pose([0.0, 0.0, 90.0], [0.0, 0.0, 400.0]),
+            pose([20.0, 35.0, 60.0], [3.0, -2.0, 420.0]),
+        ] {
+            let reference = fine.render_unbinned_with(&setup, &p, false).unwrap();
+            let worst = |img: &Image| {
+                img.data
+                    .iter()
+                    .zip(&reference.data)
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0.0f32, f32::max)
+            };
+            let adaptive = worst(&r.render_unbinned_with(&setup, &p, true).unwrap());
+            let full = worst(&r.render_unbinned_with(&setup, &p, false).unwrap());
+            assert!(
+                adaptive <= full.max(1e-3),
+                "adaptive {adaptive}, full 3 × 3 {full}"
+            );
+        }
+    }
+
+    #[test]
+    fn voxel_sample_through_joseph_agrees_with_the_analytic_walnut() {
+        let walnut = AnalyticPhantom::walnut();
+        let grid = VolumeGrid::centred([112, 104, 124], 0.25, [0.0, 0.0, 0.0]).unwrap();
+        let volume = walnut.voxelise(&grid, 2);
+        let setup = small_setup(200, [99.5, 99.5]);
+        let p = pose([10.0, 30.0, 80.0], [0.5, -0.3, 400.0]);
+        let render = |sample| {
+            Renderer::new(None, sample, RenderOptions::default())
+                .unwrap()
+                .line_integrals(&setup, &p)
+                .unwrap()
+        };
+        let exact = render(Sample::Analytic(walnut));
+        let voxels = render(Sample::Voxels(volume));
+        let n = exact.data.len() as f64;
+        let mean_exact = exact.data.iter().map(|&v| v as f64).sum::<f64>() / n;
+        let mean_abs_diff = exact
+            .data
+            .iter()
+            .zip(&voxels.data)
+            .map(|(a, b)| (a - b).abs() as f64)
+            .sum::<f64>()
+            / n;
+        assert!(mean_exact > 0.3, "{mean_exact}");
+        assert!(
+            mean_abs_diff < 0.02 * mean_exact,
+            "{mean_abs_diff} vs mean {mean_exact}"
+        );
+        let centre = (exact.at(100, 100) - voxels.at(100, 100)).abs();
+        assert!(
+            centre < 0.01 * exact.at(100, 100),
+            "centre differs by {centre}"
+        );
     }
 
     #[test]
