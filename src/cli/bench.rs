@@ -26,7 +26,7 @@ pub struct BenchArgs {
 }
 
 /// The cases `run_case` knows.
-pub const CASES: &[&str] = &["B1", "B2", "ik", "collision", "plan"];
+pub const CASES: &[&str] = &["B1", "B2", "calibrate", "collision", "ik", "plan", "render"];
 
 /// One measured number with its unit.
 #[derive(Debug, Clone, PartialEq)]
@@ -116,6 +116,9 @@ fn run_case(args: &BenchArgs) -> anyhow::Result<CaseResult> {
     match args.case.as_str() {
         "B1" | "b1" => projector_case(crate::recon::ProjectorCase::b1()).map(figures),
         "B2" | "b2" => projector_case(crate::recon::ProjectorCase::b2()).map(figures),
+        "calibrate" => Ok(CaseResult::Json(crate::calib::bench::calibrate(
+            args.count.unwrap_or(12),
+        ))),
         "ik" => Ok(CaseResult::Json(crate::robot::bench::ik(
             args.count.unwrap_or(2000),
         ))),
@@ -125,6 +128,9 @@ fn run_case(args: &BenchArgs) -> anyhow::Result<CaseResult> {
         "plan" => Ok(CaseResult::Json(crate::robot::bench_scene::plan(
             args.count.unwrap_or(1000),
         ))),
+        "render" => Ok(CaseResult::Json(crate::sim::bench::render(
+            args.count.unwrap_or(8),
+        )?)),
         other => bail!(
             "unknown bench case \"{other}\", expected one of: {}",
             CASES.join(", ")
@@ -145,6 +151,22 @@ fn projector_case(case: crate::recon::ProjectorCase) -> anyhow::Result<Vec<Figur
         Figure::new("forward_s_per_pass", t.forward_s_per_pass, "s"),
         Figure::new("back_s_per_pass", t.back_s_per_pass, "s"),
         Figure::new("cg_s_per_iteration", t.cg_s_per_iteration, "s"),
+        Figure::new(
+            "forward_cpu_s_per_pass",
+            t.forward_cpu_s_per_pass,
+            "s (all threads)",
+        ),
+        Figure::new(
+            "back_cpu_s_per_pass",
+            t.back_cpu_s_per_pass,
+            "s (all threads)",
+        ),
+        Figure::new(
+            "cg_cpu_s_per_iteration",
+            t.cg_cpu_s_per_iteration,
+            "s (all threads)",
+        ),
+        Figure::new("cpu_share", t.cpu_share, "of the threads' cores"),
     ])
 }
 

@@ -1,7 +1,7 @@
 //! Renderer throughput, for `robct bench --case render`.
 
 use super::{AnalyticPhantom, Exposure, NoiseStream, RenderOptions, Renderer, Sample};
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::geometry::{Pose, Setup};
 use crate::holder::Holder;
 use nalgebra::{UnitQuaternion, Vector3};
@@ -9,14 +9,11 @@ use rayon::prelude::*;
 use std::time::Instant;
 
 /// Renders `frames` noisy 720 × 720 frames (paper setup, walnut in the reference holder,
-/// default options: 3 × 3 holder supersampling) on `threads` threads, one frame after the
-/// other with each frame's rows in parallel, and reports frames per second.
-pub fn render(frames: usize, threads: usize) -> Result<serde_json::Value> {
+/// default options: 3 × 3 holder supersampling) on the current rayon pool, one frame after
+/// the other with each frame's rows in parallel, and reports frames per second
+/// (`robct bench --case render --threads 2`).
+pub fn render(frames: usize) -> Result<serde_json::Value> {
     let frames = frames.max(1);
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads.max(1))
-        .build()
-        .map_err(|e| Error::invalid(format!("cannot start {threads} threads: {e}")))?;
     let setup = Setup::paper();
     let renderer = Renderer::new(
         Some(&Holder::builtin()),
@@ -32,23 +29,20 @@ pub fn render(frames: usize, threads: usize) -> Result<serde_json::Value> {
         })
         .collect();
     let start = Instant::now();
-    let checksum: Result<u64> = pool.install(|| {
-        poses
-            .iter()
-            .enumerate()
-            .map(|(i, pose)| {
-                let t = renderer.transmission(&setup, pose)?;
-                let counts = exposure.counts(&t, 1, NoiseStream::Frame(i as u64));
-                Ok(counts.par_iter().map(|&c| c as u64).sum::<u64>())
-            })
-            .sum()
-    });
-    let checksum = checksum?;
+    let checksum: u64 = poses
+        .iter()
+        .enumerate()
+        .map(|(i, pose)| -> Result<u64> {
+            let t = renderer.transmission(&setup, pose)?;
+            let counts = exposure.counts(&t, 1, NoiseStream::Frame(i as u64));
+            Ok(counts.par_iter().map(|&c| c as u64).sum::<u64>())
+        })
+        .sum::<Result<u64>>()?;
     let seconds = start.elapsed().as_secs_f64();
     Ok(serde_json::json!({
         "case": "render",
         "frames": frames,
-        "threads": threads,
+        "threads": rayon::current_num_threads(),
         "cols": setup.detector.cols,
         "rows": setup.detector.rows,
         "seconds": seconds,
