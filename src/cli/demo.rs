@@ -53,7 +53,7 @@ pub struct DemoArgs {
     /// Seed of the robot placement errors and the photon noise.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Number of projections (default: 120 small circle, 150 small sphere, 1000 paper).
+    /// Number of projections (default: 90 small circle, 150 small sphere, 1000 paper).
     #[arg(long)]
     pub projections: Option<usize>,
     /// Replace a non-empty output folder.
@@ -81,8 +81,8 @@ impl Sizes {
         let (projections, recon_bin, volume, voxel_mm) = match (args.size, args.trajectory) {
             // The holder is 40 mm wide and 56 mm tall: the volume covers all of it so that
             // the tube and spheres that every frame sees are inside the reconstruction.
-            (DemoSize::Small, DemoTrajectory::Circle) => (120, 4, [108, 108, 148], 0.4),
-            (DemoSize::Small, DemoTrajectory::Sphere) => (150, 4, [108, 108, 148], 0.4),
+            (DemoSize::Small, DemoTrajectory::Circle) => (90, 4, [86, 86, 118], 0.5),
+            (DemoSize::Small, DemoTrajectory::Sphere) => (150, 4, [86, 86, 118], 0.5),
             (DemoSize::Paper, _) => (1000, 1, [720, 720, 720], 0.1),
         };
         Sizes {
@@ -90,7 +90,10 @@ impl Sizes {
             recon_bin,
             volume,
             voxel_mm,
-            iterations: 50,
+            iterations: match args.size {
+                DemoSize::Small => 30,
+                DemoSize::Paper => 50,
+            },
             error_mm: 0.5,
             error_deg: 0.5,
         }
@@ -283,11 +286,10 @@ pub fn run(ctx: &Context, args: DemoArgs) -> anyhow::Result<ExitCode> {
     let phantom = AnalyticPhantom::walnut().voxelise(&grid, 4);
     mhd::write_volume(&dir.join("phantom.raw"), &phantom)?;
     let holder = crate::holder::Holder::builtin();
-    let mask = cylinder_mask(
-        &grid,
-        holder.cylinder.inner_diameter_mm / 2.0,
-        holder.cylinder.height_mm,
-    );
+    // The interior, kept half a millimetre off the tube's inner wall so that the wall's
+    // partial-volume edge does not count as the sample.
+    let mask_radius_mm = holder.cylinder.inner_diameter_mm / 2.0 - 0.5;
+    let mask = cylinder_mask(&grid, mask_radius_mm, holder.cylinder.height_mm);
     let camera = Camera::new(&loaded.manifest.setup);
     let pose_grid = interior_grid();
     let mut rows = Vec::new();
@@ -335,7 +337,7 @@ pub fn run(ctx: &Context, args: DemoArgs) -> anyhow::Result<ExitCode> {
             "trajectory": spec, "seed": args.seed, "frames": frames, "failed_frames": failed,
             "volume_size": sizes.volume, "voxel_mm": sizes.voxel_mm, "iterations": sizes.iterations,
             "reconstruction_bin": sizes.recon_bin, "error_mm": sizes.error_mm, "error_deg": sizes.error_deg,
-            "mask": {"radius_mm": holder.cylinder.inner_diameter_mm / 2.0, "height_mm": holder.cylinder.height_mm},
+            "mask": {"radius_mm": mask_radius_mm, "height_mm": holder.cylinder.height_mm},
             "rows": rows,
         }),
     )?;
@@ -429,7 +431,7 @@ fn write_report(
         r,
         "{frames} projections of the built-in walnut in the calibration holder, robot placement \
          errors σ {} mm and {}° per axis; reconstructions of {}×{}×{} voxels of {} mm from frames \
-         binned {}×{}, {} CG iterations; scores inside the holder interior (radius 17.5 mm).\n",
+         binned {}×{}, {} CG iterations; scores inside the holder interior (radius 17 mm).\n",
         sizes.error_mm,
         sizes.error_deg,
         sizes.volume[0],
