@@ -9,6 +9,13 @@ use crate::geometry::Setup;
 use crate::holder::Holder;
 use std::time::Instant;
 
+/// CPU time of the calling thread (ms) from Linux's schedstat, when available: on a
+/// shared machine wall time also counts other processes' turns.
+fn thread_cpu_ms() -> Option<f64> {
+    let text = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    Some(text.split_whitespace().next()?.parse::<f64>().ok()? / 1e6)
+}
+
 /// Renders `frames` frames of the default circular scan (walnut inside, dose 20000,
 /// errors 0.7 mm / 0.7°), then times detection and fitting per frame on the calling
 /// thread and scores both costs. Returns a JSON report.
@@ -29,12 +36,13 @@ pub fn calibrate(frames: usize) -> serde_json::Value {
         let mut options = FrameOptions::default();
         options.fit.cost = cost;
         let (mut detect_s, mut fit_s) = (0.0, 0.0);
+        let (mut detect_cpu, mut fit_cpu) = (Some(0.0), Some(0.0));
         let mut errors_um = Vec::new();
         let mut ok = 0;
         for f in &scene {
-            let t0 = Instant::now();
+            let (t0, c0) = (Instant::now(), thread_cpu_ms());
             let mut det = detect_frame(&f.line_integrals, &camera, &holder, &f.nominal, false);
-            let t1 = Instant::now();
+            let (t1, c1) = (Instant::now(), thread_cpu_ms());
             let fit = fit_detections(
                 &f.line_integrals,
                 &camera,
@@ -43,7 +51,10 @@ pub fn calibrate(frames: usize) -> serde_json::Value {
                 &mut det,
                 &options,
             );
-            let t2 = Instant::now();
+            let (t2, c2) = (Instant::now(), thread_cpu_ms());
+            let add = |acc: Option<f64>, a: Option<f64>, b: Option<f64>| Some(acc? + b? - a?);
+            detect_cpu = add(detect_cpu, c0, c1);
+            fit_cpu = add(fit_cpu, c1, c2);
             detect_s += (t1 - t0).as_secs_f64();
             fit_s += (t2 - t1).as_secs_f64();
             // The fitted pose is scored whatever the status, to show the cost's accuracy.
@@ -58,6 +69,8 @@ pub fn calibrate(frames: usize) -> serde_json::Value {
             serde_json::json!({
                 "detect_ms_per_frame": 1000.0 * detect_s / n,
                 "fit_ms_per_frame": 1000.0 * fit_s / n,
+                "detect_cpu_ms_per_frame": detect_cpu.map(|c| c / n),
+                "fit_cpu_ms_per_frame": fit_cpu.map(|c| c / n),
                 "median_um": quantile(&errors_um, 0.5),
                 "p95_um": quantile(&errors_um, 0.95),
                 "frames_ok": ok,

@@ -17,6 +17,9 @@ pub struct DetectOptions {
     pub median: bool,
     /// How many spheres the holder has (sets the adaptive threshold).
     pub expected_spheres: usize,
+    /// Convergence tolerance of the profile fit's centre and radius (px). The default is
+    /// loose because the sphere cost refits every matched sphere over the projected tube.
+    pub tolerance_px: f64,
 }
 
 impl DetectOptions {
@@ -26,6 +29,7 @@ impl DetectOptions {
             sphere_radius_px,
             median: false,
             expected_spheres,
+            tolerance_px: 1e-3,
         }
     }
 }
@@ -98,7 +102,17 @@ pub fn detect_spheres(line_integrals: &Image, options: &DetectOptions) -> Detect
             .copied()
             .filter(|&(oc, or)| (oc, or) != (c, r) && oc.abs_diff(c) <= 12 && or.abs_diff(r) <= 12)
             .collect();
-        if let Some(fit) = fit_sphere(line_integrals, c, r, r0, &others, noise, None, None) {
+        if let Some(fit) = fit_sphere(
+            line_integrals,
+            c,
+            r,
+            r0,
+            &others,
+            noise,
+            None,
+            None,
+            options.tolerance_px,
+        ) {
             fits.push(fit);
         }
     }
@@ -138,8 +152,9 @@ fn local_maxima(smooth: &Image, noise: f64, expected: usize) -> Vec<(usize, usiz
     let mut maxima: Vec<(f32, usize, usize)> = Vec::new();
     for r in 2..rows.saturating_sub(2) {
         for c in 2..cols.saturating_sub(2) {
-            let v = smooth.at(c, r);
-            if v <= noise_floor {
+            let row = row_of(smooth, r);
+            let v = row[c];
+            if v <= noise_floor || v < row[c - 1] || v < row[c + 1] {
                 continue;
             }
             let mut is_max = true;
@@ -248,6 +263,9 @@ impl WindowFit<'_> {
     }
 }
 
+/// Convergence tolerance of a refined fit's centre and radius (px).
+const REFINED_TOLERANCE_PX: f64 = 1e-5;
+
 /// A known background of the window (line integral per pixel up to a free scale).
 pub type KnownBackground<'a> = &'a dyn Fn(usize, usize) -> f64;
 
@@ -275,6 +293,7 @@ pub fn refine_detection(
         noise,
         Some((detection.col, detection.row)),
         Some(known),
+        REFINED_TOLERANCE_PX,
     )
     .map(|(d, _)| Detection {
         crowded: detection.crowded,
@@ -296,6 +315,7 @@ fn fit_sphere(
     noise: f64,
     start: Option<(f64, f64)>,
     known: Option<KnownBackground>,
+    tolerance_px: f64,
 ) -> Option<(Detection, f64)> {
     let half = (r0 + 2.5).ceil() as isize;
     let mask_radius = r0 + 1.5;
@@ -359,7 +379,9 @@ fn fit_sphere(
         }
         let (trial_cost, trial_jtj, trial_jtr) = fit.normal_equations(&trial);
         if trial_cost <= cost {
-            let small = step[0].abs() < 1e-5 && step[1].abs() < 1e-5 && step[2].abs() < 1e-5;
+            let small = step[0].abs() < tolerance_px
+                && step[1].abs() < tolerance_px
+                && step[2].abs() < tolerance_px;
             p = trial;
             cost = trial_cost;
             jtj = trial_jtj;

@@ -4,7 +4,7 @@ use super::camera::Camera;
 use super::detect::refine_detection;
 use super::detect::{detect_spheres, DetectOptions, Detections};
 use super::fit::{fit_frame, fit_spheres, Cost, FitOptions, FrameFit, HolderModel};
-use super::tube::Tube;
+use super::tube::{Tube, TubeView};
 use crate::geometry::Pose;
 use crate::holder::{fit_helix, Holder};
 use crate::io::Image;
@@ -98,8 +98,8 @@ pub fn fit_detections(
             )
         })
         .collect();
-    let known =
-        |c: usize, r: usize| tube.pixel_chord_mm(camera, &pose, c as f64, r as f64, TUBE_SAMPLES);
+    let view = TubeView::new(tube, camera, &pose);
+    let known = |c: usize, r: usize| view.pixel_chord_mm(c as f64, r as f64, TUBE_SAMPLES);
     for &(_, j) in &fit.matches {
         let d = detections.spheres[j];
         let others: Vec<(usize, usize)> = positions

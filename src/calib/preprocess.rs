@@ -54,25 +54,69 @@ fn running_extreme(
     }
 }
 
-/// Separable min (erosion) or max (dilation) filter by a `(2 half + 1)²` square.
+/// Separable min (erosion) or max (dilation) filter by a `(2 half + 1)²` square. The
+/// vertical pass runs van Herk's recursion on whole rows at a time, so every inner loop
+/// walks contiguous memory.
 fn square_extreme(image: &Image, half: usize, take_min: bool) -> Image {
     let (cols, rows) = (image.cols, image.rows);
+    let pick = |a: f32, b: f32| if take_min { a.min(b) } else { a.max(b) };
+    let neutral = if take_min {
+        f32::INFINITY
+    } else {
+        f32::NEG_INFINITY
+    };
     let mut horizontal = Image::zeros(cols, rows);
     let mut scratch = Vec::new();
     for r in 0..rows {
         let out = &mut horizontal.data[r * cols..(r + 1) * cols];
         running_extreme(row_of(image, r), out, half, take_min, &mut scratch);
     }
-    let mut out = Image::zeros(cols, rows);
-    let mut column = vec![0.0f32; rows];
-    let mut column_out = vec![0.0f32; rows];
-    for c in 0..cols {
-        for (r, v) in column.iter_mut().enumerate() {
-            *v = horizontal.data[r * cols + c];
+    // Padded row index p holds image row p − half (neutral outside).
+    let width = 2 * half + 1;
+    let padded_rows = (rows + 2 * half).div_ceil(width) * width;
+    let src_row = |p: usize| -> Option<&[f32]> {
+        (p >= half && p - half < rows).then(|| row_of(&horizontal, p - half))
+    };
+    let mut forward = vec![neutral; padded_rows * cols];
+    let mut backward = vec![neutral; padded_rows * cols];
+    for block in (0..padded_rows).step_by(width) {
+        for p in block..block + width {
+            let (done, rest) = forward.split_at_mut(p * cols);
+            let dst = &mut rest[..cols];
+            match (p > block, src_row(p)) {
+                (true, Some(src)) => {
+                    let prev = &done[(p - 1) * cols..];
+                    for ((d, &a), &b) in dst.iter_mut().zip(prev).zip(src) {
+                        *d = pick(a, b);
+                    }
+                }
+                (true, None) => dst.copy_from_slice(&done[(p - 1) * cols..p * cols]),
+                (false, Some(src)) => dst.copy_from_slice(src),
+                (false, None) => {}
+            }
         }
-        running_extreme(&column, &mut column_out, half, take_min, &mut scratch);
-        for (r, v) in column_out.iter().enumerate() {
-            out.data[r * cols + c] = *v;
+        for p in (block..block + width).rev() {
+            let (head, tail) = backward.split_at_mut((p + 1) * cols);
+            let dst = &mut head[p * cols..];
+            match (p + 1 < block + width, src_row(p)) {
+                (true, Some(src)) => {
+                    for ((d, &a), &b) in dst.iter_mut().zip(&tail[..cols]).zip(src) {
+                        *d = pick(a, b);
+                    }
+                }
+                (true, None) => dst.copy_from_slice(&tail[..cols]),
+                (false, Some(src)) => dst.copy_from_slice(src),
+                (false, None) => {}
+            }
+        }
+    }
+    let mut out = Image::zeros(cols, rows);
+    for r in 0..rows {
+        // Window over padded rows [r, r + width − 1].
+        let b = &backward[r * cols..(r + 1) * cols];
+        let f = &forward[(r + width - 1) * cols..(r + width) * cols];
+        for ((o, &x), &y) in out.data[r * cols..(r + 1) * cols].iter_mut().zip(b).zip(f) {
+            *o = pick(x, y);
         }
     }
     out
@@ -183,6 +227,32 @@ mod tests {
                 let mut dst = vec![0.0; src.len()];
                 running_extreme(&src, &mut dst, half, take_min, &mut scratch);
                 assert_eq!(dst, brute_extreme(&src, half, take_min), "half {half}");
+            }
+        }
+    }
+
+    #[test]
+    fn square_filter_matches_brute_force() {
+        let (cols, rows) = (23, 19);
+        let data: Vec<f32> = (0..cols * rows).map(|i| ((i * 7919) % 31) as f32).collect();
+        let img = Image { cols, rows, data };
+        for take_min in [true, false] {
+            let fast = square_extreme(&img, 2, take_min);
+            for r in 0..rows {
+                for c in 0..cols {
+                    let mut e = if take_min {
+                        f32::INFINITY
+                    } else {
+                        f32::NEG_INFINITY
+                    };
+                    for rr in r.saturating_sub(2)..(r + 3).min(rows) {
+                        for cc in c.saturating_sub(2)..(c + 3).min(cols) {
+                            let v = img.at(cc, rr);
+                            e = if take_min { e.min(v) } else { e.max(v) };
+                        }
+                    }
+                    assert_eq!(fast.at(c, r), e, "({c},{r})");
+                }
             }
         }
     }

@@ -46,19 +46,31 @@ fn solid_chord(o: &Point3<f64>, d: &Vector3<f64>, radius_mm: f64, half_height_mm
     (hi - lo).max(0.0)
 }
 
-impl Tube {
-    /// Wall chord (mm) of the ray through pixel position (col, row) at `pose`, averaged
-    /// over `samples × samples` rays across the pixel.
-    pub fn pixel_chord_mm(
-        &self,
-        camera: &Camera,
-        pose: &Pose,
-        col: f64,
-        row: f64,
-        samples: usize,
-    ) -> f64 {
+/// A tube seen at one pose: what every pixel's rays need, computed once.
+#[derive(Debug, Clone, Copy)]
+pub struct TubeView<'a> {
+    tube: Tube,
+    camera: &'a Camera,
+    to_holder: Pose,
+    source: Point3<f64>,
+}
+
+impl<'a> TubeView<'a> {
+    /// The tube at `pose` (holder → source) seen by `camera`.
+    pub fn new(tube: Tube, camera: &'a Camera, pose: &Pose) -> Self {
         let to_holder = pose.inverse();
-        let source = to_holder.apply(&Point3::origin());
+        TubeView {
+            tube,
+            camera,
+            source: to_holder.apply(&Point3::origin()),
+            to_holder,
+        }
+    }
+
+    /// Wall chord (mm) of the rays through pixel (col, row), averaged over
+    /// `samples × samples` rays across the pixel.
+    pub fn pixel_chord_mm(&self, col: f64, row: f64, samples: usize) -> f64 {
+        let (camera, to_holder, source) = (self.camera, &self.to_holder, self.source);
         let mut sum = 0.0;
         for a in 0..samples {
             for b in 0..samples {
@@ -70,8 +82,9 @@ impl Tube {
                     1.0,
                 );
                 let d = to_holder.apply_vector(&dir_src).normalize();
-                sum += solid_chord(&source, &d, self.outer_radius_mm, self.half_height_mm)
-                    - solid_chord(&source, &d, self.inner_radius_mm, self.half_height_mm);
+                let t = &self.tube;
+                sum += solid_chord(&source, &d, t.outer_radius_mm, t.half_height_mm)
+                    - solid_chord(&source, &d, t.inner_radius_mm, t.half_height_mm);
             }
         }
         sum / (samples * samples) as f64
