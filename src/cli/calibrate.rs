@@ -133,7 +133,7 @@ pub fn run(ctx: &Context, args: CalibrateArgs) -> anyhow::Result<ExitCode> {
     if threads == 0 {
         bail!("--threads must be at least 1");
     }
-    if args.export.len() % 2 != 0 {
+    if !args.export.len().is_multiple_of(2) {
         bail!("--export takes a kind and a path, e.g. --export rtk geometry.xml");
     }
     for pair in args.export.chunks(2) {
@@ -325,4 +325,130 @@ fn calibrate_one(
         ok: fit.status.is_ok(),
         frame,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::calib::scenes::{nominal_poses, render_frame, SceneSpec};
+    use crate::geometry::Setup;
+    use crate::io::manifest::{LoadedCalibration, ScanFrame, ScanManifest};
+    use crate::io::tiff::write_tiff_f32;
+    use crate::io::Image;
+
+    fn args(scan: &Path, out: &Path) -> CalibrateArgs {
+        CalibrateArgs {
+            scan: scan.to_path_buf(),
+            out: out.to_path_buf(),
+            overlays: None,
+            threads: Some(1),
+            cost: CostArg::Spheres,
+            median: false,
+            export: Vec::new(),
+        }
+    }
+
+    fn manifest(holder: HolderRef, frames: Vec<ScanFrame>) -> ScanManifest {
+        ScanManifest {
+            setup: Setup::paper(),
+            holder,
+            values: "line_integral".to_string(),
+            flat: None,
+            dark: None,
+            frames,
+        }
+    }
+
+    #[test]
+    fn missing_scan_json_is_a_clear_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let ctx = Context { quiet: true };
+        let err = run(&ctx, args(dir.path(), &dir.path().join("c.json"))).unwrap_err();
+        assert!(format!("{err:#}").contains("scan.json"), "{err:#}");
+    }
+
+    #[test]
+    fn holder_without_spheres_is_a_clear_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let holder = r#"{"sphere_diameter_mm": 0.678,
+            "cylinder": {"inner_diameter_mm": 35, "outer_diameter_mm": 40, "height_mm": 56},
+            "attenuation_per_mm": {"aluminium": 0.9, "PLA": 0.09}, "spheres_mm": []}"#;
+        std::fs::write(dir.path().join("holder.json"), holder).unwrap();
+        let frames = vec![ScanFrame {
+            file: "f.tif".into(),
+            pose: Some(Pose::identity().to_json()),
+            joints_rad: None,
+        }];
+        let m = manifest(HolderRef::Path("holder.json".into()), frames);
+        crate::io::write_json(&dir.path().join("scan.json"), &m).unwrap();
+        let ctx = Context { quiet: true };
+        let err = run(&ctx, args(dir.path(), &dir.path().join("c.json"))).unwrap_err();
+        assert!(format!("{err:#}").contains("spheres_mm"), "{err:#}");
+    }
+
+    /// One good frame, one missing, one of the wrong size, one with no spheres in view:
+    /// every frame is in calibration.json, the bad ones failed with their reason, the
+    /// exit status says so, and the overlays and exports are written.
+    #[test]
+    fn bad_frames_fail_with_reasons_and_nothing_is_dropped() {
+        let dir = tempfile::tempdir().unwrap();
+        let spec = SceneSpec::default_circular(1);
+        let setup = Setup::paper();
+        let good = render_frame(&spec, &setup, &nominal_poses(&spec)[0], 0);
+        write_tiff_f32(&dir.path().join("good.tif"), &good.line_integrals).unwrap();
+        write_tiff_f32(&dir.path().join("small.tif"), &Image::zeros(100, 100)).unwrap();
+        write_tiff_f32(&dir.path().join("empty.tif"), &Image::zeros(720, 720)).unwrap();
+        let frame = |file: &str| ScanFrame {
+            file: file.into(),
+            pose: Some(good.nominal.to_json()),
+            joints_rad: None,
+        };
+        let frames = ["good.tif", "missing.tif", "small.tif", "empty.tif"]
+            .map(frame)
+            .to_vec();
+        let holder = HolderRef::Inline(Box::new(crate::holder::Holder::builtin()));
+        crate::io::write_json(&dir.path().join("scan.json"), &manifest(holder, frames)).unwrap();
+        let out = dir.path().join("out").join("calibration.json");
+        std::fs::create_dir_all(out.parent().unwrap()).unwrap();
+        let mut a = args(dir.path(), &out);
+        a.overlays = Some(dir.path().join("overlays"));
+        let xml = dir.path().join("geometry.xml");
+        let vec = dir.path().join("vectors.txt");
+        a.export = vec![
+            "rtk".into(),
+            xml.display().to_string(),
+            "astra".into(),
+            vec.display().to_string(),
+        ];
+        let code = run(&Context { quiet: true }, a).unwrap();
+        assert_eq!(code, ExitCode::FAILURE);
+        let cal = LoadedCalibration::load(&out).unwrap();
+        let status: Vec<&str> = cal
+            .manifest
+            .frames
+            .iter()
+            .map(|f| f.status.as_str())
+            .collect();
+        assert_eq!(status[0], "ok", "{status:?}");
+        assert!(status[1].starts_with("failed: cannot read"), "{status:?}");
+        assert!(
+            status[2].starts_with("failed") && status[2].contains("100"),
+            "{status:?}"
+        );
+        assert!(status[3].starts_with("failed: too few"), "{status:?}");
+        // Failed frames keep their nominal pose; the scan path resolves from out/.
+        assert_eq!(cal.manifest.frames[1].pose, good.nominal.to_json());
+        assert!(cal.scan_path().exists());
+        let (angle, dist) = Pose::from_json(&cal.manifest.frames[0].pose).distance_to(&good.truth);
+        assert!(dist < 0.05 && angle < 1e-3, "{dist} mm");
+        assert!(dir.path().join("overlays").join("good.png").exists());
+        assert_eq!(std::fs::read_to_string(&vec).unwrap().lines().count(), 4);
+        assert_eq!(
+            std::fs::read_to_string(&xml)
+                .unwrap()
+                .matches("<Projection>")
+                .count(),
+            4
+        );
+    }
 }
