@@ -501,7 +501,7 @@ pub fn fit_spheres(
             &[1.5, 1.0, 1.0, 1.0],
         );
     }
-    const GATES_PX: [f64; 8] = [20.0, 10.0, 5.0, 2.5, 1.5, 1.0, 1.0, 1.0];
+    const GATES_PX: [f64; 6] = [20.0, 8.0, 3.0, 1.5, 1.0, 1.0];
     let first = coarse_starts(
         camera,
         nominal,
@@ -564,7 +564,7 @@ fn icp(
 ) -> FrameFit {
     let n_det = detections.len();
     let mut pose = start;
-    let stable_from = gates_px.len() - 3;
+    let stable_from = gates_px.len().saturating_sub(2);
     let radius_px =
         holder.sphere_radius_mm * camera.px_per_mm_at(nominal.translation_mm().z.max(1.0));
     let mut matches: Vec<(usize, usize, f64)> = Vec::new();
