@@ -22,6 +22,12 @@ enum Command {
     Calibrate(robct::cli::calibrate::CalibrateArgs),
     /// Reconstruct a volume from the frames a calibration.json lists.
     Reconstruct(robct::cli::reconstruct::ReconstructArgs),
+    /// Fit the holder's sphere helix; write the holder mesh as STL.
+    Holder(robct::cli::holder::HolderArgs),
+    /// Simulate an acquisition into a scan directory.
+    Scan(Box<robct::cli::scan::ScanArgs>),
+    /// Plan a trajectory: IK, collision and beam checks, joint paths, timing -> plan.json.
+    Plan(robct::cli::plan::PlanArgs),
 }
 
 fn main() -> ExitCode {
@@ -31,6 +37,9 @@ fn main() -> ExitCode {
         Command::Bench(args) => robct::cli::bench::run(&ctx, args),
         Command::Calibrate(args) => robct::cli::calibrate::run(&ctx, args),
         Command::Reconstruct(args) => robct::cli::reconstruct::run(&ctx, args),
+        Command::Holder(args) => robct::cli::holder::run(&ctx, args),
+        Command::Scan(args) => robct::cli::scan::run(&ctx, *args),
+        Command::Plan(args) => robct::cli::plan::run(&ctx, args),
     };
     match result {
         Ok(code) => code,

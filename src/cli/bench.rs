@@ -26,7 +26,7 @@ pub struct BenchArgs {
 }
 
 /// The cases `run_case` knows.
-pub const CASES: &[&str] = &["B1", "B2", "calibrate", "ik"];
+pub const CASES: &[&str] = &["B1", "B2", "calibrate", "ik", "collision", "plan", "render"];
 
 /// One measured number with its unit.
 #[derive(Debug, Clone, PartialEq)]
@@ -122,6 +122,15 @@ fn run_case(args: &BenchArgs) -> anyhow::Result<CaseResult> {
         "ik" => Ok(CaseResult::Json(crate::robot::bench::ik(
             args.count.unwrap_or(2000),
         ))),
+        "collision" => Ok(CaseResult::Json(crate::robot::bench_scene::collision(
+            args.count.unwrap_or(360),
+        ))),
+        "plan" => Ok(CaseResult::Json(crate::robot::bench_scene::plan(
+            args.count.unwrap_or(1000),
+        ))),
+        "render" => Ok(CaseResult::Json(crate::sim::bench::render(
+            args.count.unwrap_or(8),
+        )?)),
         other => bail!(
             "unknown bench case \"{other}\", expected one of: {}",
             CASES.join(", ")

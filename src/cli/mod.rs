@@ -3,7 +3,10 @@
 
 pub mod bench;
 pub mod calibrate;
+pub mod holder;
+pub mod plan;
 pub mod reconstruct;
+pub mod scan;
 
 /// Options shared by all subcommands.
 #[derive(Debug, Clone, Copy, Default)]
