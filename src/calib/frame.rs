@@ -99,9 +99,10 @@ pub fn fit_detections(
         })
         .collect();
     let view = TubeView::new(tube, camera, &pose);
-    let known = |c: usize, r: usize| view.pixel_chord_mm(c as f64, r as f64, TUBE_SAMPLES);
     for &(_, j) in &fit.matches {
         let d = detections.spheres[j];
+        let known = WindowTube::new(&view, d.col.round() as isize, d.row.round() as isize, r0);
+        let known = |c: usize, r: usize| known.at(c, r);
         let others: Vec<(usize, usize)> = positions
             .iter()
             .enumerate()
@@ -129,6 +130,55 @@ pub fn fit_detections(
         &options.fit,
         Some(&pose),
     )
+}
+
+/// The tube over one fit window: one ray per pixel where the chord is smooth, and
+/// [`TUBE_SAMPLES`]² rays where its discrete Laplacian shows a ridge or an edge (the
+/// centre value of a smooth pixel differs from its average by ~Laplacian / 24).
+struct WindowTube<'a> {
+    view: &'a TubeView<'a>,
+    origin: (isize, isize),
+    size: usize,
+    centre_values: Vec<f64>,
+}
+
+/// Laplacian (mm of chord) below which one ray per pixel is exact enough.
+const SMOOTH_LAPLACIAN_MM: f64 = 0.01;
+
+impl<'a> WindowTube<'a> {
+    fn new(view: &'a TubeView<'a>, col: isize, row: isize, r0: f64) -> Self {
+        // One pixel wider than the fit window, so every window pixel has neighbours.
+        let half = (r0 + 2.5).ceil() as isize + 1;
+        let size = (2 * half + 1) as usize;
+        let origin = (col - half, row - half);
+        let centre_values = (0..size * size)
+            .map(|k| {
+                let c = origin.0 + (k % size) as isize;
+                let r = origin.1 + (k / size) as isize;
+                view.pixel_chord_mm(c as f64, r as f64, 1)
+            })
+            .collect();
+        WindowTube {
+            view,
+            origin,
+            size,
+            centre_values,
+        }
+    }
+
+    fn at(&self, c: usize, r: usize) -> f64 {
+        let i = c as isize - self.origin.0;
+        let j = r as isize - self.origin.1;
+        let n = self.size as isize;
+        if i >= 1 && j >= 1 && i < n - 1 && j < n - 1 {
+            let v = |a: isize, b: isize| self.centre_values[(b * n + a) as usize];
+            let laplacian = v(i - 1, j) + v(i + 1, j) + v(i, j - 1) + v(i, j + 1) - 4.0 * v(i, j);
+            if laplacian.abs() < SMOOTH_LAPLACIAN_MM {
+                return v(i, j);
+            }
+        }
+        self.view.pixel_chord_mm(c as f64, r as f64, TUBE_SAMPLES)
+    }
 }
 
 fn expected_radius_px(camera: &Camera, holder: &HolderModel, nominal: &Pose) -> f64 {
