@@ -5,7 +5,7 @@
 //! [`CASES`]).
 
 use super::Context;
-use anyhow::{bail, Context as _};
+use anyhow::bail;
 use std::process::ExitCode;
 
 /// Arguments of `robct bench`.
@@ -48,16 +48,7 @@ impl Figure {
 
 /// Runs `robct bench`.
 pub fn run(ctx: &Context, args: BenchArgs) -> anyhow::Result<ExitCode> {
-    let threads = args
-        .threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    if threads == 0 {
-        bail!("--threads must be at least 1");
-    }
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .context("cannot start the worker threads")?;
+    let (pool, threads) = super::thread_pool(args.threads)?;
     if !args.json {
         crate::progress::info(
             ctx.quiet,

@@ -127,12 +127,7 @@ fn nominal_poses(ctx: &Context, scan: &LoadedScan) -> anyhow::Result<Vec<Pose>> 
 
 /// Runs `robct calibrate`.
 pub fn run(ctx: &Context, args: CalibrateArgs) -> anyhow::Result<ExitCode> {
-    let threads = args
-        .threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    if threads == 0 {
-        bail!("--threads must be at least 1");
-    }
+    let (pool, _) = super::thread_pool(args.threads)?;
     if !args.export.len().is_multiple_of(2) {
         bail!("--export takes a kind and a path, e.g. --export rtk geometry.xml");
     }
@@ -141,10 +136,6 @@ pub fn run(ctx: &Context, args: CalibrateArgs) -> anyhow::Result<ExitCode> {
             bail!("--export {}: unknown kind (expected rtk or astra)", pair[0]);
         }
     }
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .context("cannot start the worker threads")?;
     pool.install(|| calibrate(ctx, &args))
 }
 

@@ -66,6 +66,20 @@ pub fn run_command(ctx: &Context, command: Command) -> anyhow::Result<ExitCode> 
     }
 }
 
+/// A worker pool of `threads` threads (default: all cores), with the count it has.
+pub fn thread_pool(threads: Option<usize>) -> anyhow::Result<(rayon::ThreadPool, usize)> {
+    let threads =
+        threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    if threads == 0 {
+        anyhow::bail!("--threads must be at least 1");
+    }
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| anyhow::anyhow!("cannot start the worker threads: {e}"))?;
+    Ok((pool, threads))
+}
+
 /// Parses `argv` (without the program name) as `robct` would and runs it.
 pub fn dispatch(ctx: &Context, argv: &[String]) -> anyhow::Result<ExitCode> {
     let cli =

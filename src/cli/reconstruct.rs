@@ -101,16 +101,7 @@ fn available_memory_bytes() -> Option<u128> {
 
 /// Runs `robct reconstruct`.
 pub fn run(ctx: &Context, args: ReconstructArgs) -> anyhow::Result<ExitCode> {
-    let threads = args
-        .threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    if threads == 0 {
-        bail!("--threads must be at least 1");
-    }
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .context("cannot start the worker threads")?;
+    let (pool, threads) = super::thread_pool(args.threads)?;
     pool.install(|| reconstruct(ctx, &args, threads))
 }
 

@@ -266,10 +266,7 @@ pub fn run(ctx: &Context, args: ScanArgs) -> anyhow::Result<ExitCode> {
         seed: args.seed,
     };
     let bar = progress::bar(frames.len() as u64, "scan", ctx.quiet);
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(args.threads.unwrap_or(0))
-        .build()
-        .context("cannot start the worker threads")?;
+    let (pool, _) = super::thread_pool(args.threads)?;
     let written = pool.install(|| simulate_scan(&spec, &frames, &args.out, args.force, &bar))?;
     bar.finish_and_clear();
     let d = &written.manifest.setup.detector;
