@@ -331,10 +331,14 @@ pub fn run(ctx: &Context, args: DemoArgs) -> anyhow::Result<ExitCode> {
     times.push(("total".into(), total_s));
 
     let frames = loaded.manifest.frames.len();
+    let planned: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&plan)?)?;
+    let requested = planned["summary"]["trajectory_waypoints"]
+        .as_u64()
+        .unwrap_or(frames as u64);
     write_json(
         &dir.join("metrics.json"),
         &serde_json::json!({
-            "trajectory": spec, "seed": args.seed, "frames": frames, "failed_frames": failed,
+            "trajectory": spec, "seed": args.seed, "requested_waypoints": requested, "frames": frames, "failed_frames": failed,
             "volume_size": sizes.volume, "voxel_mm": sizes.voxel_mm, "iterations": sizes.iterations,
             "reconstruction_bin": sizes.recon_bin, "error_mm": sizes.error_mm, "error_deg": sizes.error_deg,
             "mask": {"radius_mm": mask_radius_mm, "height_mm": holder.cylinder.height_mm},
@@ -343,6 +347,16 @@ pub fn run(ctx: &Context, args: DemoArgs) -> anyhow::Result<ExitCode> {
     )?;
     let table = table_markdown(&rows);
     let timing = timing_markdown(&times);
+    let coverage = if requested as usize > frames {
+        format!(
+            " Of {requested} requested waypoints, {} could not be reached from the one grasp \
+             (collision, or the hand in the beam) and were dropped; plan.json lists each with \
+             its reason.",
+            requested as usize - frames
+        )
+    } else {
+        String::new()
+    };
     write_report(
         &dir,
         &args,
@@ -352,6 +366,7 @@ pub fn run(ctx: &Context, args: DemoArgs) -> anyhow::Result<ExitCode> {
         &table,
         &timing,
         calib_code != ExitCode::SUCCESS,
+        &coverage,
     )?;
     let done = staging.finish()?;
     println!("\n{table}\n{timing}");
@@ -415,6 +430,7 @@ fn write_report(
     table: &str,
     timing: &str,
     any_failed: bool,
+    coverage: &str,
 ) -> anyhow::Result<()> {
     let overlay = std::fs::read_dir(dir.join("overlays"))
         .ok()
@@ -431,7 +447,7 @@ fn write_report(
         r,
         "{frames} projections of the built-in walnut in the calibration holder, robot placement \
          errors σ {} mm and {}° per axis; reconstructions of {}×{}×{} voxels of {} mm from frames \
-         binned {}×{}, {} CG iterations; scores inside the holder interior (radius 17 mm).\n",
+         binned {}×{}, {} CG iterations; scores inside the holder interior (radius 17 mm).{coverage}\n",
         sizes.error_mm,
         sizes.error_deg,
         sizes.volume[0],
