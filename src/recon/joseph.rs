@@ -21,8 +21,9 @@
 //! - eight adjacent rays of a detector row run in SIMD lanes. With AVX-512, on planes where
 //!   the eight rays cross close together in one volume row, the forward projection loads
 //!   rows b and b + 1 as 16-float windows and picks its samples by permutes, and the back
-//!   projection sums the eight rays' weights into such windows in registers (masked adds,
-//!   so lanes that hit the same voxel add up) and adds each window to memory once; other
+//!   projection places the eight rays' weights into such windows in registers (by
+//!   `expand` where the rays' voxels are distinct and ordered, else by masked adds, so
+//!   lanes that hit the same voxel add up) and adds each window to memory once; other
 //!   planes use AVX2 masked gathers (forward) or go ray by ray (back); scalar code
 //!   elsewhere;
 //! - back projection writes into one padded partial volume per thread (no atomics), each
@@ -961,8 +962,6 @@ mod avx512 {
         }
         // SAFETY: unaligned load from a local array of eight elements.
         let r_v = unsafe { _mm256_loadu_ps(r.as_ptr()) };
-        let iota = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
-        let iota_minus_one = _mm512_sub_epi32(iota, _mm512_set1_epi32(1));
         for t in l.common_lo..=l.common_hi {
             let (ia, ib, fa, fb) = coords(&l, t);
             let ib0 = _mm256_cvtsi256_si32(ib);
@@ -980,18 +979,24 @@ mod avx512 {
             let w00 = _mm512_castps256_ps512(_mm256_sub_ps(rb0, w10));
             let w01 = _mm512_castps256_ps512(_mm256_sub_ps(rb1, w11));
             let (w10, w11) = (_mm512_castps256_ps512(w10), _mm512_castps256_ps512(w11));
-            let mut row0 = _mm512_setzero_ps();
-            let mut row1 = _mm512_setzero_ps();
-            for lane in 0..LANES as i32 {
-                let pick = _mm512_set1_epi32(lane);
-                let at = _mm512_permutexvar_epi32(pick, rel);
-                let here = _mm512_cmpeq_epi32_mask(iota, at);
-                let next = _mm512_cmpeq_epi32_mask(iota_minus_one, at);
-                row0 = _mm512_mask_add_ps(row0, here, row0, _mm512_permutexvar_ps(pick, w00));
-                row0 = _mm512_mask_add_ps(row0, next, row0, _mm512_permutexvar_ps(pick, w10));
-                row1 = _mm512_mask_add_ps(row1, here, row1, _mm512_permutexvar_ps(pick, w01));
-                row1 = _mm512_mask_add_ps(row1, next, row1, _mm512_permutexvar_ps(pick, w11));
-            }
+            let (row0, row1) = if let Some((m, order)) = distinct_order(rel) {
+                // Distinct positions in lane order (or reverse): `expand` places the lanes'
+                // weights at the set bits of the position mask, a register scatter.
+                let w = |v: __m512| _mm512_permutexvar_ps(order, v);
+                let (m1, w00, w10, w01, w11) = (m << 1, w(w00), w(w10), w(w01), w(w11));
+                (
+                    _mm512_add_ps(
+                        _mm512_maskz_expand_ps(m, w00),
+                        _mm512_maskz_expand_ps(m1, w10),
+                    ),
+                    _mm512_add_ps(
+                        _mm512_maskz_expand_ps(m, w01),
+                        _mm512_maskz_expand_ps(m1, w11),
+                    ),
+                )
+            } else {
+                sum_lanes(rel, w00, w10, w01, w11)
+            };
             // SAFETY: both windows start inside the padded grid and end at most
             // WINDOW_SLACK floats past it; this thread owns the volume.
             unsafe {
@@ -1001,6 +1006,56 @@ mod avx512 {
                 _mm512_storeu_ps(at1, _mm512_add_ps(_mm512_loadu_ps(at1), row1));
             }
         }
+    }
+
+    /// Where the eight lanes' window positions `rel` (lanes 0..8 of the 512-bit vector)
+    /// are all distinct and in lane order or its reverse: the mask of the positions and
+    /// the lane permutation that lists them in increasing position.
+    #[target_feature(enable = "avx2,avx512f,avx512vl")]
+    #[inline]
+    fn distinct_order(rel: __m512i) -> Option<(u16, __m512i)> {
+        let rel = _mm512_castsi512_si256(rel);
+        let next = _mm256_permutevar8x32_epi32(rel, _mm256_setr_epi32(1, 2, 3, 4, 5, 6, 7, 7));
+        let order = if _mm256_cmpgt_epi32_mask(next, rel) & 0x7F == 0x7F {
+            _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15)
+        } else if _mm256_cmpgt_epi32_mask(rel, next) & 0x7F == 0x7F {
+            _mm512_setr_epi32(7, 6, 5, 4, 3, 2, 1, 0, 8, 9, 10, 11, 12, 13, 14, 15)
+        } else {
+            return None;
+        };
+        let bits = _mm256_sllv_epi32(_mm256_set1_epi32(1), rel);
+        let x = _mm256_or_si256(bits, _mm256_shuffle_epi32::<0x4E>(bits));
+        let x = _mm256_or_si256(x, _mm256_shuffle_epi32::<0xB1>(x));
+        let m = _mm256_cvtsi256_si32(x) | _mm256_extract_epi32::<4>(x);
+        Some((m as u16, order))
+    }
+
+    /// The two 16-float row windows of eight lanes' weights at window positions `rel`
+    /// (pair `rel`, `rel + 1`), by masked adds, so that lanes at the same voxel add up.
+    #[target_feature(enable = "avx2,avx512f,avx512vl")]
+    #[inline]
+    fn sum_lanes(
+        rel: __m512i,
+        w00: __m512,
+        w10: __m512,
+        w01: __m512,
+        w11: __m512,
+    ) -> (__m512, __m512) {
+        let iota = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+        let iota_minus_one = _mm512_sub_epi32(iota, _mm512_set1_epi32(1));
+        let mut row0 = _mm512_setzero_ps();
+        let mut row1 = _mm512_setzero_ps();
+        for lane in 0..LANES as i32 {
+            let pick = _mm512_set1_epi32(lane);
+            let at = _mm512_permutexvar_epi32(pick, rel);
+            let here = _mm512_cmpeq_epi32_mask(iota, at);
+            let next = _mm512_cmpeq_epi32_mask(iota_minus_one, at);
+            row0 = _mm512_mask_add_ps(row0, here, row0, _mm512_permutexvar_ps(pick, w00));
+            row0 = _mm512_mask_add_ps(row0, next, row0, _mm512_permutexvar_ps(pick, w10));
+            row1 = _mm512_mask_add_ps(row1, here, row1, _mm512_permutexvar_ps(pick, w01));
+            row1 = _mm512_mask_add_ps(row1, next, row1, _mm512_permutexvar_ps(pick, w11));
+        }
+        (row0, row1)
     }
 }
 
