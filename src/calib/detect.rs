@@ -20,6 +20,42 @@ pub struct DetectOptions {
     /// Convergence tolerance of the profile fit's centre and radius (px). The default is
     /// loose because the sphere cost refits every matched sphere over the projected tube.
     pub tolerance_px: f64,
+    /// Where to look for candidates (the preprocessing is the costliest step, so only
+    /// this rectangle is filtered); `None` for the whole image. The profile fits still
+    /// read the full image.
+    pub region: Option<Region>,
+}
+
+/// A pixel rectangle: columns `col0..col0 + cols`, rows `row0..row0 + rows`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Region {
+    /// First column (px).
+    pub col0: usize,
+    /// First row (px).
+    pub row0: usize,
+    /// Width (px).
+    pub cols: usize,
+    /// Height (px).
+    pub rows: usize,
+}
+
+impl Region {
+    /// The copy of `image` inside the rectangle (clipped to the image).
+    fn crop(&self, image: &Image) -> Image {
+        let col0 = self.col0.min(image.cols);
+        let col1 = (self.col0 + self.cols).min(image.cols);
+        let row1 = (self.row0 + self.rows).min(image.rows);
+        let row0 = self.row0.min(row1);
+        let mut data = Vec::with_capacity((col1 - col0) * (row1 - row0));
+        for r in row0..row1 {
+            data.extend_from_slice(&row_of(image, r)[col0..col1]);
+        }
+        Image {
+            cols: col1 - col0,
+            rows: row1 - row0,
+            data,
+        }
+    }
 }
 
 impl DetectOptions {
@@ -30,6 +66,7 @@ impl DetectOptions {
             median: false,
             expected_spheres,
             tolerance_px: 1e-3,
+            region: None,
         }
     }
 }
@@ -84,17 +121,28 @@ pub fn noise_sigma(image: &Image) -> f64 {
 /// Finds sphere projections in a line-integral image.
 pub fn detect_spheres(line_integrals: &Image, options: &DetectOptions) -> Detections {
     let r0 = options.sphere_radius_px;
+    let cropped;
+    let (region, origin) = match options.region {
+        Some(region) => {
+            cropped = region.crop(line_integrals);
+            (&cropped, (region.col0, region.row0))
+        }
+        None => (line_integrals, (0, 0)),
+    };
     let filtered;
     let source = if options.median {
-        filtered = median5(line_integrals);
+        filtered = median5(region);
         &filtered
     } else {
-        line_integrals
+        region
     };
     let noise = noise_sigma(line_integrals);
     let half = (r0.ceil() as usize) + 1;
     let smooth = gaussian_blur(&top_hat(source, half), 1.0);
-    let candidates = local_maxima(&smooth, noise, options.expected_spheres);
+    let candidates: Vec<(usize, usize)> = local_maxima(&smooth, noise, options.expected_spheres)
+        .into_iter()
+        .map(|(c, r)| (c + origin.0, r + origin.1))
+        .collect();
     let mut fits: Vec<(Detection, f64)> = Vec::with_capacity(candidates.len());
     for &(c, r) in &candidates {
         let others: Vec<(usize, usize)> = candidates
@@ -200,54 +248,95 @@ fn local_maxima(smooth: &Image, noise: f64, expected: usize) -> Vec<(usize, usiz
 const PARAMS: usize = 11;
 type Params = SVector<f64, PARAMS>;
 
+/// The linear background terms: six quadratic terms and the known background's scale.
+const LINEAR: usize = PARAMS - 4;
+
 /// Residuals and normal equations of the profile model at `p` over the window.
-struct WindowFit<'a> {
-    image: &'a Image,
-    pixels: Vec<(usize, usize)>,
-    /// The known background per pixel (same order as `pixels`), when there is one.
-    known: Option<Vec<f64>>,
-    centre: (f64, f64),
+struct WindowFit {
+    /// Window pixels (col, row) with their measured line integral.
+    pixels: Vec<(f64, f64, f64)>,
+    /// Per pixel, the linear terms' regressors (the quadratic basis relative to the window
+    /// centre, then the known background or 0).
+    basis: Vec<[f64; LINEAR]>,
+    /// `Σ basis basisᵀ`: the linear block of JᵀJ does not depend on the parameters, so it
+    /// is summed once per window instead of once per iteration.
+    linear_jtj: SMatrix<f64, LINEAR, LINEAR>,
+    has_known: bool,
 }
 
-impl WindowFit<'_> {
+impl WindowFit {
+    fn new(
+        image: &Image,
+        pixels: &[(usize, usize)],
+        known: Option<Vec<f64>>,
+        centre: (f64, f64),
+    ) -> Self {
+        let mut linear_jtj = SMatrix::<f64, LINEAR, LINEAR>::zeros();
+        let basis: Vec<[f64; LINEAR]> = pixels
+            .iter()
+            .enumerate()
+            .map(|(n, &(c, r))| {
+                let dx = c as f64 - centre.0;
+                let dy = r as f64 - centre.1;
+                let k = known.as_ref().map_or(0.0, |k| k[n]);
+                let b = [1.0, dx, dy, dx * dx, dx * dy, dy * dy, k];
+                for a in 0..LINEAR {
+                    for e in a..LINEAR {
+                        linear_jtj[(a, e)] += b[a] * b[e];
+                    }
+                }
+                b
+            })
+            .collect();
+        WindowFit {
+            pixels: pixels
+                .iter()
+                .map(|&(c, r)| (c as f64, r as f64, image.at(c, r) as f64))
+                .collect(),
+            basis,
+            linear_jtj,
+            has_known: known.is_some(),
+        }
+    }
+
     /// Model: `A P(col − x0, row − y0; R) + b0 + bx dx + by dy + bxx dx² + bxy dx dy + byy dy²`
-    /// with (dx, dy) relative to the window centre; p = [x0, y0, R, A, b0, bx, by, bxx, bxy, byy].
+    /// `+ s known` with (dx, dy) relative to the window centre;
+    /// p = [x0, y0, R, A, b0, bx, by, bxx, bxy, byy, s].
     fn normal_equations(&self, p: &Params) -> (f64, SMatrix<f64, PARAMS, PARAMS>, Params) {
         let mut cost = 0.0;
         let mut jtj = SMatrix::<f64, PARAMS, PARAMS>::zeros();
         let mut jtr = Params::zeros();
-        for (n, &(c, r)) in self.pixels.iter().enumerate() {
-            let (cf, rf) = (c as f64, r as f64);
-            let known = self.known.as_ref().map_or(0.0, |k| k[n]);
+        for (&(cf, rf, value), b) in self.pixels.iter().zip(&self.basis) {
             let [pv, gx, gy, gr] = pixel_chord(cf - p[0], rf - p[1], p[2]);
-            let dx = cf - self.centre.0;
-            let dy = rf - self.centre.1;
-            let basis = [1.0, dx, dy, dx * dx, dx * dy, dy * dy];
             let mut model = p[3] * pv;
-            for (k, b) in basis.iter().enumerate() {
-                model += p[4 + k] * b;
+            for (k, bk) in b[..LINEAR - 1].iter().enumerate() {
+                model += p[4 + k] * bk;
             }
-            model += p[10] * known;
-            let res = model - self.image.at(c, r) as f64;
+            model += p[10] * b[LINEAR - 1];
+            let res = model - value;
             cost += res * res;
-            let mut j = Params::zeros();
-            j[0] = p[3] * gx;
-            j[1] = p[3] * gy;
-            j[2] = p[3] * gr;
-            j[3] = pv;
-            for (k, b) in basis.iter().enumerate() {
-                j[4 + k] = *b;
+            for (k, bk) in b.iter().enumerate() {
+                jtr[4 + k] += bk * res;
             }
-            j[10] = known;
+            if pv == 0.0 && gx == 0.0 && gy == 0.0 && gr == 0.0 {
+                // Outside the sphere's reach the profile terms have no derivative.
+                continue;
+            }
+            let j = [p[3] * gx, p[3] * gy, p[3] * gr, pv];
             // Only the upper triangle; mirrored below.
-            for a in 0..PARAMS {
-                if j[a] == 0.0 {
-                    continue;
-                }
+            for a in 0..4 {
                 jtr[a] += j[a] * res;
-                for b in a..PARAMS {
-                    jtj[(a, b)] += j[a] * j[b];
+                for e in a..4 {
+                    jtj[(a, e)] += j[a] * j[e];
                 }
+                for (k, bk) in b.iter().enumerate() {
+                    jtj[(a, 4 + k)] += j[a] * bk;
+                }
+            }
+        }
+        for a in 0..LINEAR {
+            for e in a..LINEAR {
+                jtj[(4 + a, 4 + e)] = self.linear_jtj[(a, e)];
             }
         }
         for a in 0..PARAMS {
@@ -255,7 +344,7 @@ impl WindowFit<'_> {
                 jtj[(a, b)] = jtj[(b, a)];
             }
         }
-        if self.known.is_none() {
+        if !self.has_known {
             // The unused scale: keep the normal equations regular.
             jtj[(10, 10)] = 1.0;
         }
@@ -291,7 +380,7 @@ pub fn refine_detection(
         r0,
         others,
         noise,
-        Some((detection.col, detection.row)),
+        Some(detection),
         Some(known),
         REFINED_TOLERANCE_PX,
     )
@@ -301,8 +390,8 @@ pub fn refine_detection(
     })
 }
 
-/// Fits one sphere profile in the window around pixel (c, r), starting at `start` (or
-/// the pixel); `others` are nearby candidates whose pixels are masked out. Returns the
+/// Fits one sphere profile in the window around pixel (c, r), starting at the centre,
+/// radius and peak of `start` (or the pixel and the expected radius); `others` are nearby candidates whose pixels are masked out. Returns the
 /// detection and its residual RMS relative to the peak, or `None` when the fit does not
 /// look like a sphere.
 #[allow(clippy::too_many_arguments)]
@@ -313,7 +402,7 @@ fn fit_sphere(
     r0: f64,
     others: &[(usize, usize)],
     noise: f64,
-    start: Option<(f64, f64)>,
+    start: Option<&Detection>,
     known: Option<KnownBackground>,
     tolerance_px: f64,
 ) -> Option<(Detection, f64)> {
@@ -337,28 +426,21 @@ fn fit_sphere(
         return None;
     }
     let known = known.map(|k| pixels.iter().map(|&(pc, pr)| k(pc, pr)).collect());
-    let fit = WindowFit {
-        image,
-        pixels,
-        known,
-        centre: (c as f64, r as f64),
-    };
+    let fit = WindowFit::new(image, &pixels, known, (c as f64, r as f64));
     // Start: the background from the window's low values, the amplitude from the peak.
-    let mut values: Vec<f32> = fit
-        .pixels
-        .iter()
-        .map(|&(pc, pr)| image.at(pc, pr))
-        .collect();
+    let mut values: Vec<f32> = pixels.iter().map(|&(pc, pr)| image.at(pc, pr)).collect();
     let mid = values.len() / 4;
     let (_, low, _) = values.select_nth_unstable_by(mid, f32::total_cmp);
     let background = *low as f64;
     let peak = image.at(c, r) as f64 - background;
     let mut p = Params::zeros();
-    let (x0, y0) = start.unwrap_or((c as f64, r as f64));
+    let (x0, y0, radius, peak) = start.map_or((c as f64, r as f64, r0, peak), |d| {
+        (d.col, d.row, d.radius_px, d.peak)
+    });
     p[0] = x0;
     p[1] = y0;
-    p[2] = r0;
-    p[3] = peak.max(1e-6) / (2.0 * r0);
+    p[2] = radius;
+    p[3] = peak.max(1e-6) / (2.0 * radius);
     p[4] = background;
     let (mut cost, mut jtj, mut jtr) = fit.normal_equations(&p);
     let mut lambda = 1e-3;
@@ -470,6 +552,16 @@ mod tests {
             "noise {}",
             found.noise_sigma
         );
+        // Filtering only a rectangle well around the blobs finds the same spheres.
+        let mut options = DetectOptions::new(3.05, 40);
+        options.region = Some(Region {
+            col0: 3,
+            row0: 2,
+            cols: 194,
+            rows: 130,
+        });
+        let in_region = detect_spheres(&img, &options);
+        assert_eq!(in_region.spheres, found.spheres);
     }
 
     #[test]

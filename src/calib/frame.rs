@@ -2,7 +2,7 @@
 
 use super::camera::Camera;
 use super::detect::refine_detection;
-use super::detect::{detect_spheres, DetectOptions, Detections};
+use super::detect::{detect_spheres, DetectOptions, Detections, Region};
 use super::fit::{fit_frame, fit_spheres, Cost, FitOptions, FrameFit, HolderModel};
 use super::tube::{Tube, TubeView};
 use crate::geometry::Pose;
@@ -198,5 +198,58 @@ pub fn detect_frame(
         holder.spheres_mm.len(),
     );
     options.median = median;
+    options.region = search_region(line_integrals, camera, holder, nominal);
     detect_spheres(line_integrals, &options)
+}
+
+/// Nominal pose error (mm at the holder) the search region allows for: several times the
+/// robot's typical error, as rotations move the far spheres by a few mm too.
+const SEARCH_MARGIN_MM: f64 = 8.0;
+
+/// The rectangle the spheres can project into when the true pose is within
+/// [`SEARCH_MARGIN_MM`] of `nominal`, plus the filters' reach; `None` (whole image) when
+/// some sphere is behind the source.
+fn search_region(
+    image: &Image,
+    camera: &Camera,
+    holder: &HolderModel,
+    nominal: &Pose,
+) -> Option<Region> {
+    let (mut lo, mut hi) = (
+        (f64::INFINITY, f64::INFINITY),
+        (f64::NEG_INFINITY, f64::NEG_INFINITY),
+    );
+    let mut nearest_z_mm = f64::INFINITY;
+    for p in &holder.spheres_mm {
+        let q = nominal.apply(p).coords;
+        if q.z <= 1.0 {
+            return None;
+        }
+        nearest_z_mm = nearest_z_mm.min(q.z);
+        let uv = camera.project(&q);
+        lo = (lo.0.min(uv.x), lo.1.min(uv.y));
+        hi = (hi.0.max(uv.x), hi.1.max(uv.y));
+    }
+    if holder.spheres_mm.is_empty() {
+        return None;
+    }
+    // Top-hat opening (2 × its half width), blur and maxima window, fit window: all a few
+    // sphere radii; 20 px covers them at the paper's ~3 px radius.
+    let r_px = expected_radius_px(camera, holder, nominal);
+    let margin_px = SEARCH_MARGIN_MM * camera.px_per_mm_at(nearest_z_mm) + 6.0 * r_px + 20.0;
+    let clip = |v: f64, n: usize| v.clamp(0.0, n as f64) as usize;
+    let (col0, row0) = (
+        clip(lo.0 - margin_px, image.cols),
+        clip(lo.1 - margin_px, image.rows),
+    );
+    let (col1, row1) = (
+        clip(hi.0 + margin_px + 1.0, image.cols),
+        clip(hi.1 + margin_px + 1.0, image.rows),
+    );
+    Some(Region {
+        col0,
+        row0,
+        cols: col1 - col0,
+        rows: row1 - row0,
+    })
 }

@@ -28,8 +28,17 @@ fn segment(a2: f64, lo: f64, hi: f64) -> f64 {
     if hi <= lo {
         return 0.0;
     }
-    let antiderivative =
-        |t: f64| t * (a2 - t * t).max(0.0).sqrt() + a2 * (t / a).clamp(-1.0, 1.0).asin();
+    // A clamped end (the rim) has asin(±1) = ±π/2 exactly: skip the libm call there, as
+    // about half of all ends in a fit window are clamped.
+    let antiderivative = |t: f64| {
+        let s = (t / a).clamp(-1.0, 1.0);
+        let angle = if s.abs() == 1.0 {
+            s * std::f64::consts::FRAC_PI_2
+        } else {
+            s.asin()
+        };
+        t * (a2 - t * t).max(0.0).sqrt() + a2 * angle
+    };
     antiderivative(hi) - antiderivative(lo)
 }
 
