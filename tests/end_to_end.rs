@@ -274,3 +274,57 @@ fn demo_refuses_a_non_empty_output_folder() {
         "mine"
     );
 }
+
+#[test]
+fn demo_table_and_report_agree_with_the_files_it_writes() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_dir = dir.path().join("demo");
+    ok(&[
+        "demo",
+        "--out",
+        s(&out_dir),
+        "--projections",
+        "12",
+        "--seed",
+        "5",
+    ]);
+    // Nothing half-finished is left beside the result.
+    let names: Vec<String> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(names, vec!["demo".to_string()]);
+    let metrics = json(&out_dir.join("metrics.json"));
+    let report = std::fs::read_to_string(out_dir.join("report.md")).unwrap();
+    let phantom = mhd::read_volume(&out_dir.join("phantom.raw")).unwrap();
+    let mask = robct::eval::cylinder_mask(
+        &phantom.grid,
+        metrics["mask"]["radius_mm"].as_f64().unwrap(),
+        metrics["mask"]["height_mm"].as_f64().unwrap(),
+    );
+    let rows = metrics["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 3);
+    for row in rows {
+        let name = row["name"].as_str().unwrap();
+        let volume = mhd::read_volume(&out_dir.join(format!("vol_{name}.raw"))).unwrap();
+        let scores = robct::eval::compare(&volume, &phantom, &mask);
+        let psnr = row["psnr_db"].as_f64().unwrap();
+        assert!(
+            (scores.psnr_db - psnr).abs() < 1e-9,
+            "{name}: {} vs {psnr}",
+            scores.psnr_db
+        );
+        assert!((scores.rmse - row["rmse_per_mm"].as_f64().unwrap()).abs() < 1e-12);
+        assert!((scores.ssim - row["ssim"].as_f64().unwrap()).abs() < 1e-9);
+        let line = format!(
+            "| {name} | {} | {:.5} | {psnr:.2} | {:.4} |",
+            row["poses"].as_str().unwrap(),
+            scores.rmse,
+            scores.ssim
+        );
+        assert!(report.contains(&line), "report.md lacks {line}");
+    }
+    for picture in ["figure_slices.png", "plan.png"] {
+        assert!(out_dir.join(picture).exists(), "{picture}");
+    }
+}
