@@ -189,20 +189,12 @@ mod tests {
     use super::*;
     use crate::io::tiff::write_tiff_u16;
 
-    fn img(cols: usize, rows: usize, v: f32) -> Image {
-        Image {
-            cols,
-            rows,
-            data: vec![v; cols * rows],
-        }
-    }
-
     #[test]
     fn counts_with_flat_and_dark() {
-        let mut c = img(3, 2, 0.0);
+        let mut c = Image::filled(3, 2, 0.0);
         c.data = vec![1100.0, 600.0, 100.0, 50.0, 2100.0, 1100.0];
-        let flat = img(3, 2, 2100.0);
-        let dark = img(3, 2, 100.0);
+        let flat = Image::filled(3, 2, 2100.0);
+        let dark = Image::filled(3, 2, 100.0);
         let li = counts_to_line_integrals(&c, Some(&flat), Some(&dark));
         assert!((li.image.data[0] - 2.0f32.ln()).abs() < 1e-6);
         assert!((li.image.data[1] - 4.0f32.ln()).abs() < 1e-6);
@@ -213,7 +205,7 @@ mod tests {
 
     #[test]
     fn without_flat_the_open_beam_is_a_high_percentile() {
-        let mut c = img(100, 10, 1000.0);
+        let mut c = Image::filled(100, 10, 1000.0);
         c.data[0] = 250.0;
         let li = counts_to_line_integrals(&c, None, None);
         assert!((li.image.data[0] - 4.0f32.ln()).abs() < 1e-6);
@@ -237,7 +229,7 @@ mod tests {
 
     #[test]
     fn wrong_size_and_missing_frames_name_the_file() {
-        let (_dir, scan) = scan_dir("counts", &img(5, 3, 100.0));
+        let (_dir, scan) = scan_dir("counts", &Image::filled(5, 3, 100.0));
         let reader = FrameReader::new(&scan).unwrap();
         let err = reader.read_frame(&scan, 0).unwrap_err().to_string();
         assert!(
@@ -253,8 +245,8 @@ mod tests {
 
     #[test]
     fn nan_line_integral_is_refused() {
-        let (dir, scan) = scan_dir("line_integral", &img(4, 3, 1.0));
-        let mut f = img(4, 3, 0.5);
+        let (dir, scan) = scan_dir("line_integral", &Image::filled(4, 3, 1.0));
+        let mut f = Image::filled(4, 3, 0.5);
         f.data[5] = f32::NAN;
         crate::io::tiff::write_tiff_f32(&dir.path().join("frame_0000.tif"), &f).unwrap();
         let err = FrameReader::new(&scan)
@@ -263,10 +255,10 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("col 1, row 1") && err.contains("NaN"), "{err}");
-        let mut neg = img(4, 3, 10.0);
+        let mut neg = Image::filled(4, 3, 10.0);
         neg.data[2] = -3.0;
         crate::io::tiff::write_tiff_f32(&dir.path().join("frame_0000.tif"), &neg).unwrap();
-        let (_d2, counts_scan) = scan_dir("counts", &img(4, 3, 10.0));
+        let (_d2, counts_scan) = scan_dir("counts", &Image::filled(4, 3, 10.0));
         let err = FrameReader::new(&counts_scan)
             .unwrap()
             .read(&dir.path().join("frame_0000.tif"))

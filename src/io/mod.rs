@@ -24,10 +24,15 @@ pub struct Image {
 impl Image {
     /// An image of `cols × rows` zeros.
     pub fn zeros(cols: usize, rows: usize) -> Self {
+        Image::filled(cols, rows, 0.0)
+    }
+
+    /// An image of `cols × rows` pixels all equal to `value`.
+    pub fn filled(cols: usize, rows: usize, value: f32) -> Self {
         Image {
             cols,
             rows,
-            data: vec![0.0; cols * rows],
+            data: vec![value; cols * rows],
         }
     }
 

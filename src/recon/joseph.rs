@@ -826,6 +826,18 @@ mod avx512 {
     /// lane's floor by one.
     const MAX_SPREAD: f32 = 11.0;
 
+    /// Whether planes `lo..=hi` are visited by all eight lanes (`lo <= hi`) within
+    /// [`MAX_SPREAD`] of each other along a at both ends (the lanes are straight lines, so
+    /// the spread in between is no larger): the window fast path applies.
+    fn lanes_close(rays: &[Ray; LANES], lo: i32, hi: i32) -> bool {
+        let spread = |t: i32| {
+            let tf = t as f32;
+            let (r0, r7) = (&rays[0], &rays[LANES - 1]);
+            ((r7.a0 + tf * r7.da) - (r0.a0 + tf * r0.da)).abs()
+        };
+        lo <= hi && spread(lo) <= MAX_SPREAD && spread(hi) <= MAX_SPREAD
+    }
+
     /// Line integrals of eight rays that share a driving axis. On planes that all lanes
     /// visit, with all lanes in one row b and within [`MAX_SPREAD`] along a, rows b and
     /// b + 1 are loaded as 16-float windows and the samples picked by permutes; other
@@ -845,14 +857,7 @@ mod avx512 {
         let p = padded.as_ptr();
         let l = load(rays);
         let mut acc = _mm256_setzero_ps();
-        let spread = |t: i32| {
-            let tf = t as f32;
-            let (r0, r7) = (&rays[0], &rays[LANES - 1]);
-            ((r7.a0 + tf * r7.da) - (r0.a0 + tf * r0.da)).abs()
-        };
-        let fast = l.common_lo <= l.common_hi
-            && spread(l.common_lo) <= MAX_SPREAD
-            && spread(l.common_hi) <= MAX_SPREAD;
+        let fast = lanes_close(rays, l.common_lo, l.common_hi);
         if !fast {
             for t in l.first..=l.last {
                 // SAFETY: the caller's guarantee.
@@ -923,14 +928,7 @@ mod avx512 {
         for ((r, ray), &v) in r.iter_mut().zip(rays).zip(values) {
             *r = v * ray.weight_mm;
         }
-        let spread = |t: i32| {
-            let tf = t as f32;
-            let (r0, r7) = (&rays[0], &rays[LANES - 1]);
-            ((r7.a0 + tf * r7.da) - (r0.a0 + tf * r0.da)).abs()
-        };
-        let fast = l.common_lo <= l.common_hi
-            && spread(l.common_lo) <= MAX_SPREAD
-            && spread(l.common_hi) <= MAX_SPREAD;
+        let fast = lanes_close(rays, l.common_lo, l.common_hi);
         let p = padded.as_mut_ptr();
         let lane_by_lane = |t: i32| {
             for (ray, &r) in rays.iter().zip(&r) {

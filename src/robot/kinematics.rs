@@ -178,15 +178,8 @@ mod tests {
                 < 1e-12
         );
 
-        let ready = JointVector::from_column_slice(&[
-            0.0,
-            -FRAC_PI_4,
-            0.0,
-            -3.0 * FRAC_PI_4,
-            0.0,
-            FRAC_PI_2,
-            FRAC_PI_4,
-        ]);
+        // Franka's "ready" pose q = (0, −π/4, 0, −3π/4, 0, π/2, π/4).
+        let ready = crate::robot::neutral_q();
         let p = m.flange_pose(&ready);
         let t = p.translation_mm();
         assert!((t - Vector3::new(306.9, 0.0, 590.3)).norm() < 0.05, "{t}");

@@ -148,14 +148,6 @@ pub(crate) fn mix(x: u64) -> u64 {
 mod tests {
     use super::*;
 
-    fn filled(cols: usize, rows: usize, value: f32) -> Image {
-        Image {
-            cols,
-            rows,
-            data: vec![value; cols * rows],
-        }
-    }
-
     fn mean_var(x: &[u16], offset: f64) -> (f64, f64) {
         let n = x.len() as f64;
         let mean = x.iter().map(|&v| v as f64 - offset).sum::<f64>() / n;
@@ -175,7 +167,7 @@ mod tests {
             flat_average: 4,
         };
         for t in [1.0f32, 0.3, 0.002] {
-            let img = filled(200, 200, t);
+            let img = Image::filled(200, 200, t);
             let counts = exposure.counts(&img, 7, NoiseStream::Frame(3));
             let (mean, var) = mean_var(&counts, 50.0);
             let lambda = 5000.0 * t as f64;
@@ -198,14 +190,14 @@ mod tests {
     #[test]
     fn zero_transmission_and_zero_dose_pixels_read_the_dark_level() {
         let exposure = Exposure::default();
-        let counts = exposure.counts(&filled(10, 10, 0.0), 1, NoiseStream::Frame(0));
+        let counts = exposure.counts(&Image::filled(10, 10, 0.0), 1, NoiseStream::Frame(0));
         assert!(counts.iter().all(|&c| c == 100));
     }
 
     #[test]
     fn noise_depends_on_seed_and_frame_only() {
         let e = Exposure::default();
-        let img = filled(64, 64, 0.5);
+        let img = Image::filled(64, 64, 0.5);
         let a = e.counts(&img, 11, NoiseStream::Frame(2));
         let b = rayon::ThreadPoolBuilder::new()
             .num_threads(1)
