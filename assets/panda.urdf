@@ -175,13 +175,12 @@
     </collision>
   </link>
   <link name="holder">
-    <collision name="holder_cylinder">
+    <!-- holder.stl (written by robct holder, mm, holder frame): the notched tube (40 mm x 56 mm),
+         the lid closing its +w end and the grasped stem, a 0.03 x 0.02 x 0.0816 m box at
+         xyz 0.0204 0 0.0633 m, rpy pi pi/6 0. -->
+    <collision name="holder_mesh">
       <origin xyz="0 0 0"/>
-      <geometry><cylinder radius="0.02" length="0.056"/></geometry>
-    </collision>
-    <collision name="holder_base">
-      <origin xyz="0.0204 0 0.0633338364744051" rpy="3.14159265358979 0.523598775598299 0"/>
-      <geometry><box size="0.03 0.02 0.0816"/></geometry>
+      <geometry><mesh filename="holder.stl" scale="0.001 0.001 0.001"/></geometry>
     </collision>
   </link>
   <joint name="panda_joint1" type="revolute">

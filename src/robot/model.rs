@@ -25,6 +25,11 @@ pub type JointVector = SVector<f64, DOF>;
 /// self-collision capsules with a 30 mm margin, flange, Franka Hand and sample holder.
 pub const BUILTIN_PANDA_URDF: &str = include_str!("../../assets/panda.urdf");
 
+/// The meshes the built-in URDF names, by file name (binary STL, mm; `assets/holder.stl` is
+/// written by `robct holder --stl`).
+const BUILTIN_PANDA_MESHES: &[(&str, &[u8])] =
+    &[("holder.stl", include_bytes!("../../assets/holder.stl"))];
+
 /// Name of the flange link in the built-in model (Franka's `panda_link8`).
 pub const PANDA_FLANGE_LINK: &str = "panda_link8";
 
@@ -129,11 +134,14 @@ pub struct RobotModel {
 impl RobotModel {
     /// The built-in Panda with its sample holder.
     pub fn builtin_panda() -> RobotModel {
-        RobotModel::from_urdf_str(
-            BUILTIN_PANDA_URDF,
+        let urdf = urdf_rs::read_from_string(BUILTIN_PANDA_URDF)
+            .expect("the built-in panda.urdf is valid XML");
+        build(
+            &urdf,
             Path::new("built-in panda.urdf"),
             PANDA_FLANGE_LINK,
             PANDA_HOLDER_LINK,
+            BUILTIN_PANDA_MESHES,
         )
         .expect("the built-in panda.urdf is valid")
     }
@@ -156,7 +164,7 @@ impl RobotModel {
     ) -> Result<RobotModel> {
         let urdf = urdf_rs::read_from_string(text)
             .map_err(|e| Error::file(source, format!("not a valid URDF: {e}")))?;
-        build(&urdf, source, flange_link, holder_link)
+        build(&urdf, source, flange_link, holder_link, &[])
     }
 
     /// The URDF robot name.
@@ -305,6 +313,7 @@ fn build(
     source: &Path,
     flange_name: &str,
     holder_name: &str,
+    embedded_meshes: &[(&str, &[u8])],
 ) -> Result<RobotModel> {
     let err = |msg: String| Error::file(source, msg);
     let find = |name: &str| urdf.links.iter().position(|l| l.name == name);
@@ -472,7 +481,13 @@ fn build(
     let base_dir = source.parent().unwrap_or(Path::new("."));
     let mut shapes = Vec::new();
     for (new, &old) in order.iter().enumerate() {
-        shapes.extend(link_shapes(&urdf.links[old], new, source, base_dir)?);
+        shapes.extend(link_shapes(
+            &urdf.links[old],
+            new,
+            source,
+            base_dir,
+            embedded_meshes,
+        )?);
     }
     let adjacent_pairs = adjacent_pairs(&links, &shapes);
 
@@ -533,6 +548,7 @@ fn link_shapes(
     index: usize,
     source: &Path,
     base_dir: &Path,
+    embedded_meshes: &[(&str, &[u8])],
 ) -> Result<Vec<LinkShape>> {
     let mut raw = Vec::with_capacity(link.collision.len());
     for (k, collision) in link.collision.iter().enumerate() {
@@ -557,7 +573,7 @@ fn link_shapes(
             },
             urdf_rs::Geometry::Mesh { filename, scale } => {
                 let scale = scale.map(|s| s.0).unwrap_or([1.0; 3]);
-                read_stl_mesh(filename, scale, base_dir).map_err(|msg| {
+                read_stl_mesh(filename, scale, base_dir, embedded_meshes).map_err(|msg| {
                     Error::file(
                         source,
                         format!("link '{}', collision '{name}': {msg}", link.name),
@@ -635,6 +651,7 @@ fn read_stl_mesh(
     filename: &str,
     scale: [f64; 3],
     base_dir: &Path,
+    embedded_meshes: &[(&str, &[u8])],
 ) -> std::result::Result<Primitive, String> {
     if filename.contains("://") && !filename.starts_with("file://") {
         return Err(format!(
@@ -651,8 +668,15 @@ fn read_stl_mesh(
             path.display()
         ));
     }
-    let mut file = std::fs::File::open(&path).map_err(|e| format!("{}: {e}", path.display()))?;
-    let mesh = stl_io::read_stl(&mut file).map_err(|e| format!("{}: {e}", path.display()))?;
+    let mesh = match embedded_meshes.iter().find(|(name, _)| *name == filename) {
+        Some((_, bytes)) => stl_io::read_stl(&mut std::io::Cursor::new(bytes)),
+        None => {
+            let mut file =
+                std::fs::File::open(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+            stl_io::read_stl(&mut file)
+        }
+    }
+    .map_err(|e| format!("{}: {e}", path.display()))?;
     let vertices_mm = mesh
         .vertices
         .iter()
@@ -734,14 +758,14 @@ mod tests {
         assert_eq!(l4.acceleration_rad_s2, 12.5);
         assert_eq!(l4.jerk_rad_s3, 6250.0);
         // 12 Franka capsules (link0..hand) merged from cylinder + spheres, plus the holder's
-        // cylinder and base.
+        // mesh (assets/holder.stl, embedded).
         let capsules: Vec<&LinkShape> = m
             .shapes()
             .iter()
             .filter(|s| matches!(s.primitive, Primitive::Capsule { .. }))
             .collect();
         assert_eq!(capsules.len(), 12, "{:#?}", m.shapes());
-        assert_eq!(m.shapes().len(), 14);
+        assert_eq!(m.shapes().len(), 13);
         let link3 = capsules.iter().find(|s| s.name == "link3").unwrap();
         assert_eq!(m.links()[link3.link].name, "panda_link3");
         match link3.primitive {
@@ -754,19 +778,32 @@ mod tests {
             }
             _ => unreachable!(),
         }
-        let holder_cylinder = m
-            .shapes()
-            .iter()
-            .find(|s| s.name == "holder_cylinder")
-            .unwrap();
-        assert_eq!(holder_cylinder.link, m.holder_link());
-        assert_eq!(
-            holder_cylinder.primitive,
-            Primitive::Cylinder {
-                half_height_mm: 28.0,
-                radius_mm: 20.0
-            }
+        let holder = m.shapes().iter().find(|s| s.name == "holder_mesh").unwrap();
+        assert_eq!(holder.link, m.holder_link());
+        let Primitive::Mesh {
+            vertices_mm,
+            triangles,
+        } = &holder.primitive
+        else {
+            unreachable!("the holder is a mesh: {:?}", holder.primitive);
+        };
+        // The embedded STL is the one `robct holder --stl` writes (holder frame, mm).
+        let built = crate::holder::holder_mesh(
+            &crate::holder::Holder::builtin(),
+            &crate::holder::GraspedBase::default(),
         );
+        assert_eq!(triangles.len(), built.triangles.len());
+        let extent = |vs: &[[f64; 3]], k: usize| {
+            vs.iter()
+                .map(|v| v[k])
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), x| {
+                    (lo.min(x), hi.max(x))
+                })
+        };
+        for k in 0..3 {
+            let (a, b) = (extent(vertices_mm, k), extent(&built.vertices_mm, k));
+            assert!((a.0 - b.0).abs() < 1e-3 && (a.1 - b.1).abs() < 1e-3);
+        }
     }
 
     #[test]

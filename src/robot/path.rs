@@ -180,7 +180,14 @@ fn reach_bounds_mm(model: &RobotModel) -> JointVector {
         };
         let frame = poses[model.joints()[j].link];
         let in_frame = frame.inverse() * poses[shape.link] * shape.origin;
-        let extent = in_frame.translation.vector.norm() + bounding_radius_mm(&shape.primitive);
+        let extent = match &shape.primitive {
+            // A mesh's farthest point is one of its vertices.
+            Primitive::Mesh { vertices_mm, .. } => vertices_mm
+                .iter()
+                .map(|v| (in_frame * Point3::from(*v)).coords.norm())
+                .fold(0.0, f64::max),
+            primitive => in_frame.translation.vector.norm() + bounding_radius_mm(primitive),
+        };
         own[j] = own[j].max(extent);
     }
     let mut reach = JointVector::zeros();

@@ -21,7 +21,10 @@ use nalgebra::{Isometry3, Point3};
 use parry3d_f64::bounding_volume::{Aabb, BoundingVolume};
 use parry3d_f64::math::{Pose as PPose, Rotation, Vector};
 use parry3d_f64::query;
-use parry3d_f64::shape::{Ball, Capsule, Cuboid, Cylinder, Segment, SharedShape, TriMesh};
+use parry3d_f64::shape::{
+    Ball, Capsule, ConvexPolyhedron, Cuboid, Cylinder, Segment, Shape, SharedShape, TriMesh,
+    TriMeshFlags,
+};
 use std::path::Path;
 
 /// Converts a nalgebra isometry (mm) into parry's pose type, by components.
@@ -76,6 +79,11 @@ struct BodyShape {
     /// For a capsule: the local segment and radius, so capsule pairs use parry's exact
     /// segment–segment distance instead of GJK.
     capsule: Option<(Segment, f64)>,
+    /// For a mesh: the convex hulls of its connected shells (same local frame as `shape`).
+    /// Each hull contains its shell, so the nearest hull's distance is a lower bound of the
+    /// mesh's: queries run on the hulls first and on the mesh only when a hull comes
+    /// within the distance that matters. Empty for convex primitives.
+    envelope: Vec<SharedShape>,
 }
 
 /// The robot's collision geometry: link shapes and the shape pairs checked for
@@ -127,8 +135,73 @@ fn primitive_shape(primitive: &Primitive, what: &str) -> Result<(SharedShape, PP
         Primitive::Mesh {
             vertices_mm,
             triangles,
-        } => (trimesh(vertices_mm, triangles, what)?, PPose::IDENTITY),
+        } => (
+            oriented_trimesh(vertices_mm, triangles, what)?,
+            PPose::IDENTITY,
+        ),
     })
+}
+
+/// A robot link mesh, with pseudo-normals when it is a closed oriented surface so that
+/// point queries know its inside (a cloud point inside the mesh is at distance 0).
+fn oriented_trimesh(
+    vertices_mm: &[[f64; 3]],
+    triangles: &[[u32; 3]],
+    what: &str,
+) -> Result<SharedShape> {
+    let vertices: Vec<Vector> = vertices_mm
+        .iter()
+        .map(|v| Vector::new(v[0], v[1], v[2]))
+        .collect();
+    match TriMesh::with_flags(vertices, triangles.to_vec(), TriMeshFlags::ORIENTED) {
+        Ok(mesh) => Ok(SharedShape::new(mesh)),
+        Err(_) => trimesh(vertices_mm, triangles, what),
+    }
+}
+
+/// Convex hulls of the connected shells of a mesh (vertices joined by triangles). A shell
+/// whose hull is degenerate (flat) is covered by no hull, and then the envelope is empty:
+/// the mesh is always queried exactly.
+fn shell_hulls(vertices_mm: &[[f64; 3]], triangles: &[[u32; 3]]) -> Vec<SharedShape> {
+    let mut parent: Vec<usize> = (0..vertices_mm.len()).collect();
+    fn root(parent: &mut [usize], mut i: usize) -> usize {
+        while parent[i] != i {
+            parent[i] = parent[parent[i]];
+            i = parent[i];
+        }
+        i
+    }
+    for t in triangles {
+        let a = root(&mut parent, t[0] as usize);
+        for &v in &t[1..] {
+            let b = root(&mut parent, v as usize);
+            parent[b] = a;
+        }
+    }
+    let mut shells: std::collections::BTreeMap<usize, Vec<Vector>> = Default::default();
+    let mut used = vec![false; vertices_mm.len()];
+    for t in triangles {
+        for &v in t {
+            used[v as usize] = true;
+        }
+    }
+    for (i, v) in vertices_mm.iter().enumerate() {
+        if used[i] {
+            let r = root(&mut parent, i);
+            shells
+                .entry(r)
+                .or_default()
+                .push(Vector::new(v[0], v[1], v[2]));
+        }
+    }
+    let mut hulls = Vec::with_capacity(shells.len());
+    for points in shells.values() {
+        match ConvexPolyhedron::from_convex_hull(points) {
+            Some(hull) => hulls.push(SharedShape::new(hull)),
+            None => return Vec::new(),
+        }
+    }
+    hulls
 }
 
 fn trimesh(vertices_mm: &[[f64; 3]], triangles: &[[u32; 3]], what: &str) -> Result<SharedShape> {
@@ -147,7 +220,66 @@ impl BodyShape {
             .iter()
             .any(|l| *l == self.name || *l == self.shape_name)
     }
+
+    /// Convex parts whose union contains the shape: its hulls, or the shape itself.
+    fn parts(&self) -> impl Iterator<Item = &dyn Shape> + '_ {
+        let own = self.envelope.is_empty().then_some(&*self.shape);
+        self.envelope.iter().map(|h| &**h).chain(own)
+    }
+
+    /// Distance (mm, 0 when overlapping) of this shape at `pose` to `other` at
+    /// `other_pose`: exact when it is below `needed`, else possibly a lower bound ≥ `needed`.
+    fn distance_to(&self, pose: &PPose, other: &dyn Shape, other_pose: &PPose, needed: f64) -> f64 {
+        if !self.envelope.is_empty() {
+            let bound = self
+                .envelope
+                .iter()
+                .map(|h| shape_distance(pose, &**h, other_pose, other))
+                .fold(f64::INFINITY, f64::min);
+            if bound >= needed {
+                return bound;
+            }
+        }
+        shape_distance(pose, &*self.shape, other_pose, other)
+    }
+
+    /// Distance (mm) of a point in the shape's local frame (0 inside): exact when below
+    /// `needed`, else possibly a lower bound ≥ `needed`.
+    fn point_distance(&self, local: Vector, needed: f64) -> f64 {
+        if !self.envelope.is_empty() {
+            let bound = self
+                .envelope
+                .iter()
+                .map(|h| h.distance_to_local_point(local, true))
+                .fold(f64::INFINITY, f64::min);
+            if bound >= needed {
+                return bound;
+            }
+        }
+        solid_point_distance(&*self.shape, local)
+    }
 }
+
+/// Distance (mm) from a point in a shape's local frame to the solid shape: 0 inside. A
+/// mesh with pseudo-normals projects onto its surface and flags an inside point.
+fn solid_point_distance(shape: &dyn Shape, local: Vector) -> f64 {
+    let projection = shape.project_local_point(local, true);
+    if projection.is_inside {
+        0.0
+    } else {
+        (local - projection.point).length()
+    }
+}
+
+/// parry's distance between two placed shapes (0 when they overlap).
+fn shape_distance(pose_a: &PPose, a: &dyn Shape, pose_b: &PPose, b: &dyn Shape) -> f64 {
+    query::distance(pose_a, a, pose_b, b)
+        .expect("distances between primitives, convex hulls and meshes are supported")
+        .distance
+}
+
+/// Distances below this count as touching (a pair closer than a zero margin collides).
+const TOUCH_MM: f64 = 1e-12;
 
 impl RobotBody {
     /// The collision body of a robot model. Exempt from self-collision (the allowed
@@ -207,6 +339,13 @@ impl RobotBody {
                 )),
                 _ => None,
             };
+            let envelope = match &s.primitive {
+                Primitive::Mesh {
+                    vertices_mm,
+                    triangles,
+                } => shell_hulls(vertices_mm, triangles),
+                _ => Vec::new(),
+            };
             body_shapes.push(BodyShape {
                 link: s.link,
                 name: link_names
@@ -217,6 +356,7 @@ impl RobotBody {
                 origin: to_parry(&s.origin) * local,
                 shape,
                 capsule,
+                envelope,
             });
         }
         let mut self_pairs = Vec::new();
@@ -276,25 +416,35 @@ impl RobotBody {
         PlacedBody { poses, aabbs }
     }
 
-    /// Distance (mm) between shapes `i` and `j` as placed (0 when overlapping).
-    fn pair_distance(&self, placed: &PlacedBody, i: usize, j: usize) -> f64 {
+    /// Distance (mm) between shapes `i` and `j` as placed (0 when overlapping): exact when
+    /// below `needed`, else possibly a lower bound ≥ `needed`.
+    fn pair_distance(&self, placed: &PlacedBody, i: usize, j: usize, needed: f64) -> f64 {
         let (a, b) = (&self.shapes[i], &self.shapes[j]);
+        let (pa, pb) = (&placed.poses[i], &placed.poses[j]);
+        if !a.envelope.is_empty() || !b.envelope.is_empty() {
+            let bound = a
+                .parts()
+                .flat_map(|x| b.parts().map(move |y| shape_distance(pa, x, pb, y)))
+                .fold(f64::INFINITY, f64::min);
+            if bound >= needed {
+                return bound;
+            }
+            return shape_distance(pa, &*a.shape, pb, &*b.shape);
+        }
         if let (Some((sa, ra)), Some((sb, rb))) = (&a.capsule, &b.capsule) {
             let d = query::distance(&placed.poses[i], sa, &placed.poses[j], sb)
                 .expect("segment–segment distance is supported")
                 .distance;
             return (d - ra - rb).max(0.0);
         }
-        query::distance(&placed.poses[i], &*a.shape, &placed.poses[j], &*b.shape)
-            .expect("convex primitive distances are supported")
-            .distance
+        shape_distance(pa, &*a.shape, pb, &*b.shape)
     }
 
     /// The first self-colliding pair (distance ≤ 0), if any.
     pub fn self_collision(&self, placed: &PlacedBody) -> Option<Contact> {
         for &(i, j) in &self.self_pairs {
             if placed.aabbs[i].intersects(&placed.aabbs[j]) {
-                let d = self.pair_distance(placed, i, j);
+                let d = self.pair_distance(placed, i, j, TOUCH_MM);
                 if d <= 0.0 {
                     return Some(self.contact(i, &self.shapes[j].name, d));
                 }
@@ -305,14 +455,19 @@ impl RobotBody {
 
     /// The closest checked self pair.
     pub fn self_clearance(&self, placed: &PlacedBody) -> Option<Contact> {
-        let mut best: Option<Contact> = None;
-        for &(i, j) in &self.self_pairs {
-            let d = self.pair_distance(placed, i, j);
-            if best.as_ref().is_none_or(|b| d < b.distance_mm) {
-                best = Some(self.contact(i, &self.shapes[j].name, d));
+        let candidates = self
+            .self_pairs
+            .iter()
+            .map(|&(i, j)| (self.pair_distance(placed, i, j, 0.0), (i, j)))
+            .collect();
+        closest(candidates, |&(i, j), bound| {
+            if self.shapes[i].envelope.is_empty() && self.shapes[j].envelope.is_empty() {
+                bound
+            } else {
+                self.pair_distance(placed, i, j, f64::INFINITY)
             }
-        }
-        best
+        })
+        .map(|(d, (i, j))| self.contact(i, &self.shapes[j].name, d))
     }
 
     fn contact(&self, i: usize, other: &str, distance_mm: f64) -> Contact {
@@ -469,10 +624,13 @@ impl Scene {
                 if !aabb.intersects(&solid.aabb) || s.allowed_by(&solid.allowed_links) {
                     continue;
                 }
-                let d = query::distance(&placed.poses[i], &*s.shape, &solid.pose, &*solid.shape)
-                    .expect("distances to lab primitives and meshes are supported")
-                    .distance;
-                if d < margin {
+                let d = s.distance_to(
+                    &placed.poses[i],
+                    &*solid.shape,
+                    &solid.pose,
+                    margin.max(TOUCH_MM),
+                );
+                if d < margin || d <= 0.0 {
                     return Some(body.contact(i, &solid.name, d));
                 }
             }
@@ -505,20 +663,24 @@ impl Scene {
     /// Exact minimum clearances of a placed robot: to the obstacles and between its own
     /// checked shapes.
     pub fn clearance(&self, body: &RobotBody, placed: &PlacedBody) -> Clearance {
-        let mut best: Option<Contact> = None;
+        let mut candidates = Vec::new();
         for (i, s) in body.shapes.iter().enumerate() {
-            for solid in &self.solids {
-                if s.allowed_by(&solid.allowed_links) {
-                    continue;
-                }
-                let d = query::distance(&placed.poses[i], &*s.shape, &solid.pose, &*solid.shape)
-                    .expect("distances to lab primitives and meshes are supported")
-                    .distance;
-                if best.as_ref().is_none_or(|b| d < b.distance_mm) {
-                    best = Some(body.contact(i, &solid.name, d));
+            for (k, solid) in self.solids.iter().enumerate() {
+                if !s.allowed_by(&solid.allowed_links) {
+                    let bound = s.distance_to(&placed.poses[i], &*solid.shape, &solid.pose, 0.0);
+                    candidates.push((bound, (i, k)));
                 }
             }
         }
+        let mut best = closest(candidates, |&(i, k), bound| {
+            let (s, solid) = (&body.shapes[i], &self.solids[k]);
+            if s.envelope.is_empty() {
+                bound
+            } else {
+                s.distance_to(&placed.poses[i], &*solid.shape, &solid.pose, f64::INFINITY)
+            }
+        })
+        .map(|(d, (i, k))| body.contact(i, &self.solids[k].name, d));
         for (i, s) in body.shapes.iter().enumerate() {
             for cloud in &self.clouds {
                 if s.allowed_by(&cloud.allowed_links) {
@@ -526,8 +688,12 @@ impl Scene {
                 }
                 // Search only as far as the best distance so far (or the whole cloud).
                 let (lo, hi) = cloud.grid.bounds_mm();
-                let extent = (0..3).map(|k| hi[k] - lo[k]).fold(0.0, f64::max);
-                let aabb_gap = aabb_distance(&placed.aabbs[i], lo, hi);
+                // Every cloud point is within the gap plus both boxes' diagonals of every
+                // point of the shape.
+                let a = &placed.aabbs[i];
+                let extent = (0..3).map(|k| (hi[k] - lo[k]).powi(2)).sum::<f64>().sqrt()
+                    + (a.maxs - a.mins).length();
+                let aabb_gap = aabb_distance(a, lo, hi);
                 let limit = best
                     .as_ref()
                     .map_or(aabb_gap + extent + 1.0, |b| b.distance_mm)
@@ -569,6 +735,25 @@ impl Scene {
     }
 }
 
+/// The candidate with the smallest exact distance, given a lower bound of each one's
+/// distance and the exact distance `exact(candidate, bound)`: candidates are evaluated in
+/// order of their bounds until the next bound is no smaller than the best exact distance,
+/// so a mesh is queried exactly only when its envelope could be the closest.
+fn closest<K>(mut candidates: Vec<(f64, K)>, exact: impl Fn(&K, f64) -> f64) -> Option<(f64, K)> {
+    candidates.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut best: Option<(f64, K)> = None;
+    for (bound, key) in candidates {
+        if best.as_ref().is_some_and(|b| bound >= b.0) {
+            break;
+        }
+        let d = exact(&key, bound);
+        if best.as_ref().is_none_or(|b| d < b.0) {
+            best = Some((d, key));
+        }
+    }
+    best
+}
+
 /// Distance between an AABB and the box [lo, hi] (0 when they overlap).
 fn aabb_distance(a: &Aabb, lo: [f64; 3], hi: [f64; 3]) -> f64 {
     let gap = |k: usize, amin: f64, amax: f64| (lo[k] - amax).max(amin - hi[k]).max(0.0);
@@ -597,7 +782,7 @@ fn cloud_distance_below(
         |cell| {
             for p in cell {
                 let local = pose.inverse_transform_point(Vector::new(p[0], p[1], p[2]));
-                let d = s.shape.distance_to_local_point(local, true);
+                let d = s.point_distance(local, reach);
                 if d < reach {
                     hit = Some((d - r).max(0.0));
                     return true;
@@ -625,7 +810,7 @@ fn cloud_min_distance(
         |cell| {
             for p in cell {
                 let local = pose.inverse_transform_point(Vector::new(p[0], p[1], p[2]));
-                let d = (s.shape.distance_to_local_point(local, true) - r).max(0.0);
+                let d = (s.point_distance(local, limit + r) - r).max(0.0);
                 if d <= limit && best.is_none_or(|b| d < b) {
                     best = Some(d);
                 }
@@ -870,5 +1055,112 @@ mod tests {
         let placed = body.place(&poses(30.0));
         let hit = body.self_collision(&placed).unwrap();
         assert_eq!((hit.link.as_str(), hit.other.as_str()), ("a", "c"));
+    }
+}
+
+#[cfg(test)]
+mod mesh_tests {
+    use super::*;
+    use crate::holder::{holder_mesh, GraspedBase, Holder};
+    use nalgebra::{Translation3, UnitQuaternion};
+    use rand::{rngs::SmallRng, RngExt, SeedableRng};
+
+    /// The holder mesh as the only robot shape (link 0), and the same mesh as a bare parry
+    /// TriMesh for brute-force reference distances.
+    fn holder_body() -> (RobotBody, SharedShape) {
+        let mesh = holder_mesh(&Holder::builtin(), &GraspedBase::default());
+        let shapes = vec![LinkShape {
+            link: 0,
+            name: "holder".into(),
+            origin: Isometry3::identity(),
+            primitive: Primitive::Mesh {
+                vertices_mm: mesh.vertices_mm.clone(),
+                triangles: mesh.triangles.clone(),
+            },
+        }];
+        let body = RobotBody::new(&shapes, &[], |_, _| false).unwrap();
+        let reference = oriented_trimesh(&mesh.vertices_mm, &mesh.triangles, "holder").unwrap();
+        (body, reference)
+    }
+
+    #[test]
+    fn holder_mesh_has_one_hull_per_shell() {
+        let (body, _) = holder_body();
+        // Tube, lid and grasped stem.
+        assert_eq!(body.shapes[0].envelope.len(), 3);
+    }
+
+    #[test]
+    fn mesh_collisions_and_clearances_match_the_exact_mesh_distance() {
+        let (body, reference) = holder_body();
+        let mut rng = SmallRng::seed_from_u64(7);
+        let margin = 5.0;
+        let (mut near, mut far) = (0, 0);
+        for _ in 0..150 {
+            let centre: [f64; 3] = std::array::from_fn(|_| rng.random_range(-70.0..70.0));
+            let size: [f64; 3] = std::array::from_fn(|_| rng.random_range(2.0..30.0));
+            let mut scene = Scene::empty(margin);
+            scene.add(&Obstacle::cuboid("block", centre, size)).unwrap();
+            let rot = UnitQuaternion::from_euler_angles(
+                rng.random_range(-3.0..3.0),
+                rng.random_range(-1.5..1.5),
+                rng.random_range(-3.0..3.0),
+            );
+            let placement = Isometry3::from_parts(Translation3::new(1.0, -2.0, 3.0), rot);
+            let placed = body.place(&[placement]);
+            let solid = &scene.solids[0];
+            let exact = shape_distance(&placed.poses[0], &*reference, &solid.pose, &*solid.shape);
+            let clearance = scene.clearance(&body, &placed).obstacle.unwrap();
+            assert!(
+                (clearance.distance_mm - exact).abs() < 1e-9,
+                "clearance {} vs exact {exact}",
+                clearance.distance_mm
+            );
+            let collides = scene.collision(&body, &placed).is_some();
+            assert_eq!(collides, exact < margin, "exact distance {exact}");
+            if exact < margin {
+                near += 1;
+            } else {
+                far += 1;
+            }
+        }
+        assert!(near > 10 && far > 10, "near {near}, far {far}");
+    }
+
+    #[test]
+    fn the_tube_is_hollow_where_a_solid_cylinder_would_collide() {
+        let (body, _) = holder_body();
+        let placed = body.place(&[Isometry3::identity()]);
+        // A 10 mm cube on the axis inside the tube (inner radius 17.5 mm): 10.4 mm from the
+        // inner wall at most, and well below the lid.
+        let mut scene = Scene::empty(3.0);
+        scene
+            .add(&Obstacle::cuboid("sample", [0.0, 0.0, -10.0], [10.0; 3]))
+            .unwrap();
+        let d = scene
+            .clearance(&body, &placed)
+            .obstacle
+            .unwrap()
+            .distance_mm;
+        let corner = (5.0f64).hypot(5.0);
+        assert!(d > 17.5 - corner - 0.5 && d < 17.5 - 5.0 + 1e-6, "{d}");
+        assert!(scene.collision(&body, &placed).is_none());
+
+        // Cloud points: one in the cavity, one inside the PLA wall (distance 0: solid).
+        let wall_r = (17.5 + 20.0) / 2.0;
+        let mut cloud = Scene::empty(0.5);
+        cloud.add_cloud("cavity", &[Point3::new(0.0, 0.0, -10.0)], 0.0, Vec::new());
+        assert!(cloud.collision(&body, &placed).is_none());
+        let c = cloud.clearance(&body, &placed).obstacle.unwrap();
+        assert!((c.distance_mm - 17.5).abs() < 0.1, "{c:?}");
+        let mut wall = Scene::empty(0.5);
+        // Between two notches' columns: at angle 1.5° (mid-facet of the 3° grid), w = -20.
+        let a = 1.5f64.to_radians();
+        let p = Point3::new(wall_r * a.cos(), wall_r * a.sin(), -20.0);
+        wall.add_cloud("wall", &[p], 0.0, Vec::new());
+        let hit = wall
+            .collision(&body, &placed)
+            .expect("a point in the wall collides");
+        assert_eq!(hit.distance_mm, 0.0);
     }
 }
