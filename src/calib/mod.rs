@@ -13,6 +13,7 @@ mod frame;
 pub mod helix_cost;
 pub mod overlay;
 pub mod preprocess;
+pub mod refine;
 pub mod score;
 pub mod sphere_model;
 pub mod tube;
@@ -21,6 +22,10 @@ pub use camera::Camera;
 pub use detect::{detect_spheres, DetectOptions, Detection, Detections};
 pub use fit::{fit_frame, Cost, FitOptions, FrameFit, FrameStatus, HolderModel, PoseStd};
 pub use frame::{calibrate_frame, detect_frame, fit_detections, FrameOptions};
+pub use refine::{
+    refine_detector, refine_scan, FrameObservations, Observation, RefineOptions, Refinement,
+    ScanFrameFit,
+};
 pub mod scenes;
 #[cfg(test)]
 pub(crate) mod synthetic;

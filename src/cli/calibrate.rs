@@ -1,11 +1,14 @@
 //! `robct calibrate scan/ [--out calibration.json] [--overlays dir/] [--threads T]
-//! [--cost spheres|helix] [--median] [--export rtk geometry.xml] [--export astra vectors.txt]`:
+//! [--cost spheres|helix] [--median] [--export rtk geometry.xml] [--export astra vectors.txt]
+//! [--refine sdd[,principal]]`:
 //! detects the holder's spheres in every frame, fits each frame's pose, writes
 //! calibration.json (FORMATS.md), optional overlays and exports. Exits non-zero when any
 //! frame failed, after writing everything.
 
 use super::Context;
-use crate::calib::{self, export, Camera, Cost, FrameOptions, HolderModel};
+use crate::calib::{
+    self, export, Camera, Cost, FrameOptions, HolderModel, RefineOptions, ScanFrameFit,
+};
 use crate::geometry::Pose;
 use crate::io::frames::FrameReader;
 use crate::io::manifest::{relative_path, CalibFrame, CalibrationManifest, HolderRef, LoadedScan};
@@ -41,6 +44,21 @@ pub struct CalibrateArgs {
     /// `--export astra vectors.txt` (repeatable).
     #[arg(long, num_args = 2, value_names = ["KIND", "PATH"], action = clap::ArgAction::Append)]
     pub export: Vec<String>,
+    /// After the per-frame fits, refine detector parameters jointly over all ok frames
+    /// (with every pose), e.g. `--refine sdd` or `--refine sdd,principal`. A refined value
+    /// replaces the setup's only when it differs by more than 3 standard deviations.
+    #[arg(long, value_enum, value_delimiter = ',')]
+    pub refine: Vec<RefineArg>,
+}
+
+/// `--refine`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum RefineArg {
+    /// The source–detector distance.
+    Sdd,
+    /// The principal point (nearly equivalent to turning the setup about the source, so
+    /// only loosely determined; reported with its standard deviation).
+    Principal,
 }
 
 /// `--cost`.
@@ -52,10 +70,20 @@ pub enum CostArg {
     Helix,
 }
 
-/// What one frame produced.
-struct FrameOutcome {
-    frame: CalibFrame,
-    ok: bool,
+/// What the per-frame pass produced for one frame.
+enum FrameResult {
+    /// The frame could not be read (the reason).
+    Unreadable(String),
+    /// Detections and the pose fit.
+    Fitted(Box<(calib::Detections, calib::FrameFit)>),
+}
+
+/// What `--refine` hands on: the setup to write, the frames' final fits and the
+/// `detector_refinement` record for calibration.json.
+struct Refined {
+    setup: crate::geometry::Setup,
+    results: Vec<FrameResult>,
+    record: (String, serde_json::Value),
 }
 
 /// Nominal poses of all frames: the given pose, or the robot's forward kinematics of the
@@ -158,34 +186,71 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
     if let Some(dir) = &args.overlays {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
+    if !args.refine.is_empty() && options.fit.cost != Cost::Spheres {
+        bail!("--refine needs the sphere cost (it uses the per-frame sphere matches)");
+    }
     let n = scan.manifest.frames.len();
     let bar = progress::bar(n as u64, "calibrate", ctx.quiet);
-    let outcomes: Vec<anyhow::Result<FrameOutcome>> = (0..n)
+    let results: Vec<FrameResult> = (0..n)
         .into_par_iter()
         .map(|i| {
-            let out = calibrate_one(
+            let out = match reader.read_frame(&scan, i) {
+                Ok(li) => {
+                    let (detections, fit) =
+                        calib::calibrate_frame(&li.image, &camera, &holder, &nominals[i], &options);
+                    FrameResult::Fitted(Box::new((detections, fit)))
+                }
+                Err(e) => FrameResult::Unreadable(format!("cannot read the frame ({e})")),
+            };
+            bar.inc(1);
+            out
+        })
+        .collect();
+    bar.finish_and_clear();
+
+    let (setup, results, refinement) = if args.refine.is_empty() {
+        (setup, results, None)
+    } else {
+        let r = refine(
+            ctx,
+            &setup,
+            &holder,
+            &nominals,
+            results,
+            &options,
+            &args.refine,
+        )?;
+        (r.setup, r.results, Some(r.record))
+    };
+    let camera = Camera::new(&setup);
+
+    let mut frames = Vec::with_capacity(n);
+    let mut failed = Vec::new();
+    for (i, result) in results.iter().enumerate() {
+        let frame = calib_frame(&scan.manifest.frames[i].file, &nominals[i], result)?;
+        if frame.status != "ok" {
+            failed.push(format!("{}: {}", frame.file, frame.status));
+        }
+        frames.push(frame);
+    }
+    if let Some(dir) = &args.overlays {
+        (0..n).into_par_iter().try_for_each(|i| {
+            let FrameResult::Fitted(fitted) = &results[i] else {
+                return Ok(());
+            };
+            let (detections, fit) = (&fitted.0, &fitted.1);
+            write_overlay(
+                dir,
                 &scan,
                 &reader,
                 &camera,
                 &holder,
                 &nominals[i],
                 i,
-                &options,
-                args.overlays.as_deref(),
-            );
-            bar.inc(1);
-            out
-        })
-        .collect();
-    bar.finish_and_clear();
-    let mut frames = Vec::with_capacity(n);
-    let mut failed = Vec::new();
-    for outcome in outcomes {
-        let o = outcome?;
-        if !o.ok {
-            failed.push(format!("{}: {}", o.frame.file, o.frame.status));
-        }
-        frames.push(o.frame);
+                detections,
+                fit,
+            )
+        })?;
     }
     let out_dir = match args.out.parent() {
         Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
@@ -200,6 +265,7 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
         holder: holder_ref,
         scan: relative_path(&scan.path, &out_dir),
         frames,
+        extra: refinement.into_iter().collect(),
     };
     crate::io::write_json(&args.out, &manifest)?;
     let poses: Vec<Pose> = manifest
@@ -235,37 +301,127 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
     })
 }
 
-#[allow(clippy::too_many_arguments)]
-fn calibrate_one(
-    scan: &LoadedScan,
-    reader: &FrameReader,
-    camera: &Camera,
+/// The joint refinement (`--refine`).
+fn refine(
+    ctx: &Context,
+    setup: &crate::geometry::Setup,
     holder: &HolderModel,
-    nominal: &Pose,
-    index: usize,
+    nominals: &[Pose],
+    results: Vec<FrameResult>,
     options: &FrameOptions,
-    overlays: Option<&Path>,
-) -> anyhow::Result<FrameOutcome> {
-    let file = scan.manifest.frames[index].file.clone();
-    let failed = |reason: String| FrameOutcome {
-        frame: CalibFrame {
-            file: file.clone(),
-            status: format!("failed: {reason}"),
-            pose: nominal.to_json(),
-            nominal: Some(nominal.to_json()),
-            circles_detected: None,
-            spheres_matched: None,
-            rms_reprojection_px: None,
-            extra: serde_json::Map::new(),
-        },
-        ok: false,
+    what: &[RefineArg],
+) -> anyhow::Result<Refined> {
+    let refine_options = RefineOptions {
+        principal: what.contains(&RefineArg::Principal),
+        sdd: what.contains(&RefineArg::Sdd),
+        ..RefineOptions::default()
     };
-    let line_integrals = match reader.read_frame(scan, index) {
-        Ok(li) => li.image,
-        Err(e) => return Ok(failed(format!("cannot read the frame ({e})"))),
+    let fitted: Vec<usize> = (0..results.len())
+        .filter(|&i| matches!(results[i], FrameResult::Fitted(..)))
+        .collect();
+    let input: Vec<ScanFrameFit> = fitted
+        .iter()
+        .map(|&i| match &results[i] {
+            FrameResult::Fitted(fitted) => ScanFrameFit {
+                nominal: &nominals[i],
+                detections: &fitted.0.spheres,
+                fit: &fitted.1,
+            },
+            FrameResult::Unreadable(_) => unreachable!("only fitted frames are listed"),
+        })
+        .collect();
+    let (r, fits) = calib::refine_scan(setup, holder, &input, &options.fit, &refine_options)
+        .map_err(|e| anyhow::anyhow!("--refine: {e}"))?;
+    let before = setup.detector.principal_px;
+    let after = r.setup.detector.principal_px;
+    let mut lines = Vec::new();
+    if let Some(std) = r.sdd_std_mm {
+        lines.push(format!(
+            "sdd {:.3} mm -> {:.3} ± {:.3} mm",
+            setup.sdd_mm, r.setup.sdd_mm, std
+        ));
+    }
+    if let Some(std) = r.principal_std_px {
+        lines.push(format!(
+            "principal point ({:.2}, {:.2}) -> ({:.2} ± {:.2}, {:.2} ± {:.2}) px",
+            before[0], before[1], after[0], std[0], after[1], std[1]
+        ));
+    }
+    progress::info(
+        ctx.quiet,
+        format!(
+            "joint refinement over {} frames ({} spheres): {}; change {:.1} σ: {}; RMS {:.4} -> {:.4} px",
+            input.iter().filter(|f| f.fit.status.is_ok()).count(),
+            r.observations,
+            lines.join(", "),
+            r.change_sigma,
+            if r.applied {
+                "applied, frames refitted"
+            } else {
+                "not significant, setup kept"
+            },
+            r.rms_before_px,
+            r.rms_after_px
+        ),
+    );
+    let record = serde_json::json!({
+        "refined": what.iter().map(|w| match w {
+            RefineArg::Sdd => "sdd",
+            RefineArg::Principal => "principal",
+        }).collect::<Vec<_>>(),
+        "applied": r.applied,
+        "change_sigma": r.change_sigma,
+        "setup_sdd_mm": setup.sdd_mm,
+        "sdd_mm": r.setup.sdd_mm,
+        "sdd_std_mm": r.sdd_std_mm,
+        "setup_principal_px": before,
+        "principal_px": after,
+        "principal_std_px": r.principal_std_px,
+        "rms_before_px": r.rms_before_px,
+        "rms_after_px": r.rms_after_px,
+        "observations": r.observations,
+        "iterations": r.iterations,
+    });
+    let setup_out = if r.applied {
+        r.setup.clone()
+    } else {
+        setup.clone()
     };
-    let (detections, fit) =
-        calib::calibrate_frame(&line_integrals, camera, holder, nominal, options);
+    let mut fits = fits.into_iter();
+    let results = results
+        .into_iter()
+        .map(|res| match res {
+            FrameResult::Fitted(fitted) => {
+                let fit = fits.next().expect("one fit per fitted frame");
+                FrameResult::Fitted(Box::new((fitted.0, fit)))
+            }
+            unreadable => unreadable,
+        })
+        .collect();
+    Ok(Refined {
+        setup: setup_out,
+        results,
+        record: ("detector_refinement".to_string(), record),
+    })
+}
+
+/// The calibration.json record of one frame.
+fn calib_frame(file: &str, nominal: &Pose, result: &FrameResult) -> anyhow::Result<CalibFrame> {
+    let fit = match result {
+        FrameResult::Unreadable(reason) => {
+            return Ok(CalibFrame {
+                file: file.to_string(),
+                status: format!("failed: {reason}"),
+                pose: nominal.to_json(),
+                nominal: Some(nominal.to_json()),
+                circles_detected: None,
+                spheres_matched: None,
+                rms_reprojection_px: None,
+                extra: serde_json::Map::new(),
+            })
+        }
+        FrameResult::Fitted(fitted) => &fitted.1,
+    };
     let mut extra = serde_json::Map::new();
     if let Some(std) = &fit.pose_std {
         extra.insert(
@@ -280,8 +436,8 @@ fn calibrate_one(
         "fitted".to_string(),
         serde_json::to_value(fit.fitted.to_json())?,
     );
-    let frame = CalibFrame {
-        file: file.clone(),
+    Ok(CalibFrame {
+        file: file.to_string(),
         status: fit.status.as_string(),
         pose: fit.pose.to_json(),
         nominal: Some(nominal.to_json()),
@@ -292,30 +448,42 @@ fn calibrate_one(
             .is_finite()
             .then_some(fit.rms_reprojection_px),
         extra,
-    };
-    if let Some(dir) = overlays {
-        let radius_px =
-            holder.sphere_radius_mm * camera.px_per_mm_at(nominal.translation_mm().z.max(1.0));
-        let calibrated = fit.status.is_ok().then_some(&fit.pose);
-        let img = calib::overlay::overlay(
-            &line_integrals,
-            camera,
-            &holder.spheres_mm,
-            &detections.spheres,
-            nominal,
-            calibrated,
-            radius_px,
-        );
-        let stem = Path::new(&file).file_stem().map_or_else(
-            || format!("frame_{index:04}"),
-            |s| s.to_string_lossy().to_string(),
-        );
-        crate::io::png::write_rgb_png(&dir.join(format!("{stem}.png")), &img)?;
-    }
-    Ok(FrameOutcome {
-        ok: fit.status.is_ok(),
-        frame,
     })
+}
+
+/// One overlay PNG like the paper's figure 3 (the frame is read again).
+#[allow(clippy::too_many_arguments)]
+fn write_overlay(
+    dir: &Path,
+    scan: &LoadedScan,
+    reader: &FrameReader,
+    camera: &Camera,
+    holder: &HolderModel,
+    nominal: &Pose,
+    index: usize,
+    detections: &calib::Detections,
+    fit: &calib::FrameFit,
+) -> anyhow::Result<()> {
+    let file = &scan.manifest.frames[index].file;
+    let line_integrals = reader.read_frame(scan, index)?.image;
+    let radius_px =
+        holder.sphere_radius_mm * camera.px_per_mm_at(nominal.translation_mm().z.max(1.0));
+    let calibrated = fit.status.is_ok().then_some(&fit.pose);
+    let img = calib::overlay::overlay(
+        &line_integrals,
+        camera,
+        &holder.spheres_mm,
+        &detections.spheres,
+        nominal,
+        calibrated,
+        radius_px,
+    );
+    let stem = Path::new(file).file_stem().map_or_else(
+        || format!("frame_{index:04}"),
+        |s| s.to_string_lossy().to_string(),
+    );
+    crate::io::png::write_rgb_png(&dir.join(format!("{stem}.png")), &img)?;
+    Ok(())
 }
 
 #[cfg(test)]
@@ -336,6 +504,7 @@ mod tests {
             cost: CostArg::Spheres,
             median: false,
             export: Vec::new(),
+            refine: Vec::new(),
         }
     }
 

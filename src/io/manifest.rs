@@ -269,6 +269,9 @@ pub struct CalibrationManifest {
     pub scan: String,
     /// Per-frame results, one per scan frame.
     pub frames: Vec<CalibFrame>,
+    /// robct's extension fields (e.g. `detector_refinement`) and any other tool's, kept.
+    #[serde(flatten)]
+    pub extra: serde_json::Map<String, serde_json::Value>,
 }
 
 /// A `calibration.json` read from disk.

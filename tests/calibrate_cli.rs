@@ -1,0 +1,116 @@
+//! `robct calibrate --refine sdd` end to end: a scan simulated with the detector 10 mm
+//! farther away than its scan.json says (a tape-measured sdd), calibrated per frame and
+//! jointly; the joint fit finds the true sdd and the poses move back to the truth.
+
+use robct::calib::score::{interior_grid, pose_error};
+use robct::calib::Camera;
+use robct::geometry::Pose;
+use robct::io::manifest::{load_truth, LoadedCalibration};
+use std::path::Path;
+use std::process::Command;
+
+fn robct() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_robct"));
+    c.arg("--quiet");
+    c
+}
+
+/// Median RMS displacement (µm) of the cylinder interior between calibrated and true poses.
+fn median_error_um(calibration: &Path, truth: &Path) -> f64 {
+    let cal = LoadedCalibration::load(calibration).unwrap();
+    let truth = load_truth(truth).unwrap();
+    let camera = Camera::new(&cal.manifest.setup);
+    let grid = interior_grid();
+    let mut errors: Vec<f64> = cal
+        .manifest
+        .frames
+        .iter()
+        .map(|f| {
+            assert_eq!(f.status, "ok", "{}", f.file);
+            let t = Pose::from_json(&truth[&f.file]);
+            pose_error(&camera, &grid, &Pose::from_json(&f.pose), &t).rms_displacement_mm * 1000.0
+        })
+        .collect();
+    errors.sort_by(f64::total_cmp);
+    errors[errors.len() / 2]
+}
+
+#[test]
+fn joint_sdd_refinement_recovers_a_mismeasured_detector_distance() {
+    let dir = tempfile::tempdir().unwrap();
+    let poses: Vec<String> = (0..16)
+        .map(|k| {
+            format!(
+                r#"{{"rz_ry_rx_deg": [0, {}, 90], "t_mm": [0, 0, 400]}}"#,
+                k as f64 * 22.5
+            )
+        })
+        .collect();
+    let poses_path = dir.path().join("poses.json");
+    std::fs::write(
+        &poses_path,
+        format!(r#"{{"poses": [{}]}}"#, poses.join(",")),
+    )
+    .unwrap();
+    let setup = |sdd_mm: f64| {
+        format!(
+            r#"{{"sdd_mm": {sdd_mm}, "detector": {{"cols": 720, "rows": 720,
+                "pixel_mm": [0.6, 0.6], "principal_px": [359.5, 359.5]}}}}"#
+        )
+    };
+    let true_setup = dir.path().join("setup.json");
+    std::fs::write(&true_setup, setup(2170.0)).unwrap();
+    let scan = dir.path().join("scan");
+    let out = robct()
+        .args(["scan", "--seed", "5", "--poses"])
+        .arg(&poses_path)
+        .arg("--setup")
+        .arg(&true_setup)
+        .arg("--out")
+        .arg(&scan)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // The lab believes the detector is at 2160 mm.
+    let manifest_path = scan.join("scan.json");
+    let mut manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&manifest_path).unwrap()).unwrap();
+    manifest["setup"]["sdd_mm"] = serde_json::json!(2160.0);
+    std::fs::write(&manifest_path, serde_json::to_string(&manifest).unwrap()).unwrap();
+
+    let calibrate = |out: &Path, extra: &[&str]| {
+        let o = robct()
+            .arg("calibrate")
+            .arg(&scan)
+            .arg("--out")
+            .arg(out)
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    let per_frame = dir.path().join("per_frame.json");
+    calibrate(&per_frame, &[]);
+    let joint = dir.path().join("joint.json");
+    calibrate(&joint, &["--refine", "sdd"]);
+
+    let truth = scan.join("truth.json");
+    let before = median_error_um(&per_frame, &truth);
+    let after = median_error_um(&joint, &truth);
+    let cal = LoadedCalibration::load(&joint).unwrap();
+    let record = &cal.manifest.extra["detector_refinement"];
+    eprintln!("per frame {before:.1} µm, joint {after:.1} µm; {record}");
+    assert_eq!(record["applied"], serde_json::json!(true));
+    assert!((cal.manifest.setup.sdd_mm - 2170.0).abs() < 3.0);
+    assert_eq!(record["setup_sdd_mm"].as_f64(), Some(2160.0));
+    assert!(before > 1000.0, "{before}");
+    assert!(after < before / 4.0, "{after}");
+    // The per-frame calibration keeps the scan's setup and has no refinement record.
+    let plain = LoadedCalibration::load(&per_frame).unwrap();
+    assert_eq!(plain.manifest.setup.sdd_mm, 2160.0);
+    assert!(!plain.manifest.extra.contains_key("detector_refinement"));
+}
