@@ -230,6 +230,20 @@ mod tests {
     use super::*;
 
     #[test]
+    fn shipped_holder_stl_is_the_generated_one() {
+        // assets/holder.stl is the built-in robot's holder collision mesh (embedded in the
+        // binary): it must not drift from what `robct holder --stl` writes.
+        let generated = holder_mesh(&Holder::builtin(), &GraspedBase::default())
+            .to_stl_bytes()
+            .unwrap();
+        let shipped = include_bytes!("../../assets/holder.stl");
+        assert!(
+            generated == shipped,
+            "regenerate: robct holder --stl assets/holder.stl"
+        );
+    }
+
+    #[test]
     fn holder_stl_is_closed_outward_and_small() {
         let holder = Holder::builtin();
         let mesh = holder_mesh(&holder, &GraspedBase::default());
