@@ -305,6 +305,7 @@ pub fn refine_detector(
     let mut cost = robust_cost(setup, &g, &poses, frames, k);
     let mut mu = 1e-4;
     let mut iterations = 0;
+    let mut converged = false;
     for _ in 0..options.max_iterations {
         iterations += 1;
         let n = normal_equations(setup, &g, &poses, frames, k);
@@ -339,24 +340,12 @@ pub fn refine_detector(
                 cost = cost_new;
                 mu = (mu / 3.0).max(1e-12);
                 accepted = true;
-                if decrease <= 1e-12 * cost.max(1e-30) {
-                    return Ok(finish(
-                        setup,
-                        g,
-                        poses,
-                        frames,
-                        k,
-                        free,
-                        rms_before_px,
-                        iterations,
-                        observations,
-                    ));
-                }
+                converged = decrease <= 1e-12 * cost.max(1e-30);
                 break;
             }
             mu *= 4.0;
         }
-        if !accepted {
+        if !accepted || converged {
             break;
         }
     }
