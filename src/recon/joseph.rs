@@ -64,9 +64,9 @@ enum Simd {
     Avx512,
 }
 
-/// Extra zero floats after each padded volume, so that a 16-float window load that
+/// Extra zero floats after each padded volume, so that a 16- or 32-float window load that
 /// starts at a valid voxel never leaves the allocation.
-const WINDOW_SLACK: usize = 16;
+const WINDOW_SLACK: usize = 32;
 
 /// One frame's geometry in padded voxel coordinates (voxel (i, j, k) of the grid sits at
 /// (i + 1, j + 1, k + 1)).
@@ -372,6 +372,24 @@ impl JosephProjector {
         while col < frame.cols {
             let count = LANES.min(frame.cols - col);
             let rays = self.group_rays(frame, col, row, count);
+            #[cfg(target_arch = "x86_64")]
+            if self.simd == Simd::Avx512 && col + wide::WIDE <= frame.cols {
+                let more = self.group_rays(frame, col + LANES, row, LANES);
+                let mut both = [Ray::default(); wide::WIDE];
+                both[..LANES].copy_from_slice(&rays);
+                both[LANES..].copy_from_slice(&more);
+                if both.iter().all(|r| r.axis == both[0].axis) {
+                    let (transposed, sd, sb) = self.layout(both[0].axis);
+                    // SAFETY: AVX-512 was detected at construction; every ray's plane
+                    // range was verified in bounds by `ray`; the copies carry WINDOW_SLACK
+                    // (32) floats after the grid.
+                    let values =
+                        unsafe { wide::forward_rays(volumes[transposed as usize], &both, sd, sb) };
+                    out[col..col + wide::WIDE].copy_from_slice(&values);
+                    col += wide::WIDE;
+                    continue;
+                }
+            }
             #[cfg(target_arch = "x86_64")]
             if self.simd != Simd::None
                 && count == LANES
@@ -1065,31 +1083,87 @@ mod avx2 {
 
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
-    use super::lanes::{bilinear, coords, finish, gather_sample, load};
+    use super::lanes::{bilinear, coords, finish, gather_sample, load, Lanes};
     use super::{Ray, LANES};
     use std::arch::x86_64::*;
 
-    /// Largest lane spread |a_7 − a_0| (voxels) for which a 16-float window, started one
-    /// voxel below the lower end, holds every lane's pair even if f32 rounding moves a
-    /// lane's floor by one.
-    const MAX_SPREAD: f32 = 11.0;
-
-    /// Whether planes `lo..=hi` are visited by all eight lanes (`lo <= hi`) within
-    /// [`MAX_SPREAD`] of each other along a at both ends (the lanes are straight lines, so
-    /// the spread in between is no larger): the window fast path applies.
-    fn lanes_close(rays: &[Ray; LANES], lo: i32, hi: i32) -> bool {
-        let spread = |t: i32| {
-            let tf = t as f32;
-            let (r0, r7) = (&rays[0], &rays[LANES - 1]);
-            ((r7.a0 + tf * r7.da) - (r0.a0 + tf * r0.da)).abs()
-        };
-        lo <= hi && spread(lo) <= MAX_SPREAD && spread(hi) <= MAX_SPREAD
+    /// Where the active lanes of one plane fall in a window of 16 floats per volume row:
+    /// the window of rows b and b + 1 (b + 2 where some lanes sit one row higher) starts at
+    /// float `start`; lane i's pair is at `rel[i]`, `rel[i] + 1` of rows `drow[i]`,
+    /// `drow[i] + 1` (counted from b); `up` marks the lanes with `drow` = 1.
+    struct Window {
+        start: usize,
+        rel: __m256i,
+        drow: __m256i,
+        up: __mmask8,
     }
 
-    /// Line integrals of eight rays that share a driving axis. On planes that all lanes
-    /// visit, with all lanes in one row b and within [`MAX_SPREAD`] along a, rows b and
-    /// b + 1 are loaded as 16-float windows and the samples picked by permutes; other
-    /// planes use masked gathers.
+    /// The lanes visiting plane t (a mask of the eight).
+    #[target_feature(enable = "avx2,avx512f,avx512vl")]
+    #[inline]
+    fn active_lanes(l: &Lanes, t: i32) -> __mmask8 {
+        if t >= l.common_lo && t <= l.common_hi {
+            return 0xFF;
+        }
+        let tv = _mm256_set1_epi32(t);
+        _mm256_cmp_epi32_mask::<_MM_CMPINT_LE>(l.t_lo, tv)
+            & _mm256_cmp_epi32_mask::<_MM_CMPINT_LE>(tv, l.t_hi)
+    }
+
+    /// The window of the active lanes at plane t with footprints (ia, ib), or `None` where
+    /// they do not fit one (spread over more than 14 voxels along a or 2 rows along b).
+    ///
+    /// The window's start is derived from an active lane's footprint, which the ray setup
+    /// verified in bounds, so the window starts inside the padded grid.
+    #[target_feature(enable = "avx2,avx512f,avx512vl")]
+    #[inline]
+    ///
+    /// `active` must not be empty.
+    fn window(
+        ia: __m256i,
+        ib: __m256i,
+        active: __mmask8,
+        t: i32,
+        sd: usize,
+        sb: usize,
+    ) -> Option<Window> {
+        let (a_min, b_min) = if active == 0xFF {
+            // Adjacent pixels: the end lanes are the extremes (verified below).
+            (
+                _mm256_cvtsi256_si32(ia).min(_mm256_extract_epi32::<7>(ia)),
+                _mm256_cvtsi256_si32(ib).min(_mm256_extract_epi32::<7>(ib)),
+            )
+        } else {
+            let m = active as __mmask16;
+            (
+                _mm512_mask_reduce_min_epi32(m, _mm512_castsi256_si512(ia)),
+                _mm512_mask_reduce_min_epi32(m, _mm512_castsi256_si512(ib)),
+            )
+        };
+        let base = a_min - 1;
+        let rel = _mm256_sub_epi32(ia, _mm256_set1_epi32(base));
+        let drow = _mm256_sub_epi32(ib, _mm256_set1_epi32(b_min));
+        // Unsigned: a lane below the minimum would wrap to a huge value.
+        let misfit = _mm256_mask_cmpgt_epu32_mask(active, rel, _mm256_set1_epi32(14))
+            | _mm256_mask_cmpgt_epu32_mask(active, drow, _mm256_set1_epi32(1));
+        if misfit != 0 {
+            return None;
+        }
+        let up = _mm256_mask_cmpeq_epi32_mask(active, drow, _mm256_set1_epi32(1));
+        // base + 1 is an active lane's voxel of this plane and row b, so the start is at
+        // worst the last padding voxel of the previous row (t >= 1, sd >= 1).
+        let start = (t as usize * sd + b_min as usize * sb).wrapping_add(base as isize as usize);
+        Some(Window {
+            start,
+            rel,
+            drow,
+            up,
+        })
+    }
+
+    /// Line integrals of eight rays that share a driving axis. On each plane where the
+    /// visiting lanes fit a [`Window`], the rows are loaded as 16-float windows and the
+    /// samples picked by permutes; other planes use masked gathers.
     ///
     /// # Safety
     /// The CPU must support AVX2, AVX-512F and AVX-512VL; every ray's planes must have
@@ -1105,60 +1179,182 @@ mod avx512 {
         let p = padded.as_ptr();
         let l = load(rays);
         let mut acc = _mm256_setzero_ps();
-        let fast = lanes_close(rays, l.common_lo, l.common_hi);
-        if !fast {
-            for t in l.first..=l.last {
-                // SAFETY: the caller's guarantee.
-                acc = _mm256_add_ps(acc, unsafe { gather_sample(p, &l, t, sd, sb) });
-            }
-            return finish(acc, rays);
-        }
-        for t in (l.first..l.common_lo).chain(l.common_hi + 1..=l.last) {
-            // SAFETY: the caller's guarantee.
-            acc = _mm256_add_ps(acc, unsafe { gather_sample(p, &l, t, sd, sb) });
-        }
         let one = _mm256_set1_epi32(1);
-        for t in l.common_lo..=l.common_hi {
+        for t in l.first..=l.last {
+            let active = active_lanes(&l, t);
+            if active == 0 {
+                continue;
+            }
             let (ia, ib, fa, fb) = coords(&l, t);
-            let ib0 = _mm256_cvtsi256_si32(ib);
-            if _mm256_cmpeq_epi32_mask(ib, _mm256_set1_epi32(ib0)) != 0xFF {
+            let Some(w) = window(ia, ib, active, t, sd, sb) else {
                 // SAFETY: the caller's guarantee.
                 acc = _mm256_add_ps(acc, unsafe { gather_sample(p, &l, t, sd, sb) });
                 continue;
-            }
-            let base = _mm256_cvtsi256_si32(ia).min(_mm256_extract_epi32::<7>(ia)) - 1;
-            // base + 1 is a valid voxel of this plane and row, so the start is at worst the
-            // last padding voxel of the previous row (sd >= 1, t >= 1).
-            let start = t as usize * sd + ib0 as usize * sb + base as isize as usize;
-            let rel = _mm256_sub_epi32(ia, _mm256_set1_epi32(base));
-            let rel1 = _mm256_add_epi32(rel, one);
-            // SAFETY: both windows start inside the padded grid and end at most
-            // WINDOW_SLACK floats past it.
-            let (r0lo, r0hi, r1lo, r1hi) = unsafe {
-                let row0 = p.add(start);
-                let row1 = row0.add(sb);
+            };
+            let rel1 = _mm256_add_epi32(w.rel, one);
+            // SAFETY: the windows start inside the padded grid (see `window`); rows b and
+            // b + 1 hold an active lane's footprint, row b + 2 is read only when some
+            // active lane's footprint lies in rows b + 1 and b + 2; each window ends at most
+            // WINDOW_SLACK floats past the grid.
+            let row = |k: usize| unsafe {
+                let at = p.add(w.start + k * sb);
+                (_mm256_loadu_ps(at), _mm256_loadu_ps(at.add(8)))
+            };
+            let pick = |(lo, hi): (__m256, __m256)| {
                 (
-                    _mm256_loadu_ps(row0),
-                    _mm256_loadu_ps(row0.add(8)),
-                    _mm256_loadu_ps(row1),
-                    _mm256_loadu_ps(row1.add(8)),
+                    _mm256_permutex2var_ps(lo, w.rel, hi),
+                    _mm256_permutex2var_ps(lo, rel1, hi),
                 )
             };
-            let v00 = _mm256_permutex2var_ps(r0lo, rel, r0hi);
-            let v10 = _mm256_permutex2var_ps(r0lo, rel1, r0hi);
-            let v01 = _mm256_permutex2var_ps(r1lo, rel, r1hi);
-            let v11 = _mm256_permutex2var_ps(r1lo, rel1, r1hi);
-            acc = _mm256_add_ps(acc, bilinear(v00, v10, v01, v11, fa, fb));
+            let (s00, s10) = pick(row(0));
+            let (s01, s11) = pick(row(1));
+            let (v00, v10, v01, v11) = if w.up == 0 {
+                (s00, s10, s01, s11)
+            } else {
+                let (s02, s12) = pick(row(2));
+                (
+                    _mm256_mask_blend_ps(w.up, s00, s01),
+                    _mm256_mask_blend_ps(w.up, s10, s11),
+                    _mm256_mask_blend_ps(w.up, s01, s02),
+                    _mm256_mask_blend_ps(w.up, s11, s12),
+                )
+            };
+            // Inactive lanes may hold garbage (even NaN): masked off.
+            acc = _mm256_mask_add_ps(acc, active, acc, bilinear(v00, v10, v01, v11, fa, fb));
         }
         finish(acc, rays)
     }
 
+    /// The four bilinear weights (w00, w10, w01, w11) of `r` at fractions (fa, fb).
+    #[target_feature(enable = "avx2,avx512f,avx512vl")]
+    #[inline]
+    fn weights(r: __m256, fa: __m256, fb: __m256) -> [__m256; 4] {
+        let rb1 = _mm256_mul_ps(r, fb);
+        let rb0 = _mm256_sub_ps(r, rb1);
+        let w10 = _mm256_mul_ps(rb0, fa);
+        let w11 = _mm256_mul_ps(rb1, fa);
+        [_mm256_sub_ps(rb0, w10), w10, _mm256_sub_ps(rb1, w11), w11]
+    }
+
+    /// OR of `1 << rel[i]` over the lanes in `lanes`.
+    #[target_feature(enable = "avx2,avx512f,avx512vl")]
+    #[inline]
+    fn position_mask(rel: __m256i, lanes: __mmask8) -> u16 {
+        let bits = _mm256_maskz_sllv_epi32(lanes, _mm256_set1_epi32(1), rel);
+        let x = _mm256_or_si256(bits, _mm256_shuffle_epi32::<0x4E>(bits));
+        let x = _mm256_or_si256(x, _mm256_shuffle_epi32::<0xB1>(x));
+        (_mm256_cvtsi256_si32(x) | _mm256_extract_epi32::<4>(x)) as u16
+    }
+
+    /// How the lanes' weights are placed into a window by `expand`.
+    #[derive(Clone, Copy)]
+    enum Placement {
+        /// All positions distinct: one expand at the position mask.
+        Distinct(u16),
+        /// Neighbouring lanes may share a position but no three do: the even lanes, then
+        /// the odd lanes, each at distinct positions (their masks).
+        Split(u16, u16),
+    }
+
+    /// The window rows (b, b + 1 and, where some lanes sit one row higher, b + 2) of the
+    /// weights `w` = (w00, w10, w01, w11) of lanes at increasing positions `rel`, or
+    /// `None` where the positions need [`sum_lanes`].
+    #[target_feature(enable = "avx2,avx512f,avx512vl")]
+    #[inline]
+    fn expand_rows(rel: __m256i, up: __mmask8, w: [__m256; 4]) -> Option<[__m512; 3]> {
+        let next = _mm256_permutevar8x32_epi32(rel, _mm256_setr_epi32(1, 2, 3, 4, 5, 6, 7, 7));
+        let placement = if _mm256_cmpgt_epi32_mask(next, rel) & 0x7F == 0x7F {
+            Placement::Distinct(position_mask(rel, 0xFF))
+        } else {
+            let next2 = _mm256_permutevar8x32_epi32(rel, _mm256_setr_epi32(2, 3, 4, 5, 6, 7, 7, 7));
+            let rising = _mm256_cmpge_epi32_mask(next, rel) & 0x7F == 0x7F;
+            if !(rising && _mm256_cmpgt_epi32_mask(next2, rel) & 0x3F == 0x3F) {
+                return None;
+            }
+            Placement::Split(position_mask(rel, 0x55), position_mask(rel, 0xAA))
+        };
+        // Row window of weights `wa` at the lanes' positions plus `wb` one voxel on.
+        let place = |wa: __m256, wb: __m256| -> __m512 {
+            let (wa, wb) = (_mm512_castps256_ps512(wa), _mm512_castps256_ps512(wb));
+            match placement {
+                Placement::Distinct(m) => _mm512_add_ps(
+                    _mm512_maskz_expand_ps(m, wa),
+                    _mm512_maskz_expand_ps(m << 1, wb),
+                ),
+                Placement::Split(even, odd) => {
+                    let ev = _mm512_setr_epi32(0, 2, 4, 6, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0);
+                    let od = _mm512_setr_epi32(1, 3, 5, 7, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0);
+                    let e = _mm512_add_ps(
+                        _mm512_maskz_expand_ps(even, _mm512_permutexvar_ps(ev, wa)),
+                        _mm512_maskz_expand_ps(even << 1, _mm512_permutexvar_ps(ev, wb)),
+                    );
+                    let o = _mm512_add_ps(
+                        _mm512_maskz_expand_ps(odd, _mm512_permutexvar_ps(od, wa)),
+                        _mm512_maskz_expand_ps(odd << 1, _mm512_permutexvar_ps(od, wb)),
+                    );
+                    _mm512_add_ps(e, o)
+                }
+            }
+        };
+        let [w00, w10, w01, w11] = w;
+        if up == 0 {
+            return Some([place(w00, w10), place(w01, w11), _mm512_setzero_ps()]);
+        }
+        let down = !up;
+        Some([
+            place(
+                _mm256_maskz_mov_ps(down, w00),
+                _mm256_maskz_mov_ps(down, w10),
+            ),
+            place(
+                _mm256_mask_blend_ps(up, w01, w00),
+                _mm256_mask_blend_ps(up, w11, w10),
+            ),
+            place(_mm256_maskz_mov_ps(up, w01), _mm256_maskz_mov_ps(up, w11)),
+        ])
+    }
+
+    /// The window rows of the weights of the `active` lanes at any positions (lanes at
+    /// the same voxel add up), by masked adds, lane by lane.
+    #[target_feature(enable = "avx2,avx512f,avx512vl")]
+    #[inline]
+    fn sum_lanes(win: &Window, active: __mmask8, w: [__m256; 4]) -> [__m512; 3] {
+        let mut rel = [0i32; LANES];
+        let mut drow = [0i32; LANES];
+        let mut ws = [[0.0f32; LANES]; 4];
+        // SAFETY: unaligned stores into local arrays of eight elements.
+        unsafe {
+            _mm256_storeu_si256(rel.as_mut_ptr() as *mut __m256i, win.rel);
+            _mm256_storeu_si256(drow.as_mut_ptr() as *mut __m256i, win.drow);
+            for (o, v) in ws.iter_mut().zip(w) {
+                _mm256_storeu_ps(o.as_mut_ptr(), v);
+            }
+        }
+        let iota = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+        let mut rows = [_mm512_setzero_ps(); 3];
+        for lane in 0..LANES {
+            if active & (1 << lane) == 0 {
+                continue;
+            }
+            let at = _mm512_set1_epi32(rel[lane]);
+            let here = _mm512_cmpeq_epi32_mask(iota, at);
+            let next = here << 1;
+            let k = drow[lane] as usize & 1;
+            let add = |row: __m512, m: __mmask16, v: f32| {
+                _mm512_mask_add_ps(row, m, row, _mm512_set1_ps(v))
+            };
+            rows[k] = add(add(rows[k], here, ws[0][lane]), next, ws[1][lane]);
+            rows[k + 1] = add(add(rows[k + 1], here, ws[2][lane]), next, ws[3][lane]);
+        }
+        rows
+    }
+
     /// Adds `values` times the weights of eight rays that share a driving axis into
-    /// `padded` (the transpose of [`forward_rays`]). Where all lanes share row b and lie
-    /// within [`MAX_SPREAD`], each lane's four weights are summed into two 16-float
-    /// register windows (rows b and b + 1) by masked adds, which handles lanes that hit
-    /// the same voxel, and each window is added to memory once; other planes go lane by
-    /// lane.
+    /// `padded` (the transpose of [`forward_rays`]). On each plane where the visiting
+    /// lanes fit a [`Window`], their weights are placed into 16-float register windows of
+    /// the rows (by `expand` where the positions allow, else by masked adds, so lanes at
+    /// the same voxel add up) and each window is added to memory once; other planes go
+    /// lane by lane.
     ///
     /// # Safety
     /// As [`forward_rays`]; `padded` is written, and must extend WINDOW_SLACK floats past
@@ -1176,7 +1372,6 @@ mod avx512 {
         for ((r, ray), &v) in r.iter_mut().zip(rays).zip(values) {
             *r = v * ray.weight_mm;
         }
-        let fast = lanes_close(rays, l.common_lo, l.common_hi);
         let p = padded.as_mut_ptr();
         let lane_by_lane = |t: i32| {
             for (ray, &r) in rays.iter().zip(&r) {
@@ -1197,111 +1392,236 @@ mod avx512 {
                 }
             }
         };
-        if !fast {
-            for t in l.first..=l.last {
-                lane_by_lane(t);
-            }
-            return;
-        }
-        for t in (l.first..l.common_lo).chain(l.common_hi + 1..=l.last) {
-            lane_by_lane(t);
-        }
         // SAFETY: unaligned load from a local array of eight elements.
         let r_v = unsafe { _mm256_loadu_ps(r.as_ptr()) };
-        for t in l.common_lo..=l.common_hi {
-            let (ia, ib, fa, fb) = coords(&l, t);
-            let ib0 = _mm256_cvtsi256_si32(ib);
-            if _mm256_cmpeq_epi32_mask(ib, _mm256_set1_epi32(ib0)) != 0xFF {
-                lane_by_lane(t);
+        let reverse = _mm256_setr_epi32(7, 6, 5, 4, 3, 2, 1, 0);
+        for t in l.first..=l.last {
+            let active = active_lanes(&l, t);
+            if active == 0 {
                 continue;
             }
-            let base = _mm256_cvtsi256_si32(ia).min(_mm256_extract_epi32::<7>(ia)) - 1;
-            let start = t as usize * sd + ib0 as usize * sb + base as isize as usize;
-            let rel = _mm512_castsi256_si512(_mm256_sub_epi32(ia, _mm256_set1_epi32(base)));
-            let rb1 = _mm256_mul_ps(r_v, fb);
-            let rb0 = _mm256_sub_ps(r_v, rb1);
-            let w10 = _mm256_mul_ps(rb0, fa);
-            let w11 = _mm256_mul_ps(rb1, fa);
-            let w00 = _mm512_castps256_ps512(_mm256_sub_ps(rb0, w10));
-            let w01 = _mm512_castps256_ps512(_mm256_sub_ps(rb1, w11));
-            let (w10, w11) = (_mm512_castps256_ps512(w10), _mm512_castps256_ps512(w11));
-            let (row0, row1) = if let Some((m, order)) = distinct_order(rel) {
-                // Distinct positions in lane order (or reverse): `expand` places the lanes'
-                // weights at the set bits of the position mask, a register scatter.
-                let w = |v: __m512| _mm512_permutexvar_ps(order, v);
-                let (m1, w00, w10, w01, w11) = (m << 1, w(w00), w(w10), w(w01), w(w11));
-                (
-                    _mm512_add_ps(
-                        _mm512_maskz_expand_ps(m, w00),
-                        _mm512_maskz_expand_ps(m1, w10),
-                    ),
-                    _mm512_add_ps(
-                        _mm512_maskz_expand_ps(m, w01),
-                        _mm512_maskz_expand_ps(m1, w11),
-                    ),
-                )
-            } else {
-                sum_lanes(rel, w00, w10, w01, w11)
+            let (ia, ib, fa, fb) = coords(&l, t);
+            let Some(win) = window(ia, ib, active, t, sd, sb) else {
+                lane_by_lane(t);
+                continue;
             };
-            // SAFETY: both windows start inside the padded grid and end at most
-            // WINDOW_SLACK floats past it; this thread owns the volume.
+            // Inactive lanes may hold garbage (even NaN): their weights are zeroed.
+            let w = weights(r_v, fa, fb).map(|x| _mm256_maskz_mov_ps(active, x));
+            let rows = if active != 0xFF {
+                sum_lanes(&win, active, w)
+            } else {
+                // Lanes in increasing position order: as they are, or reversed.
+                let first = _mm256_cvtsi256_si32(win.rel);
+                let last = _mm256_extract_epi32::<7>(win.rel);
+                let placed = if first <= last {
+                    expand_rows(win.rel, win.up, w)
+                } else {
+                    let up = (win.up as u8).reverse_bits();
+                    let rel = _mm256_permutevar8x32_epi32(win.rel, reverse);
+                    expand_rows(rel, up, w.map(|x| _mm256_permutevar8x32_ps(x, reverse)))
+                };
+                match placed {
+                    Some(rows) => rows,
+                    None => sum_lanes(&win, active, w),
+                }
+            };
+            // SAFETY: as in `forward_rays`, the windows start inside the padded grid and
+            // end at most WINDOW_SLACK floats past it; row b + 2 is touched only where some
+            // active lane's footprint lies in it; this thread owns the volume.
             unsafe {
-                let at0 = p.add(start);
-                let at1 = at0.add(sb);
-                _mm512_storeu_ps(at0, _mm512_add_ps(_mm512_loadu_ps(at0), row0));
-                _mm512_storeu_ps(at1, _mm512_add_ps(_mm512_loadu_ps(at1), row1));
+                let add_row = |k: usize, v: __m512| {
+                    let at = p.add(win.start + k * sb);
+                    _mm512_storeu_ps(at, _mm512_add_ps(_mm512_loadu_ps(at), v));
+                };
+                add_row(0, rows[0]);
+                add_row(1, rows[1]);
+                if win.up != 0 {
+                    add_row(2, rows[2]);
+                }
             }
         }
     }
+}
 
-    /// Where the eight lanes' window positions `rel` (lanes 0..8 of the 512-bit vector)
-    /// are all distinct and in lane order or its reverse: the mask of the positions and
-    /// the lane permutation that lists them in increasing position.
+/// Sixteen rays of a detector row in AVX-512 lanes (forward projection): the per-plane
+/// bookkeeping (coordinates, window position, address) is shared by twice as many rays
+/// as in the eight-lane kernels.
+#[cfg(target_arch = "x86_64")]
+mod wide {
+    use super::{Ray, LANES};
+    use std::arch::x86_64::*;
+
+    /// Rays per group.
+    pub(super) const WIDE: usize = 2 * LANES;
+
+    /// Line integrals of sixteen rays that share a driving axis. On each plane where the
+    /// visiting lanes lie within 30 voxels along a and two rows along b, rows b, b + 1
+    /// (and b + 2 where some lanes sit one row higher) are loaded as 32-float windows and
+    /// the samples picked by permutes; other planes use masked gathers.
+    ///
+    /// # Safety
+    /// The CPU must support AVX-512F; every ray's planes must have their footprint inside
+    /// `padded`, and `padded` must extend WINDOW_SLACK (>= 32) floats past the grid.
     #[target_feature(enable = "avx2,avx512f,avx512vl")]
-    #[inline]
-    fn distinct_order(rel: __m512i) -> Option<(u16, __m512i)> {
-        let rel = _mm512_castsi512_si256(rel);
-        let next = _mm256_permutevar8x32_epi32(rel, _mm256_setr_epi32(1, 2, 3, 4, 5, 6, 7, 7));
-        let order = if _mm256_cmpgt_epi32_mask(next, rel) & 0x7F == 0x7F {
-            _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15)
-        } else if _mm256_cmpgt_epi32_mask(rel, next) & 0x7F == 0x7F {
-            _mm512_setr_epi32(7, 6, 5, 4, 3, 2, 1, 0, 8, 9, 10, 11, 12, 13, 14, 15)
-        } else {
-            return None;
+    pub(super) unsafe fn forward_rays(
+        padded: &[f32],
+        rays: &[Ray; WIDE],
+        sd: usize,
+        sb: usize,
+    ) -> [f32; WIDE] {
+        let p = padded.as_ptr();
+        let lanes = |f: fn(&Ray) -> f32| {
+            let mut v = [0.0f32; WIDE];
+            for (o, r) in v.iter_mut().zip(rays) {
+                *o = f(r);
+            }
+            // SAFETY: unaligned load from a local array of sixteen elements.
+            unsafe { _mm512_loadu_ps(v.as_ptr()) }
         };
-        let bits = _mm256_sllv_epi32(_mm256_set1_epi32(1), rel);
-        let x = _mm256_or_si256(bits, _mm256_shuffle_epi32::<0x4E>(bits));
-        let x = _mm256_or_si256(x, _mm256_shuffle_epi32::<0xB1>(x));
-        let m = _mm256_cvtsi256_si32(x) | _mm256_extract_epi32::<4>(x);
-        Some((m as u16, order))
+        let (a0, da, b0, db) = (
+            lanes(|r| r.a0),
+            lanes(|r| r.da),
+            lanes(|r| r.b0),
+            lanes(|r| r.db),
+        );
+        let mut ends = [[0i32; WIDE]; 2];
+        let (mut first, mut last) = (i32::MAX, i32::MIN);
+        let (mut common_lo, mut common_hi) = (i32::MIN, i32::MAX);
+        for (lane, r) in rays.iter().enumerate() {
+            ends[0][lane] = r.t_lo;
+            ends[1][lane] = r.t_hi;
+            if r.t_lo <= r.t_hi {
+                first = first.min(r.t_lo);
+                last = last.max(r.t_hi);
+            }
+            common_lo = common_lo.max(r.t_lo);
+            common_hi = common_hi.min(r.t_hi);
+        }
+        // SAFETY: unaligned loads from local arrays of sixteen elements.
+        let (t_lo, t_hi) = unsafe {
+            (
+                _mm512_loadu_si512(ends[0].as_ptr() as *const __m512i),
+                _mm512_loadu_si512(ends[1].as_ptr() as *const __m512i),
+            )
+        };
+        let one = _mm512_set1_epi32(1);
+        let zero = _mm512_setzero_ps();
+        let mut acc = zero;
+        for t in first..=last {
+            let tv = _mm512_set1_epi32(t);
+            let active: __mmask16 = if t >= common_lo && t <= common_hi {
+                0xFFFF
+            } else {
+                _mm512_cmple_epi32_mask(t_lo, tv) & _mm512_cmple_epi32_mask(tv, t_hi)
+            };
+            if active == 0 {
+                continue;
+            }
+            let tf = _mm512_set1_ps(t as f32);
+            let a = _mm512_add_ps(a0, _mm512_mul_ps(tf, da));
+            let b = _mm512_add_ps(b0, _mm512_mul_ps(tf, db));
+            let ia = _mm512_cvttps_epi32(a);
+            let ib = _mm512_cvttps_epi32(b);
+            let fa = _mm512_sub_ps(a, _mm512_cvtepi32_ps(ia));
+            let fb = _mm512_sub_ps(b, _mm512_cvtepi32_ps(ib));
+            let (a_min, b_min) = if active == 0xFFFF {
+                // Adjacent pixels: the end lanes are the extremes (verified below).
+                (
+                    _mm512_cvtsi512_si32(ia).min(extract_last(ia)),
+                    _mm512_cvtsi512_si32(ib).min(extract_last(ib)),
+                )
+            } else {
+                (
+                    _mm512_mask_reduce_min_epi32(active, ia),
+                    _mm512_mask_reduce_min_epi32(active, ib),
+                )
+            };
+            let base = a_min - 1;
+            let rel = _mm512_sub_epi32(ia, _mm512_set1_epi32(base));
+            let drow = _mm512_sub_epi32(ib, _mm512_set1_epi32(b_min));
+            // Unsigned: a lane below the minimum would wrap to a huge value.
+            let misfit = _mm512_mask_cmpgt_epu32_mask(active, rel, _mm512_set1_epi32(30))
+                | _mm512_mask_cmpgt_epu32_mask(active, drow, one);
+            if misfit != 0 {
+                let idx = _mm512_add_epi32(
+                    _mm512_add_epi32(ia, _mm512_mullo_epi32(ib, _mm512_set1_epi32(sb as i32))),
+                    _mm512_set1_epi32(t * sd as i32),
+                );
+                // SAFETY: only active lanes load, at their own verified footprints.
+                let s = unsafe {
+                    let g =
+                        |off: usize| _mm512_mask_i32gather_ps::<4>(zero, active, idx, p.add(off));
+                    bilinear(g(0), g(1), g(sb), g(sb + 1), fa, fb)
+                };
+                acc = _mm512_mask_add_ps(acc, active, acc, s);
+                continue;
+            }
+            let up = _mm512_mask_cmpeq_epi32_mask(active, drow, one);
+            let rel1 = _mm512_add_epi32(rel, one);
+            // base + 1 is an active lane's voxel of this plane and row b, so the window
+            // starts at worst at the last padding voxel of the previous row.
+            let start =
+                (t as usize * sd + b_min as usize * sb).wrapping_add(base as isize as usize);
+            // SAFETY: the windows start inside the padded grid; rows b and b + 1 hold an
+            // active lane's footprint, row b + 2 is read only when some active lane's
+            // footprint lies in rows b + 1 and b + 2; each window ends at most 32 floats
+            // past the grid.
+            let row = |k: usize| unsafe {
+                let at = p.add(start + k * sb);
+                (_mm512_loadu_ps(at), _mm512_loadu_ps(at.add(16)))
+            };
+            let pick = |(lo, hi): (__m512, __m512)| {
+                (
+                    _mm512_permutex2var_ps(lo, rel, hi),
+                    _mm512_permutex2var_ps(lo, rel1, hi),
+                )
+            };
+            let (s00, s10) = pick(row(0));
+            let (s01, s11) = pick(row(1));
+            let (v00, v10, v01, v11) = if up == 0 {
+                (s00, s10, s01, s11)
+            } else {
+                let (s02, s12) = pick(row(2));
+                (
+                    _mm512_mask_blend_ps(up, s00, s01),
+                    _mm512_mask_blend_ps(up, s10, s11),
+                    _mm512_mask_blend_ps(up, s01, s02),
+                    _mm512_mask_blend_ps(up, s11, s12),
+                )
+            };
+            // Inactive lanes may hold garbage (even NaN): masked off.
+            acc = _mm512_mask_add_ps(acc, active, acc, bilinear(v00, v10, v01, v11, fa, fb));
+        }
+        let mut out = [0.0f32; WIDE];
+        // SAFETY: unaligned store into a local array of sixteen elements.
+        unsafe { _mm512_storeu_ps(out.as_mut_ptr(), acc) };
+        for (o, r) in out.iter_mut().zip(rays) {
+            *o *= r.weight_mm;
+        }
+        out
     }
 
-    /// The two 16-float row windows of eight lanes' weights at window positions `rel`
-    /// (pair `rel`, `rel + 1`), by masked adds, so that lanes at the same voxel add up.
+    /// Lane 15.
     #[target_feature(enable = "avx2,avx512f,avx512vl")]
     #[inline]
-    fn sum_lanes(
-        rel: __m512i,
-        w00: __m512,
-        w10: __m512,
-        w01: __m512,
-        w11: __m512,
-    ) -> (__m512, __m512) {
-        let iota = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
-        let iota_minus_one = _mm512_sub_epi32(iota, _mm512_set1_epi32(1));
-        let mut row0 = _mm512_setzero_ps();
-        let mut row1 = _mm512_setzero_ps();
-        for lane in 0..LANES as i32 {
-            let pick = _mm512_set1_epi32(lane);
-            let at = _mm512_permutexvar_epi32(pick, rel);
-            let here = _mm512_cmpeq_epi32_mask(iota, at);
-            let next = _mm512_cmpeq_epi32_mask(iota_minus_one, at);
-            row0 = _mm512_mask_add_ps(row0, here, row0, _mm512_permutexvar_ps(pick, w00));
-            row0 = _mm512_mask_add_ps(row0, next, row0, _mm512_permutexvar_ps(pick, w10));
-            row1 = _mm512_mask_add_ps(row1, here, row1, _mm512_permutexvar_ps(pick, w01));
-            row1 = _mm512_mask_add_ps(row1, next, row1, _mm512_permutexvar_ps(pick, w11));
-        }
-        (row0, row1)
+    fn extract_last(v: __m512i) -> i32 {
+        _mm_extract_epi32::<3>(_mm512_extracti32x4_epi32::<3>(v))
+    }
+
+    /// Bilinear interpolation of the four corner samples, as the scalar kernel.
+    #[target_feature(enable = "avx2,avx512f,avx512vl")]
+    #[inline]
+    fn bilinear(
+        v00: __m512,
+        v10: __m512,
+        v01: __m512,
+        v11: __m512,
+        fa: __m512,
+        fb: __m512,
+    ) -> __m512 {
+        let v0 = _mm512_add_ps(v00, _mm512_mul_ps(fa, _mm512_sub_ps(v10, v00)));
+        let v1 = _mm512_add_ps(v01, _mm512_mul_ps(fa, _mm512_sub_ps(v11, v01)));
+        _mm512_add_ps(v0, _mm512_mul_ps(fb, _mm512_sub_ps(v1, v0)))
     }
 }
 
@@ -1555,6 +1875,77 @@ mod tests {
             "{vector} of {total} groups vectorised"
         );
         assert!(hits > 1000, "{hits} rays hit");
+    }
+
+    /// Forward and back projection of every SIMD level against the scalar kernels.
+    fn assert_kernels_agree(geometries: &[ProjectionGeometry], grid: VolumeGrid, what: &str) {
+        let projector = JosephProjector::new(geometries, grid).unwrap();
+        let scalar = projector.clone().with_simd_at_most(Simd::None);
+        let x = random_vec(projector.domain_len(), 11);
+        let y = random_vec(projector.range_len(), 12);
+        let mut plain = vec![0.0; projector.range_len()];
+        scalar.forward(&x, &mut plain);
+        let mut back_plain = vec![0.0; projector.domain_len()];
+        scalar.adjoint(&y, &mut back_plain);
+        assert!(plain.iter().filter(|&&v| v > 0.0).count() > plain.len() / 10);
+        for level in [Simd::Avx2, Simd::Avx512] {
+            let fast = projector.clone().with_simd_at_most(level);
+            let mut out = vec![0.0; projector.range_len()];
+            fast.forward(&x, &mut out);
+            for (i, (f, p)) in out.iter().zip(&plain).enumerate() {
+                assert!(
+                    (f - p).abs() <= 1e-5 * p.abs().max(1.0),
+                    "{what}, {level:?} ray {i}: {f} vs {p}"
+                );
+            }
+            let mut back = vec![0.0; projector.domain_len()];
+            fast.adjoint(&y, &mut back);
+            for (i, (f, p)) in back.iter().zip(&back_plain).enumerate() {
+                assert!(
+                    (f - p).abs() <= 1e-5 * p.abs().max(1.0),
+                    "{what}, {level:?} back projection, voxel {i}: {f} vs {p}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn simd_kernels_agree_on_random_and_dense_geometry() {
+        // Random frames: any driving axis, rays entering and leaving through any face,
+        // sources and detectors inside the volume (partial rays), tilted detectors.
+        let random = random_geometries(21, 40);
+        assert_kernels_agree(&random, anisotropic_grid(), "random, anisotropic");
+        let grid = VolumeGrid::centred([26, 26, 26], 0.5, [0.3, -0.2, 0.1]).unwrap();
+        assert_kernels_agree(&random, grid, "random");
+        // Circular scans whose neighbouring rays are about 1.1, 0.7 and 0.3 voxels apart
+        // (distinct, pairwise-shared and many-shared window positions), with the
+        // principal point off-centre so that rows straddle voxel rows at varying places.
+        for pitch in [3.0, 1.9, 0.8] {
+            let setup = small_setup(48, 30, pitch, [21.7, 9.3]);
+            let geometries: Vec<_> = (0..24)
+                .map(|i| {
+                    let pose = circular_pose(i as f64 * 0.27, 400.0);
+                    ProjectionGeometry::from_pose(&setup, &pose, BeamKind::Cone)
+                })
+                .collect();
+            assert_kernels_agree(&geometries, grid, &format!("circle, pitch {pitch}"));
+            assert_kernels_agree(
+                &geometries,
+                anisotropic_grid(),
+                &format!("circle, pitch {pitch}, anisotropic"),
+            );
+        }
+        let parallel: Vec<_> = odd_poses()
+            .iter()
+            .map(|p| {
+                ProjectionGeometry::from_pose(
+                    &small_setup(40, 30, 0.6, [20.5, 14.0]),
+                    p,
+                    BeamKind::Parallel,
+                )
+            })
+            .collect();
+        assert_kernels_agree(&parallel, anisotropic_grid(), "parallel");
     }
 
     /// A ball of radius `radius_mm` at `centre_mm`, voxelised with 5³ sub-samples per voxel.
