@@ -453,6 +453,8 @@ impl JosephProjector {
                         let (volume, sd, sb) = self.volume_for(both[0].axis, native, transposed);
                         let mut lane_values = [0.0f32; wide::WIDE];
                         lane_values.copy_from_slice(&values[col..col + wide::WIDE]);
+                        let planes = self.grid.size[both[0].axis];
+                        wide::increasing(&mut both, &mut lane_values, planes);
                         // SAFETY: AVX-512 was detected at construction; the rays' planes
                         // were verified in bounds by `ray`; the volume has WINDOW_SLACK.
                         unsafe { wide::back_rays(volume, &both, &lane_values, sd, sb) };
@@ -1433,7 +1435,7 @@ mod avx512 {
                 let placed = if first <= last {
                     expand_rows(win.rel, win.up, w)
                 } else {
-                    let up = (win.up as u8).reverse_bits();
+                    let up = win.up.reverse_bits();
                     let rel = _mm256_permutevar8x32_epi32(win.rel, reverse);
                     expand_rows(rel, up, w.map(|x| _mm256_permutevar8x32_ps(x, reverse)))
                 };
@@ -1649,9 +1651,8 @@ mod wide {
                 );
                 // SAFETY: only active lanes load, at their own verified footprints.
                 let s = unsafe {
-                    let g = |off: usize| {
-                        _mm512_mask_i32gather_ps::<4>(zero, active, idx, p.add(off))
-                    };
+                    let g =
+                        |off: usize| _mm512_mask_i32gather_ps::<4>(zero, active, idx, p.add(off));
                     bilinear(g(0), g(1), g(sb), g(sb + 1), fa, fb)
                 };
                 acc = _mm512_mask_add_ps(acc, active, acc, s);
@@ -1700,7 +1701,7 @@ mod wide {
     /// Adds `values` times the weights of sixteen rays that share a driving axis into
     /// `padded` (the transpose of [`forward_rays`]). On each plane where the visiting
     /// lanes fit a 32-float window (as in the forward kernel) and lie at non-decreasing
-    /// positions (either way round) with no three at one voxel, each row's weights are
+    /// positions in lane order (see [`increasing`]) with no three at one voxel, each row's weights are
     /// placed into two registers by `expand` (lanes at one voxel merged first) and added
     /// to memory once; other planes go lane by lane.
     ///
@@ -1763,6 +1764,7 @@ mod wide {
             let mut w = [_mm512_sub_ps(rb0, w10), w10, _mm512_sub_ps(rb1, w11), w11];
             // The active lanes packed to the front: n of them.
             let (mut rel, mut drow) = (win.rel, win.drow);
+            // (The caller ordered the lanes by increasing position, checked below.)
             let n = active.count_ones() as i32;
             if active != 0xFFFF {
                 rel = _mm512_maskz_compress_epi32(active, rel);
@@ -1770,18 +1772,11 @@ mod wide {
                 w = w.map(|x| _mm512_maskz_compress_ps(active, x));
             }
             let valid: u32 = (1u32 << n) - 1;
-            // Increasing positions: as they are, or the n lanes reversed.
-            let last = _mm512_cvtsi512_si32(_mm512_permutexvar_epi32(
-                _mm512_set1_epi32(n - 1),
-                rel,
-            ));
-            if _mm512_cvtsi512_si32(rel) > last {
-                let reverse = _mm512_sub_epi32(_mm512_set1_epi32(n - 1), iota);
-                rel = _mm512_permutexvar_epi32(reverse, rel);
-                drow = _mm512_permutexvar_epi32(reverse, drow);
-                w = w.map(|x| _mm512_permutexvar_ps(reverse, x));
-            }
-            let up = _mm512_mask_cmpeq_epi32_mask(valid as u16, drow, one);
+            let up = if active == 0xFFFF {
+                win.up
+            } else {
+                _mm512_mask_cmpeq_epi32_mask(valid as u16, drow, one)
+            };
             let next = _mm512_permutexvar_epi32(shift1, rel);
             let pairs = (valid >> 1) as u16;
             // Lanes l whose position equals lane l + 1's (to be merged into lane l).
@@ -1862,6 +1857,18 @@ mod wide {
                     place(_mm512_maskz_mov_ps(up, w01), _mm512_maskz_mov_ps(up, w11)),
                 );
             }
+        }
+    }
+
+    /// Puts the rays (and their values) in order of increasing position along a at the
+    /// middle plane, the order [`back_rays`] can place by `expand` (rays of a detector row
+    /// keep their order along a on all planes); the sum does not depend on the order.
+    pub(super) fn increasing(rays: &mut [Ray; WIDE], values: &mut [f32; WIDE], planes: usize) {
+        let t = planes.div_ceil(2) as f32;
+        let at = |r: &Ray| r.a0 + t * r.da;
+        if at(&rays[WIDE - 1]) < at(&rays[0]) {
+            rays.reverse();
+            values.reverse();
         }
     }
 

@@ -69,9 +69,29 @@ fn dot(a: &[f32], b: &[f32]) -> f64 {
     let partials: Vec<f64> = a
         .par_chunks(CHUNK)
         .zip(b.par_chunks(CHUNK))
-        .map(|(x, y)| x.iter().zip(y).map(|(&p, &q)| p as f64 * q as f64).sum())
+        .map(|(x, y)| chunk_dot(x, y))
         .collect();
     partials.iter().sum()
+}
+
+/// The f64 dot product of one chunk, over eight interleaved partial sums (independent
+/// additions pipeline and vectorise; the order is fixed, so the result is too).
+fn chunk_dot(x: &[f32], y: &[f32]) -> f64 {
+    let mut acc = [0.0f64; 8];
+    let mut xs = x.chunks_exact(8);
+    let mut ys = y.chunks_exact(8);
+    for (x8, y8) in (&mut xs).zip(&mut ys) {
+        for i in 0..8 {
+            acc[i] += x8[i] as f64 * y8[i] as f64;
+        }
+    }
+    let tail: f64 = xs
+        .remainder()
+        .iter()
+        .zip(ys.remainder())
+        .map(|(&p, &q)| p as f64 * q as f64)
+        .sum();
+    ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7])) + tail
 }
 
 fn norm2(a: &[f32]) -> f64 {
@@ -190,7 +210,12 @@ pub fn conjugate_gradient<A: LinearOperator>(
         }
         op.forward(&p, &mut q);
         scale(&mut q, root_w);
-        let delta = norm2(&q) + lambda * norm2(&p);
+        let delta = norm2(&q)
+            + if lambda > 0.0 {
+                lambda * norm2(&p)
+            } else {
+                0.0
+            };
         if delta <= 0.0 {
             converged = true;
             break;
@@ -205,7 +230,13 @@ pub fn conjugate_gradient<A: LinearOperator>(
             axpy(-lambda, &x, &mut s);
         }
         let gamma_new = norm2(&s);
-        let residual = (norm2(&r) + lambda * norm2(&x)).sqrt();
+        let residual = (norm2(&r)
+            + if lambda > 0.0 {
+                lambda * norm2(&x)
+            } else {
+                0.0
+            })
+        .sqrt();
         let report = IterationReport {
             iteration,
             residual_norm: residual,
