@@ -18,17 +18,25 @@
 //!   in t under IEEE rounding, so checking the two ends proves every step in bounds);
 //! - axis a (along which bilinear pairs lie) always has stride 1: rays driven along x
 //!   read a copy stored y fastest, the others the grid's own order (x fastest);
-//! - eight adjacent rays of a detector row run in SIMD lanes. With AVX-512, on planes where
-//!   the eight rays cross close together in one volume row, the forward projection loads
-//!   rows b and b + 1 as 16-float windows and picks its samples by permutes, and the back
-//!   projection places the eight rays' weights into such windows in registers (by
-//!   `expand` where the rays' voxels are distinct and ordered, else by masked adds, so
-//!   lanes that hit the same voxel add up) and adds each window to memory once; other
-//!   planes use AVX2 masked gathers (forward) or go ray by ray (back); scalar code
-//!   elsewhere;
+//! - adjacent rays of a detector row run in SIMD lanes. With AVX-512 their setup (driving
+//!   axis, clipping, step length) is computed eight at a time in f64 lanes with the very
+//!   IEEE operations of the scalar setup, so the rays are identical bit for bit; the
+//!   kernels then take sixteen rays at a time (eight with AVX2 only, or where sixteen do
+//!   not share a driving axis). On each plane the rays visiting it are placed in a window
+//!   of 32 floats (16 for eight lanes) per volume row: rows b and b + 1, plus b + 2 where
+//!   some rays have crossed into the next row. The forward projection loads the windows
+//!   and picks its samples by permutes; the back projection places the rays' weights into
+//!   register windows by `expand` (rays sharing a voxel are merged first; with eight lanes
+//!   they go as even and odd lanes) and adds each window to memory once. Planes where the
+//!   rays spread wider use AVX2/AVX-512 masked gathers (forward) or go ray by ray (back);
+//!   the window positions are checked on every plane, so these paths are only a matter of
+//!   speed; scalar code elsewhere;
+//! - detector rows are processed row-major over the frames (row 0 of every frame, then
+//!   row 1, …): in a scan about one axis, one row of all frames crosses the same few slabs
+//!   of the volume, which then stay in cache;
 //! - back projection writes into one padded partial volume per thread (no atomics), each
-//!   thread taking a contiguous block of frames; the partials are summed in thread order,
-//!   so the result is reproducible for a given thread count.
+//!   thread taking a contiguous block of those detector rows; the partials are summed in
+//!   thread order, so the result is reproducible for a given thread count.
 
 use super::LinearOperator;
 use crate::error::{Error, Result};
@@ -59,8 +67,8 @@ enum Simd {
     None,
     /// Eight rays in AVX2 lanes with masked gathers.
     Avx2,
-    /// As `Avx2`, but where the eight rays cross a plane close together the two volume
-    /// rows they touch are loaded whole and the samples picked with AVX-512 permutes.
+    /// Ray setup in AVX-512 lanes, and sixteen rays (else eight) per kernel call that
+    /// touch each volume row they cross on a plane as one window (see the module notes).
     Avx512,
 }
 
