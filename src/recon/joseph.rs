@@ -620,6 +620,7 @@ fn simd_available() -> Simd {
         if std::arch::is_x86_feature_detected!("avx512f")
             && std::arch::is_x86_feature_detected!("avx512vl")
             && std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("popcnt")
         {
             Simd::Avx512
         } else if std::arch::is_x86_feature_detected!("avx2") {
@@ -1714,8 +1715,9 @@ mod wide {
     /// to memory once; other planes go lane by lane.
     ///
     /// # Safety
-    /// As [`forward_rays`]; `padded` is written (the windows are stored back whole).
-    #[target_feature(enable = "avx2,avx512f,avx512vl")]
+    /// As [`forward_rays`], and the CPU must support POPCNT; `padded` is written (the
+    /// windows are stored back whole).
+    #[target_feature(enable = "avx2,avx512f,avx512vl,popcnt")]
     pub(super) unsafe fn back_rays(
         padded: &mut [f32],
         rays: &[Ray; WIDE],
