@@ -500,7 +500,7 @@ fn print_paper_estimate(sizes: &Sizes) {
     let pixels = 720.0 * 720.0;
     let updates = frames * pixels * sizes.volume[0] as f64;
     // Figures measured with `robct bench` on 2 cores (README "Performance").
-    let (render_s, calib_s, forward_rate, back_rate) = (0.06, 0.035, 6.6e8, 4.4e8);
+    let (render_s, calib_s, forward_rate, back_rate) = (0.035, 0.03, 1.7e9, 1.3e9);
     let recon_s = sizes.iterations as f64 * (updates / forward_rate + updates / back_rate);
     let total_s = frames * (render_s + calib_s) + 3.0 * recon_s;
     let volume_gb = sizes.volume.iter().product::<usize>() as f64 * 4.0 / 1e9;
