@@ -7,13 +7,9 @@ use robct::calib::Camera;
 use robct::geometry::Pose;
 use robct::io::manifest::{load_truth, LoadedCalibration};
 use std::path::Path;
-use std::process::Command;
 
-fn robct() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_robct"));
-    c.arg("--quiet");
-    c
-}
+mod common;
+use common::{assert_success, robct};
 
 /// Median RMS displacement (µm) of the cylinder interior between calibrated and true poses.
 fn median_error_um(calibration: &Path, truth: &Path) -> f64 {
@@ -70,11 +66,7 @@ fn joint_sdd_refinement_recovers_a_mismeasured_detector_distance() {
         .arg(&scan)
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_success(&out);
     // The lab believes the detector is at 2160 mm.
     let manifest_path = scan.join("scan.json");
     let mut manifest: serde_json::Value =
@@ -91,7 +83,7 @@ fn joint_sdd_refinement_recovers_a_mismeasured_detector_distance() {
             .args(extra)
             .output()
             .unwrap();
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        assert_success(&o);
     };
     let per_frame = dir.path().join("per_frame.json");
     calibrate(&per_frame, &[]);

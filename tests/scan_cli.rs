@@ -2,13 +2,9 @@
 
 use robct::io::frames::FrameReader;
 use robct::io::manifest::{load_truth, LoadedScan};
-use std::process::Command;
 
-fn robct() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_robct"));
-    c.arg("--quiet");
-    c
-}
+mod common;
+use common::{assert_success, robct};
 
 #[test]
 fn holder_prints_the_helix_fit_and_writes_a_valid_stl() {
@@ -19,11 +15,7 @@ fn holder_prints_the_helix_fit_and_writes_a_valid_stl() {
         .arg(&stl)
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_success(&out);
     let fit: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert!((fit["r_mm"].as_f64().unwrap() - 19.0).abs() < 0.1);
     assert!(fit["rms_residual_um"].as_f64().unwrap() < 200.0);
@@ -66,11 +58,7 @@ fn scan_writes_a_directory_the_readers_accept_and_refuses_bad_input() {
             .unwrap()
     };
     let out = run(&[]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_success(&out);
     let scan = LoadedScan::load(&out_dir).unwrap();
     let d = &scan.manifest.setup.detector;
     // FORMATS.md binning: 160 → 80 columns, cx (79.5 - 0.5) / 2, pitch doubled.
@@ -123,11 +111,7 @@ fn scan_plans_a_trajectory_and_records_the_joint_readings() {
         .arg(&out_dir)
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_success(&out);
     let scan = LoadedScan::load(&out_dir).unwrap();
     assert_eq!(scan.manifest.frames.len(), 3);
     for f in &scan.manifest.frames {

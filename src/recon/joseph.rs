@@ -687,20 +687,32 @@ fn forward_ray(padded: &[f32], ray: &Ray, sd: usize, sb: usize) -> f32 {
 /// [`forward_ray`]).
 fn back_ray(padded: &mut [f32], ray: &Ray, value: f32, sd: usize, sb: usize) {
     let r = value * ray.weight_mm;
+    let p = padded.as_mut_ptr();
     for t in ray.t_lo..=ray.t_hi {
-        let (base, fa, fb) = footprint(ray, t, sd, sb);
-        debug_assert!(base + 1 + sb < padded.len());
-        let rb1 = r * fb;
-        let rb0 = r - rb1;
-        let w10 = rb0 * fa;
-        let w11 = rb1 * fa;
+        debug_assert!(footprint(ray, t, sd, sb).0 + 1 + sb < padded.len());
         // SAFETY: as in `forward_ray`, the footprint is in bounds for every plane.
-        unsafe {
-            *padded.get_unchecked_mut(base) += rb0 - w10;
-            *padded.get_unchecked_mut(base + 1) += w10;
-            *padded.get_unchecked_mut(base + sb) += rb1 - w11;
-            *padded.get_unchecked_mut(base + 1 + sb) += w11;
-        }
+        unsafe { scatter_plane(p, ray, r, t, sd, sb) };
+    }
+}
+
+/// Adds `r` (value × step length) bilinearly into the ray's footprint on plane `t`.
+///
+/// # Safety
+/// `t` must be one of the ray's planes (`t_lo..=t_hi`) of the padded volume at `p`, whose
+/// footprint is then in bounds.
+#[inline(always)]
+unsafe fn scatter_plane(p: *mut f32, ray: &Ray, r: f32, t: i32, sd: usize, sb: usize) {
+    let (base, fa, fb) = footprint(ray, t, sd, sb);
+    let rb1 = r * fb;
+    let rb0 = r - rb1;
+    let w10 = rb0 * fa;
+    let w11 = rb1 * fa;
+    // SAFETY: the caller guarantees the footprint is in bounds.
+    unsafe {
+        *p.add(base) += rb0 - w10;
+        *p.add(base + 1) += w10;
+        *p.add(base + sb) += rb1 - w11;
+        *p.add(base + 1 + sb) += w11;
     }
 }
 
@@ -1406,18 +1418,8 @@ mod avx512 {
                 if t < ray.t_lo || t > ray.t_hi || r == 0.0 {
                     continue;
                 }
-                let (base, fa, fb) = super::footprint(ray, t, sd, sb);
-                let rb1 = r * fb;
-                let rb0 = r - rb1;
-                let w10 = rb0 * fa;
-                let w11 = rb1 * fa;
                 // SAFETY: the ray's footprint at its own planes is in bounds.
-                unsafe {
-                    *p.add(base) += rb0 - w10;
-                    *p.add(base + 1) += w10;
-                    *p.add(base + sb) += rb1 - w11;
-                    *p.add(base + 1 + sb) += w11;
-                }
+                unsafe { super::scatter_plane(p, ray, r, t, sd, sb) };
             }
         };
         // SAFETY: unaligned load from a local array of eight elements.
@@ -1736,18 +1738,8 @@ mod wide {
                 if t < ray.t_lo || t > ray.t_hi || r == 0.0 {
                     continue;
                 }
-                let (base, fa, fb) = super::footprint(ray, t, sd, sb);
-                let rb1 = r * fb;
-                let rb0 = r - rb1;
-                let w10 = rb0 * fa;
-                let w11 = rb1 * fa;
                 // SAFETY: the ray's footprint at its own planes is in bounds.
-                unsafe {
-                    *p.add(base) += rb0 - w10;
-                    *p.add(base + 1) += w10;
-                    *p.add(base + sb) += rb1 - w11;
-                    *p.add(base + 1 + sb) += w11;
-                }
+                unsafe { super::scatter_plane(p, ray, r, t, sd, sb) };
             }
         };
         // SAFETY: unaligned load from a local array of sixteen elements.
