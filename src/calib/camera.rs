@@ -2,7 +2,7 @@
 //! for pose increments.
 
 use crate::geometry::{Pose, Setup};
-use nalgebra::{Matrix2x3, Matrix3, Rotation3, Vector2, Vector3};
+use nalgebra::{Matrix2x3, Matrix2x6, Matrix3, Rotation3, Vector2, Vector3};
 
 /// FORMATS.md's projection `col = sdd/du · x/z + cx`, `row = sdd/dv · y/z + cy` for points
 /// in the source frame (mm), on a detector of `cols × rows`.
@@ -62,6 +62,24 @@ impl Camera {
             Vector2::new(self.fu_px * x + self.cx_px, self.fv_px * y + self.cy_px),
             j,
         )
+    }
+
+    /// The projection of `rotated + translation` (source frame, mm) and its 2 × 6
+    /// derivative with respect to a pose increment (ω, δ) of [`increment`] at ω = 0:
+    /// columns 0–2 by ω (`-[rotated]×`), 3–5 by δ. At ω ≠ 0 the ω columns are multiplied
+    /// by [`left_jacobian`]`(ω)`.
+    #[inline]
+    pub fn project_with_pose_jacobian(
+        &self,
+        rotated: &Vector3<f64>,
+        translation: &Vector3<f64>,
+    ) -> (Vector2<f64>, Matrix2x6<f64>) {
+        let (uv, dq) = self.project_with_jacobian(&(rotated + translation));
+        let mut j = Matrix2x6::zeros();
+        j.fixed_view_mut::<2, 3>(0, 0)
+            .copy_from(&(dq * -skew(rotated)));
+        j.fixed_view_mut::<2, 3>(0, 3).copy_from(&dq);
+        (uv, j)
     }
 
     /// Whether (col, row) lies at least `margin_px` inside the detector.

@@ -12,7 +12,7 @@
 //! 3. Status: too few matches, no convergence, RMS above a gate, or a pose implausibly far
 //!    from nominal make the frame `failed`, and it keeps its nominal pose.
 
-use super::camera::{increment, left_jacobian, skew, Camera};
+use super::camera::{increment, left_jacobian, Camera};
 use super::detect::Detection;
 use super::helix_cost;
 use crate::geometry::Pose;
@@ -196,16 +196,13 @@ impl LeastSquaresProblem<f64, Dyn, U6> for PoseProblem<'_> {
         let t = self.translation_mm + self.delta();
         let mut j = nalgebra::OMatrix::<f64, Dyn, U6>::zeros(2 * self.targets.len());
         for (i, tg) in self.targets.iter().enumerate() {
-            let ra = rot * tg.rotated_mm;
-            let (_, dp) = self.camera.project_with_jacobian(&(ra + t));
-            let d_omega = dp * (-skew(&ra) * jl) * tg.sqrt_weight;
-            let d_delta = dp * tg.sqrt_weight;
-            for row in 0..2 {
-                for k in 0..3 {
-                    j[(2 * i + row, k)] = d_omega[(row, k)];
-                    j[(2 * i + row, 3 + k)] = d_delta[(row, k)];
-                }
-            }
+            let (_, mut jp) = self
+                .camera
+                .project_with_pose_jacobian(&(rot * tg.rotated_mm), &t);
+            let d_omega = jp.fixed_columns::<3>(0) * jl;
+            jp.fixed_columns_mut::<3>(0).copy_from(&d_omega);
+            j.fixed_rows_mut::<2>(2 * i)
+                .copy_from(&(jp * tg.sqrt_weight));
         }
         Some(j)
     }
@@ -246,11 +243,10 @@ pub(crate) fn pose_std(
 ) -> Option<PoseStd> {
     let mut jtj = Matrix6::<f64>::zeros();
     for p in points {
-        let ra = pose.rotation_matrix() * p.coords;
-        let (_, dp) = camera.project_with_jacobian(&(ra + pose.translation_mm()));
-        let mut j = nalgebra::Matrix2x6::<f64>::zeros();
-        j.fixed_view_mut::<2, 3>(0, 0).copy_from(&(dp * -skew(&ra)));
-        j.fixed_view_mut::<2, 3>(0, 3).copy_from(&dp);
+        let (_, j) = camera.project_with_pose_jacobian(
+            &(pose.rotation_matrix() * p.coords),
+            &pose.translation_mm(),
+        );
         jtj += j.transpose() * j;
     }
     let cov = jtj.try_inverse()? * sigma2_px;

@@ -7,7 +7,7 @@
 //! spurious detection pulls the squared-loss fit. robct reproduces that behaviour here on
 //! purpose: it is the baseline the sphere cost is measured against.
 
-use super::camera::{left_jacobian, skew, Camera};
+use super::camera::{left_jacobian, Camera};
 use super::detect::Detection;
 use super::fit::{pose_std, FitOptions, FrameFit, FrameStatus, HolderModel};
 use crate::geometry::Pose;
@@ -96,15 +96,12 @@ impl LeastSquaresProblem<f64, Dyn, U6> for HelixProblem<'_> {
         let jl = left_jacobian(&omega);
         let mut j = nalgebra::OMatrix::<f64, Dyn, U6>::zeros(2 * self.detections.len());
         for (i, &k) in idx.iter().enumerate() {
-            let ra = rot * self.curve_mm[k];
-            let (_, dp) = self.camera.project_with_jacobian(&(ra + t));
-            let d_omega = dp * (-skew(&ra) * jl);
-            for row in 0..2 {
-                for c in 0..3 {
-                    j[(2 * i + row, c)] = d_omega[(row, c)];
-                    j[(2 * i + row, 3 + c)] = dp[(row, c)];
-                }
-            }
+            let (_, mut jp) = self
+                .camera
+                .project_with_pose_jacobian(&(rot * self.curve_mm[k]), &t);
+            let d_omega = jp.fixed_columns::<3>(0) * jl;
+            jp.fixed_columns_mut::<3>(0).copy_from(&d_omega);
+            j.fixed_rows_mut::<2>(2 * i).copy_from(&jp);
         }
         Some(j)
     }

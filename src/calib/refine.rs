@@ -16,7 +16,7 @@
 //! eliminated by the Schur complement, so a step costs O(frames). Correspondences are
 //! the per-frame fits' final matches, held fixed.
 
-use super::camera::{increment, skew, Camera};
+use super::camera::{increment, Camera};
 use super::fit::{fit_spheres, Cost, FitOptions, FrameFit, HolderModel};
 use super::Detection;
 use crate::geometry::{Pose, Setup};
@@ -113,13 +113,10 @@ pub(crate) fn residual_and_jacobians(
     pose: &Pose,
     o: &Observation,
 ) -> (Vector2<f64>, SMatrix<f64, 2, 6>, Matrix2x3<f64>) {
-    let rotated = pose.rotation_matrix() * o.sphere_mm;
-    let q = rotated + pose.translation_mm();
-    let (uv, dq) = camera.project_with_jacobian(&q);
-    let mut jp = SMatrix::<f64, 2, 6>::zeros();
-    jp.fixed_view_mut::<2, 3>(0, 0)
-        .copy_from(&(dq * -skew(&rotated)));
-    jp.fixed_view_mut::<2, 3>(0, 3).copy_from(&dq);
+    let (uv, jp) = camera.project_with_pose_jacobian(
+        &(pose.rotation_matrix() * o.sphere_mm),
+        &pose.translation_mm(),
+    );
     let jg = Matrix2x3::new(
         1.0,
         0.0,
@@ -139,41 +136,42 @@ fn huber_weight(r: f64, k: f64) -> f64 {
     }
 }
 
-/// Huber cost (px²) of all observations.
-fn robust_cost(
+/// Reprojection error (px) of every observation, frame by frame.
+fn residual_norms(
     setup: &Setup,
     g: &Global,
     poses: &[Pose],
     frames: &[FrameObservations],
-    k: f64,
-) -> f64 {
+) -> Vec<f64> {
     let camera = camera_of(setup, g);
-    let mut cost = 0.0;
-    for (pose, f) in poses.iter().zip(frames) {
-        for o in &f.observations {
-            let q = pose.apply(&nalgebra::Point3::from(o.sphere_mm)).coords;
-            let r = (camera.project(&q) - o.uv_px).norm();
-            cost += if r <= k {
+    poses
+        .iter()
+        .zip(frames)
+        .flat_map(|(pose, f)| {
+            f.observations.iter().map(move |o| {
+                let q = pose.apply(&nalgebra::Point3::from(o.sphere_mm)).coords;
+                (camera.project(&q) - o.uv_px).norm()
+            })
+        })
+        .collect()
+}
+
+/// Huber cost (px²) of reprojection errors with threshold `k`.
+fn huber_cost(norms: &[f64], k: f64) -> f64 {
+    norms
+        .iter()
+        .map(|&r| {
+            if r <= k {
                 0.5 * r * r
             } else {
                 k * r - 0.5 * k * k
-            };
-        }
-    }
-    cost
+            }
+        })
+        .sum()
 }
 
-fn rms(setup: &Setup, g: &Global, poses: &[Pose], frames: &[FrameObservations]) -> f64 {
-    let camera = camera_of(setup, g);
-    let (mut sq, mut n) = (0.0, 0usize);
-    for (pose, f) in poses.iter().zip(frames) {
-        for o in &f.observations {
-            let q = pose.apply(&nalgebra::Point3::from(o.sphere_mm)).coords;
-            sq += (camera.project(&q) - o.uv_px).norm_squared();
-            n += 1;
-        }
-    }
-    (sq / n.max(1) as f64).sqrt()
+fn rms(norms: &[f64]) -> f64 {
+    (norms.iter().map(|r| r * r).sum::<f64>() / norms.len().max(1) as f64).sqrt()
 }
 
 /// The normal equations of one Gauss–Newton step: per-frame pose blocks, their coupling
@@ -285,24 +283,14 @@ pub fn refine_detector(
     let mut g = Global::new(d.principal_px[0], d.principal_px[1], setup.sdd_mm);
     let mut poses: Vec<Pose> = frames.iter().map(|f| f.pose).collect();
     let observations: usize = frames.iter().map(|f| f.observations.len()).sum();
-    let rms_before_px = rms(setup, &g, &poses, frames);
+    let mut norms = residual_norms(setup, &g, &poses, frames);
+    let rms_before_px = rms(&norms);
 
     // Huber scale from the starting residuals (MAD), as in the per-frame fit.
-    let camera = camera_of(setup, &g);
-    let mut abs: Vec<f64> = poses
-        .iter()
-        .zip(frames)
-        .flat_map(|(p, f)| {
-            f.observations.iter().map(move |o| {
-                (camera.project(&p.apply(&nalgebra::Point3::from(o.sphere_mm)).coords) - o.uv_px)
-                    .norm()
-            })
-        })
-        .collect();
-    abs.sort_by(f64::total_cmp);
-    let k = (2.0 * 1.4826 * abs[abs.len() / 2]).max(0.02);
+    norms.sort_by(f64::total_cmp);
+    let k = (2.0 * 1.4826 * norms[norms.len() / 2]).max(0.02);
 
-    let mut cost = robust_cost(setup, &g, &poses, frames, k);
+    let mut cost = huber_cost(&norms, k);
     let mut mu = 1e-4;
     let mut iterations = 0;
     let mut converged = false;
@@ -332,7 +320,7 @@ pub fn refine_detector(
                     )
                 })
                 .collect();
-            let cost_new = robust_cost(setup, &g_new, &poses_new, frames, k);
+            let cost_new = huber_cost(&residual_norms(setup, &g_new, &poses_new, frames), k);
             if cost_new.is_finite() && cost_new <= cost {
                 let decrease = cost - cost_new;
                 g = g_new;
@@ -403,7 +391,7 @@ fn finish(
     Refinement {
         change_sigma,
         applied: true,
-        rms_after_px: rms(setup, &g, &poses, frames),
+        rms_after_px: rms(&residual_norms(setup, &g, &poses, frames)),
         setup: refined,
         poses,
         principal_std_px: if free[0] {
