@@ -191,6 +191,9 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
     }
     let n = scan.manifest.frames.len();
     let bar = progress::bar(n as u64, "calibrate", ctx.quiet);
+    // Overlays show the final fits: drawn here while the frame is in memory, unless the
+    // joint refinement will refit the frames (then the frames are read again for them).
+    let overlays_now = args.overlays.as_deref().filter(|_| args.refine.is_empty());
     let results: Vec<FrameResult> = (0..n)
         .into_par_iter()
         .map(|i| {
@@ -198,14 +201,24 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
                 Ok(li) => {
                     let (detections, fit) =
                         calib::calibrate_frame(&li.image, &camera, &holder, &nominals[i], &options);
+                    if let Some(dir) = overlays_now {
+                        let file = &scan.manifest.frames[i].file;
+                        let view = OverlayFrame {
+                            line_integrals: &li.image,
+                            nominal: &nominals[i],
+                            detections: &detections,
+                            fit: &fit,
+                        };
+                        write_overlay(dir, file, i, &camera, &holder, &view)?;
+                    }
                     FrameResult::Fitted(Box::new((detections, fit)))
                 }
                 Err(e) => FrameResult::Unreadable(format!("cannot read the frame ({e})")),
             };
             bar.inc(1);
-            out
+            Ok(out)
         })
-        .collect();
+        .collect::<anyhow::Result<_>>()?;
     bar.finish_and_clear();
 
     let (setup, results, refinement) = if args.refine.is_empty() {
@@ -233,22 +246,25 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
         }
         frames.push(frame);
     }
-    if let Some(dir) = &args.overlays {
+    if let (Some(dir), false) = (&args.overlays, args.refine.is_empty()) {
         (0..n).into_par_iter().try_for_each(|i| {
             let FrameResult::Fitted(fitted) = &results[i] else {
                 return Ok(());
             };
-            let (detections, fit) = (&fitted.0, &fitted.1);
+            let line_integrals = reader.read_frame(&scan, i)?.image;
+            let view = OverlayFrame {
+                line_integrals: &line_integrals,
+                nominal: &nominals[i],
+                detections: &fitted.0,
+                fit: &fitted.1,
+            };
             write_overlay(
                 dir,
-                &scan,
-                &reader,
+                &scan.manifest.frames[i].file,
+                i,
                 &camera,
                 &holder,
-                &nominals[i],
-                i,
-                detections,
-                fit,
+                &view,
             )
         })?;
     }
@@ -451,30 +467,32 @@ fn calib_frame(file: &str, nominal: &Pose, result: &FrameResult) -> anyhow::Resu
     })
 }
 
-/// One overlay PNG like the paper's figure 3 (the frame is read again).
-#[allow(clippy::too_many_arguments)]
+/// What an overlay shows of one frame.
+struct OverlayFrame<'a> {
+    line_integrals: &'a crate::io::Image,
+    nominal: &'a Pose,
+    detections: &'a calib::Detections,
+    fit: &'a calib::FrameFit,
+}
+
+/// One overlay PNG like the paper's figure 3, named after the frame's file.
 fn write_overlay(
     dir: &Path,
-    scan: &LoadedScan,
-    reader: &FrameReader,
+    file: &str,
+    index: usize,
     camera: &Camera,
     holder: &HolderModel,
-    nominal: &Pose,
-    index: usize,
-    detections: &calib::Detections,
-    fit: &calib::FrameFit,
+    frame: &OverlayFrame,
 ) -> anyhow::Result<()> {
-    let file = &scan.manifest.frames[index].file;
-    let line_integrals = reader.read_frame(scan, index)?.image;
     let radius_px =
-        holder.sphere_radius_mm * camera.px_per_mm_at(nominal.translation_mm().z.max(1.0));
-    let calibrated = fit.status.is_ok().then_some(&fit.pose);
+        holder.sphere_radius_mm * camera.px_per_mm_at(frame.nominal.translation_mm().z.max(1.0));
+    let calibrated = frame.fit.status.is_ok().then_some(&frame.fit.pose);
     let img = calib::overlay::overlay(
-        &line_integrals,
+        frame.line_integrals,
         camera,
         &holder.spheres_mm,
-        &detections.spheres,
-        nominal,
+        &frame.detections.spheres,
+        frame.nominal,
         calibrated,
         radius_px,
     );
