@@ -134,10 +134,8 @@ pub struct RobotModel {
 impl RobotModel {
     /// The built-in Panda with its sample holder.
     pub fn builtin_panda() -> RobotModel {
-        let urdf = urdf_rs::read_from_string(BUILTIN_PANDA_URDF)
-            .expect("the built-in panda.urdf is valid XML");
-        build(
-            &urdf,
+        parse(
+            BUILTIN_PANDA_URDF,
             Path::new("built-in panda.urdf"),
             PANDA_FLANGE_LINK,
             PANDA_HOLDER_LINK,
@@ -162,9 +160,7 @@ impl RobotModel {
         flange_link: &str,
         holder_link: &str,
     ) -> Result<RobotModel> {
-        let urdf = urdf_rs::read_from_string(text)
-            .map_err(|e| Error::file(source, format!("not a valid URDF: {e}")))?;
-        build(&urdf, source, flange_link, holder_link, &[])
+        parse(text, source, flange_link, holder_link, &[])
     }
 
     /// The URDF robot name.
@@ -306,6 +302,20 @@ fn iso_from_urdf(pose: &urdf_rs::Pose) -> Isometry3<f64> {
         Translation3::new(x * MM_PER_M, y * MM_PER_M, z * MM_PER_M),
         UnitQuaternion::from_euler_angles(roll, pitch, yaw),
     )
+}
+
+/// Parses URDF text; meshes named in `embedded_meshes` are taken from there, others are
+/// read relative to `source`'s folder.
+fn parse(
+    text: &str,
+    source: &Path,
+    flange_link: &str,
+    holder_link: &str,
+    embedded_meshes: &[(&str, &[u8])],
+) -> Result<RobotModel> {
+    let urdf = urdf_rs::read_from_string(text)
+        .map_err(|e| Error::file(source, format!("not a valid URDF: {e}")))?;
+    build(&urdf, source, flange_link, holder_link, embedded_meshes)
 }
 
 fn build(
