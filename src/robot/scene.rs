@@ -765,31 +765,6 @@ fn aabb_distance(a: &Aabb, lo: [f64; 3], hi: [f64; 3]) -> f64 {
     (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt()
 }
 
-/// Visits the cloud points in `query` whose distance to the shape's surface is below
-/// `reach` (mm, the point sphere's surface included), handing `visit` their distance to
-/// the point sphere (≥ 0) until it returns true.
-fn visit_cloud_near(
-    cloud: &Cloud,
-    s: &BodyShape,
-    pose: &PPose,
-    query: &Aabb,
-    reach: f64,
-    mut visit: impl FnMut(f64) -> bool,
-) {
-    let r = cloud.point_radius_mm;
-    cloud.grid.any_in_box(
-        [query.mins.x, query.mins.y, query.mins.z],
-        [query.maxs.x, query.maxs.y, query.maxs.z],
-        |cell| {
-            cell.iter().any(|p| {
-                let local = pose.inverse_transform_point(Vector::new(p[0], p[1], p[2]));
-                let d = s.point_distance(local, reach);
-                d < reach && visit((d - r).max(0.0))
-            })
-        },
-    );
-}
-
 /// Distance of a cloud point closer than `reach` (mm, surface of the point sphere
 /// included) to the shape, if any: the first one found.
 fn cloud_distance_below(
@@ -800,10 +775,22 @@ fn cloud_distance_below(
     reach: f64,
 ) -> Option<f64> {
     let mut hit = None;
-    visit_cloud_near(cloud, s, pose, query, reach, |d| {
-        hit = Some(d);
-        true
-    });
+    let r = cloud.point_radius_mm;
+    cloud.grid.any_in_box(
+        [query.mins.x, query.mins.y, query.mins.z],
+        [query.maxs.x, query.maxs.y, query.maxs.z],
+        |cell| {
+            for p in cell {
+                let local = pose.inverse_transform_point(Vector::new(p[0], p[1], p[2]));
+                let d = s.point_distance(local, reach);
+                if d < reach {
+                    hit = Some((d - r).max(0.0));
+                    return true;
+                }
+            }
+            false
+        },
+    );
     hit
 }
 
@@ -816,13 +803,21 @@ fn cloud_min_distance(
     limit: f64,
 ) -> Option<f64> {
     let mut best: Option<f64> = None;
-    let reach = (limit + cloud.point_radius_mm).next_up();
-    visit_cloud_near(cloud, s, pose, query, reach, |d| {
-        if d <= limit && best.is_none_or(|b| d < b) {
-            best = Some(d);
-        }
-        false
-    });
+    let r = cloud.point_radius_mm;
+    cloud.grid.any_in_box(
+        [query.mins.x, query.mins.y, query.mins.z],
+        [query.maxs.x, query.maxs.y, query.maxs.z],
+        |cell| {
+            for p in cell {
+                let local = pose.inverse_transform_point(Vector::new(p[0], p[1], p[2]));
+                let d = (s.point_distance(local, limit + r) - r).max(0.0);
+                if d <= limit && best.is_none_or(|b| d < b) {
+                    best = Some(d);
+                }
+            }
+            false
+        },
+    );
     best
 }
 
