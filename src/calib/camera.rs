@@ -65,19 +65,20 @@ impl Camera {
     }
 
     /// The projection of `rotated + translation` (source frame, mm) and its 2 × 6
-    /// derivative with respect to a pose increment (ω, δ) of [`increment`] at ω = 0:
-    /// columns 0–2 by ω (`-[rotated]×`), 3–5 by δ. At ω ≠ 0 the ω columns are multiplied
-    /// by [`left_jacobian`]`(ω)`.
+    /// derivative with respect to a pose increment (ω, δ) of [`increment`]: columns 0–2 by
+    /// ω (`-[rotated]× · left`, with `left` = [`left_jacobian`]`(ω)`, the identity at
+    /// ω = 0), columns 3–5 by δ.
     #[inline]
     pub fn project_with_pose_jacobian(
         &self,
         rotated: &Vector3<f64>,
         translation: &Vector3<f64>,
+        left: &Matrix3<f64>,
     ) -> (Vector2<f64>, Matrix2x6<f64>) {
         let (uv, dq) = self.project_with_jacobian(&(rotated + translation));
         let mut j = Matrix2x6::zeros();
         j.fixed_view_mut::<2, 3>(0, 0)
-            .copy_from(&(dq * -skew(rotated)));
+            .copy_from(&(dq * (-skew(rotated) * left)));
         j.fixed_view_mut::<2, 3>(0, 3).copy_from(&dq);
         (uv, j)
     }

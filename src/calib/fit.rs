@@ -17,7 +17,9 @@ use super::detect::Detection;
 use super::helix_cost;
 use crate::geometry::Pose;
 use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
-use nalgebra::{DVector, Dyn, Matrix6, Owned, Point3, Rotation3, Vector2, Vector3, Vector6, U6};
+use nalgebra::{
+    DVector, Dyn, Matrix3, Matrix6, Owned, Point3, Rotation3, Vector2, Vector3, Vector6, U6,
+};
 
 /// Which cost the pose fit minimises.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -196,11 +198,9 @@ impl LeastSquaresProblem<f64, Dyn, U6> for PoseProblem<'_> {
         let t = self.translation_mm + self.delta();
         let mut j = nalgebra::OMatrix::<f64, Dyn, U6>::zeros(2 * self.targets.len());
         for (i, tg) in self.targets.iter().enumerate() {
-            let (_, mut jp) = self
+            let (_, jp) = self
                 .camera
-                .project_with_pose_jacobian(&(rot * tg.rotated_mm), &t);
-            let d_omega = jp.fixed_columns::<3>(0) * jl;
-            jp.fixed_columns_mut::<3>(0).copy_from(&d_omega);
+                .project_with_pose_jacobian(&(rot * tg.rotated_mm), &t, &jl);
             j.fixed_rows_mut::<2>(2 * i)
                 .copy_from(&(jp * tg.sqrt_weight));
         }
@@ -246,6 +246,7 @@ pub(crate) fn pose_std(
         let (_, j) = camera.project_with_pose_jacobian(
             &(pose.rotation_matrix() * p.coords),
             &pose.translation_mm(),
+            &Matrix3::identity(),
         );
         jtj += j.transpose() * j;
     }

@@ -96,11 +96,9 @@ impl LeastSquaresProblem<f64, Dyn, U6> for HelixProblem<'_> {
         let jl = left_jacobian(&omega);
         let mut j = nalgebra::OMatrix::<f64, Dyn, U6>::zeros(2 * self.detections.len());
         for (i, &k) in idx.iter().enumerate() {
-            let (_, mut jp) = self
-                .camera
-                .project_with_pose_jacobian(&(rot * self.curve_mm[k]), &t);
-            let d_omega = jp.fixed_columns::<3>(0) * jl;
-            jp.fixed_columns_mut::<3>(0).copy_from(&d_omega);
+            let (_, jp) =
+                self.camera
+                    .project_with_pose_jacobian(&(rot * self.curve_mm[k]), &t, &jl);
             j.fixed_rows_mut::<2>(2 * i).copy_from(&jp);
         }
         Some(j)

@@ -116,6 +116,7 @@ pub(crate) fn residual_and_jacobians(
     let (uv, jp) = camera.project_with_pose_jacobian(
         &(pose.rotation_matrix() * o.sphere_mm),
         &pose.translation_mm(),
+        &Matrix3::identity(),
     );
     let jg = Matrix2x3::new(
         1.0,
