@@ -5,13 +5,11 @@ use std::path::PathBuf;
 /// Errors raised by robct's library modules.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
-    /// An operating-system error while reading or writing `path`.
-    #[error("{path}: {source}")]
-    Io {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
+    /// An operating-system error while reading or writing `path`. The OS error is part
+    /// of the message and deliberately not a `#[source]`: anyhow's `{:#}` would print it a
+    /// second time.
+    #[error("{path}: {error}")]
+    Io { path: PathBuf, error: std::io::Error },
     /// A file that could be read but whose content is not what robct expects.
     #[error("{path}: {message}")]
     File { path: PathBuf, message: String },
@@ -28,7 +26,7 @@ impl Error {
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         Error::Io {
             path: path.into(),
-            source,
+            error: source,
         }
     }
 

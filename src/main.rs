@@ -1,4 +1,5 @@
-//! The `robct` binary: parse, run one subcommand, report errors.
+//! The `robct` binary: parse, run one subcommand, report errors (exit codes: see
+//! `robct::cli::EXIT_*`).
 
 use clap::Parser;
 use std::process::ExitCode;
@@ -10,7 +11,7 @@ fn main() -> ExitCode {
         Ok(code) => code,
         Err(err) => {
             eprintln!("error: {err:#}");
-            ExitCode::FAILURE
+            ExitCode::from(robct::cli::EXIT_ERROR)
         }
     }
 }

@@ -108,25 +108,35 @@ fn run_case(args: &BenchArgs) -> anyhow::Result<CaseResult> {
         "B1" | "b1" => projector_case(crate::recon::ProjectorCase::b1()).map(figures),
         "B2" | "b2" => projector_case(crate::recon::ProjectorCase::b2()).map(figures),
         "calibrate" => Ok(CaseResult::Json(crate::calib::bench::calibrate(
-            args.count.unwrap_or(12),
+            count(args, 12, 1000)?,
         ))),
-        "ik" => Ok(CaseResult::Json(crate::robot::bench::ik(
-            args.count.unwrap_or(2000),
-        ))),
+        "ik" => Ok(CaseResult::Json(crate::robot::bench::ik(count(
+            args, 2000, 1_000_000,
+        )?))),
         "collision" => Ok(CaseResult::Json(crate::robot::bench_scene::collision(
-            args.count.unwrap_or(360),
+            count(args, 360, 100_000)?,
         ))),
-        "plan" => Ok(CaseResult::Json(crate::robot::bench_scene::plan(
-            args.count.unwrap_or(1000),
-        ))),
-        "render" => Ok(CaseResult::Json(crate::sim::bench::render(
-            args.count.unwrap_or(8),
-        )?)),
+        "plan" => Ok(CaseResult::Json(crate::robot::bench_scene::plan(count(
+            args, 1000, 100_000,
+        )?))),
+        "render" => Ok(CaseResult::Json(crate::sim::bench::render(count(
+            args, 8, 1000,
+        )?)?)),
         other => bail!(
             "unknown bench case \"{other}\", expected one of: {}",
             CASES.join(", ")
         ),
     }
+}
+
+/// `--count` for the case (its default when absent), refused outside 1..=`max` — a count
+/// of 0 has no statistics and a huge one would exhaust memory before timing anything.
+fn count(args: &BenchArgs, default: usize, max: usize) -> anyhow::Result<usize> {
+    let n = args.count.unwrap_or(default);
+    if !(1..=max).contains(&n) {
+        bail!("--count {n}: bench --case {} takes 1 to {max}", args.case);
+    }
+    Ok(n)
 }
 
 fn projector_case(case: crate::recon::ProjectorCase) -> anyhow::Result<Vec<Figure>> {

@@ -173,6 +173,7 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
     let holder = HolderModel::new(&holder_desc);
     let setup = scan.manifest.setup.clone();
     let camera = Camera::new(&setup);
+    check_outputs(args, &scan)?;
     let nominals = nominal_poses(ctx, &scan)?;
     let reader = FrameReader::new(&scan)?;
     let mut options = FrameOptions {
@@ -194,10 +195,11 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
     // Overlays show the final fits: drawn here while the frame is in memory, unless the
     // joint refinement will refit the frames (then the frames are read again for them).
     let overlays_now = args.overlays.as_deref().filter(|_| args.refine.is_empty());
+    let clamped = crate::io::frames::ClampedTally::default();
     let results: Vec<FrameResult> = (0..n)
         .into_par_iter()
         .map(|i| {
-            let out = match reader.read_frame(&scan, i) {
+            let out = match reader.read_frame_counted(&scan, i, &clamped) {
                 Ok(li) => {
                     let (detections, fit) =
                         calib::calibrate_frame(&li.image, &camera, &holder, &nominals[i], &options);
@@ -220,6 +222,9 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
         })
         .collect::<anyhow::Result<_>>()?;
     bar.finish_and_clear();
+    if let Some(warning) = clamped.warning() {
+        eprintln!("{warning}");
+    }
 
     let (setup, results, refinement) = if args.refine.is_empty() {
         (setup, results, None)
@@ -313,8 +318,29 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
     Ok(if failed.is_empty() {
         ExitCode::SUCCESS
     } else {
-        ExitCode::FAILURE
+        super::frames_failed()
     })
+}
+
+/// Refuses, before any work, outputs that are folders, lie in missing folders, or are one
+/// of the scan's files (`--out scan/scan.json` would replace the manifest).
+fn check_outputs(args: &CalibrateArgs, scan: &LoadedScan) -> anyhow::Result<()> {
+    let mut outputs = vec![(args.out.as_path(), "--out")];
+    outputs.extend(args.export.chunks(2).map(|pair| (Path::new(&pair[1]), "--export")));
+    let inputs = scan.input_files();
+    if let Some(dir) = &args.overlays {
+        // Overlay PNGs are named after the frames; they must not land on an input either.
+        let pngs: Vec<PathBuf> = scan
+            .manifest
+            .frames
+            .iter()
+            .filter_map(|f| Path::new(&f.file).with_extension("png").file_name().map(|n| dir.join(n)))
+            .collect();
+        let pngs: Vec<(&Path, &str)> = pngs.iter().map(|p| (p.as_path(), "--overlays")).collect();
+        crate::io::outputs::check_not_inputs(&pngs, &inputs)?;
+    }
+    crate::io::outputs::check_file_outputs(&outputs, &inputs)?;
+    Ok(())
 }
 
 /// The joint refinement (`--refine`).
@@ -599,7 +625,7 @@ mod tests {
             vec.display().to_string(),
         ];
         let code = run(&Context { quiet: true }, a).unwrap();
-        assert_eq!(code, ExitCode::FAILURE);
+        assert_eq!(code, crate::cli::frames_failed());
         let cal = LoadedCalibration::load(&out).unwrap();
         let status: Vec<&str> = cal
             .manifest

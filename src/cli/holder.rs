@@ -28,6 +28,10 @@ pub fn run(ctx: &Context, args: HolderArgs) -> anyhow::Result<ExitCode> {
         Some(path) => Holder::load(path)?,
         None => Holder::builtin(),
     };
+    if let Some(stl) = &args.stl {
+        let inputs: Vec<PathBuf> = args.holder.iter().cloned().collect();
+        crate::io::outputs::check_file_outputs(&[(stl, "--stl")], &inputs)?;
+    }
     let fit = fit_helix(&holder.sphere_centres()).context("fitting the sphere helix")?;
     let h = &fit.helix;
     if args.json {

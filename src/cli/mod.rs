@@ -15,6 +15,18 @@ pub mod scan;
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
+/// Exit status: some frames failed (each marked with its reason), the results are written.
+pub const EXIT_FRAMES_FAILED: u8 = 1;
+/// Exit status of a usage error (clap's own: unknown flag, missing argument).
+pub const EXIT_USAGE: u8 = 2;
+/// Exit status: an error; nothing usable was written (previous outputs are untouched).
+pub const EXIT_ERROR: u8 = 3;
+
+/// The exit status for "some frames failed, results written".
+pub fn frames_failed() -> ExitCode {
+    ExitCode::from(EXIT_FRAMES_FAILED)
+}
+
 /// Options shared by all subcommands.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Context {

@@ -40,6 +40,17 @@ pub fn run(ctx: &Context, args: PlanArgs) -> anyhow::Result<ExitCode> {
         None => Setup::paper(),
     };
     let trajectory = Trajectory::load(&args.trajectory)?;
+    // Checked before planning: a preview into a missing folder must not fail after
+    // plan.json is written, and no output may replace an input.
+    let mut inputs = vec![args.trajectory.clone()];
+    inputs.extend(args.setup.iter().cloned());
+    inputs.extend(setup.referenced_files());
+    let mut outputs = vec![(args.out.as_path(), "--out")];
+    outputs.extend(args.preview.as_deref().map(|p| (p, "--preview")));
+    crate::io::outputs::check_file_outputs(&outputs, &inputs)?;
+    if args.preview.as_ref() == Some(&args.out) {
+        anyhow::bail!("--out and --preview name the same file {}", args.out.display());
+    }
     let options = PlanOptions {
         margin_mm: args.margin_mm,
         skip_unreachable: args.skip_unreachable,

@@ -9,7 +9,7 @@ use crate::io::manifest::{LoadedCalibration, LoadedScan};
 use crate::recon::{self, ReconstructOptions, SolverKind, SolverOptions};
 use anyhow::{bail, Context as _};
 use rayon::prelude::*;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 /// Arguments of `robct reconstruct`.
@@ -91,14 +91,6 @@ fn parse_centre(text: &str) -> Result<[f64; 3], String> {
     }
 }
 
-/// MemAvailable from /proc/meminfo in bytes; `None` where it cannot be read.
-fn available_memory_bytes() -> Option<u128> {
-    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
-    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
-    let kb: u128 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kb * 1024)
-}
-
 /// Runs `robct reconstruct`.
 pub fn run(ctx: &Context, args: ReconstructArgs) -> anyhow::Result<ExitCode> {
     let (pool, threads) = super::thread_pool(args.threads)?;
@@ -112,6 +104,7 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
     if args.bin == 0 {
         bail!("--bin must be at least 1");
     }
+    check_outputs(&args.out, &calibration, &scan)?;
     let setup = &calibration.manifest.setup;
     let scan_detector = &scan.manifest.setup.detector;
     if (setup.detector.cols, setup.detector.rows) != (scan_detector.cols, scan_detector.rows) {
@@ -166,7 +159,7 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
     let setup = &binned_setup;
     let pixels = setup.detector.cols * setup.detector.rows;
     let needed = recon::memory_needed_bytes(&grid, pixels * frames.len(), threads, solver);
-    if let Some(available) = available_memory_bytes() {
+    if let Some(available) = crate::io::available_memory_bytes() {
         if needed > available {
             bail!(
                 "--size {:?}: the reconstruction needs about {} MB ({} frames of {} × {}, {} threads) \
@@ -185,32 +178,36 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
         GeometryArg::Cone => BeamKind::Cone,
         GeometryArg::Parallel => BeamKind::Parallel,
     };
-    let geometries: Vec<ProjectionGeometry> = frames
+    let mut geometries: Vec<ProjectionGeometry> = frames
         .iter()
         .map(|f| ProjectionGeometry::from_pose(setup, &Pose::from_json(&f.pose), kind))
         .collect();
 
+    for warning in recon::coverage(&geometries, &grid).check(&grid)? {
+        eprintln!("{warning}");
+    }
     let reader = FrameReader::new(&scan)?;
     let reading = crate::progress::bar(frames.len() as u64, "reading", ctx.quiet);
     let mut projections = vec![0.0f32; pixels * frames.len()];
-    let clamped: Vec<usize> = projections
+    let clamped = crate::io::frames::ClampedTally::default();
+    let read: Vec<crate::Result<()>> = projections
         .par_chunks_mut(pixels)
         .zip(frames.par_iter())
         .map(|(out, frame)| {
-            let line = reader.read(&scan.dir.join(&frame.file))?;
+            let line = reader.read_counted(&scan.dir.join(&frame.file), &clamped)?;
             let image = crate::sim::binned(&line.image, args.bin)?;
             out.copy_from_slice(&image.data);
             reading.inc(1);
-            Ok(line.clamped)
+            Ok(())
         })
-        .collect::<crate::Result<_>>()?;
+        .collect();
     reading.finish_and_clear();
-    let clamped_total: usize = clamped.iter().sum();
-    if clamped_total > 0 {
-        eprintln!(
-            "warning: {clamped_total} pixels in {} frames carried no signal and were clamped",
-            clamped.iter().filter(|&&c| c > 0).count()
-        );
+    if let Some(warning) = clamped.warning() {
+        eprintln!("{warning}");
+    }
+    let unreadable = drop_unreadable(&read, &mut projections, pixels, &mut geometries)?;
+    for problem in &unreadable {
+        eprintln!("warning: skipping a frame that cannot be used: {problem}");
     }
 
     let options = ReconstructOptions {
@@ -242,7 +239,7 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
             ctx.quiet,
             format!(
                 "reconstructed {} frames in {} iterations: relative residual {:.4e}; wrote {} and {} previews",
-                frames.len(),
+                geometries.len(),
                 last.iteration,
                 last.relative_residual,
                 args.out.display(),
@@ -250,5 +247,52 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
             ),
         );
     }
-    Ok(ExitCode::SUCCESS)
+    Ok(if unreadable.is_empty() {
+        ExitCode::SUCCESS
+    } else {
+        super::frames_failed()
+    })
+}
+
+/// Refuses outputs that are folders, in missing folders, or inputs (calibration.json,
+/// scan.json, frames, ...), before anything is read.
+fn check_outputs(out: &Path, calibration: &LoadedCalibration, scan: &LoadedScan) -> anyhow::Result<()> {
+    let (mhd, raw) = crate::io::mhd::volume_paths(out);
+    let previews = crate::io::png::slice_preview_paths(out);
+    let mut outputs = vec![(raw.as_path(), "--out"), (mhd.as_path(), "--out (header)")];
+    outputs.extend(previews.iter().map(|p| (p.as_path(), "--out (preview)")));
+    let mut inputs = scan.input_files();
+    inputs.push(calibration.path.clone());
+    // A folder given as --out would otherwise become `r.raw` beside it.
+    let outputs = [(out, "--out")].into_iter().chain(outputs).collect::<Vec<_>>();
+    crate::io::outputs::check_file_outputs(&outputs, &inputs)?;
+    Ok(())
+}
+
+/// Removes the frames that could not be read (one failed frame fails only itself) from
+/// the projections and geometries; their reasons, or an error when none is left.
+fn drop_unreadable(
+    read: &[crate::Result<()>],
+    projections: &mut Vec<f32>,
+    pixels: usize,
+    geometries: &mut Vec<ProjectionGeometry>,
+) -> anyhow::Result<Vec<String>> {
+    let mut problems = Vec::new();
+    let mut kept = 0;
+    for (i, result) in read.iter().enumerate() {
+        match result {
+            Ok(()) => {
+                projections.copy_within(i * pixels..(i + 1) * pixels, kept * pixels);
+                geometries[kept] = geometries[i];
+                kept += 1;
+            }
+            Err(e) => problems.push(e.to_string()),
+        }
+    }
+    if kept == 0 {
+        bail!("no frame could be read: {}", problems.join("; "));
+    }
+    projections.truncate(kept * pixels);
+    geometries.truncate(kept);
+    Ok(problems)
 }

@@ -18,7 +18,7 @@ use crate::cli::Context;
 use crate::geometry::{Pose, PoseJson, Setup};
 use crate::holder::Holder;
 use crate::io::manifest::{relative_path, HolderRef, ScanFrame, ScanManifest, ValuesKind};
-use crate::io::tiff::read_tiff;
+use crate::io::tiff::read_tiff_frame;
 use crate::io::write_json;
 use crate::progress;
 use crate::robot::model::{PANDA_FLANGE_LINK, PANDA_HOLDER_LINK};
@@ -265,6 +265,14 @@ pub fn run(ctx: &Context, args: ScanArgs) -> anyhow::Result<ExitCode> {
         placement,
         seed: args.seed,
     };
+    let outputs: Vec<PathBuf> = ["scan.json", "truth.json", "flat.tif", "dark.tif"]
+        .into_iter()
+        .map(String::from)
+        .chain((0..frames.len()).map(crate::sim::frame_file_name))
+        .map(|name| args.out.join(name))
+        .collect();
+    let outputs: Vec<(&Path, &str)> = outputs.iter().map(|p| (p.as_path(), "--out")).collect();
+    crate::io::outputs::check_not_inputs(&outputs, &scan_inputs(&args))?;
     let bar = progress::bar(frames.len() as u64, "scan", ctx.quiet);
     let (pool, _) = super::thread_pool(args.threads)?;
     let written = pool.install(|| simulate_scan(&spec, &frames, &args.out, args.force, &bar))?;
@@ -390,11 +398,65 @@ pub fn poses_from_joints(
         None => RobotModel::builtin_panda(),
     };
     model.set_holder_in_flange(&Pose::from_json(&robot.holder_in_flange).iso);
+    check_joint_limits(&model, joints, what)?;
     let base = Pose::from_json(&robot.base_pose);
     Ok(joints
         .iter()
         .map(|q| base.compose(&model.holder_pose(&JointVector::from_column_slice(q))))
         .collect())
+}
+
+/// How far (rad, 1°) a recorded joint may lie outside its limit — encoder noise at a
+/// limit — before the reading is refused as impossible for the robot.
+const JOINT_LIMIT_TOLERANCE_RAD: f64 = 0.0175;
+
+/// Warns about readings just outside the robot's joint limits and refuses readings the
+/// robot cannot have (angles in degrees, another robot's file), naming them by index.
+fn check_joint_limits(model: &RobotModel, joints: &[[f64; 7]], what: &str) -> anyhow::Result<()> {
+    let mut impossible = Vec::new();
+    for (i, q) in joints.iter().enumerate() {
+        if let Some((_, excess, text)) = model.limit_excess(&JointVector::from_column_slice(q)) {
+            if excess > JOINT_LIMIT_TOLERANCE_RAD {
+                impossible.push(format!("reading {} (frame {i}): {text}", i + 1));
+            } else {
+                eprintln!("warning: {what} reading {} (frame {i}): {text}", i + 1);
+            }
+        }
+    }
+    if !impossible.is_empty() {
+        let shown = impossible.len().min(5);
+        bail!(
+            "{what}: {} of {} readings lie outside the robot's joint limits (angles must be in rad, not degrees): {}{}",
+            impossible.len(),
+            joints.len(),
+            impossible[..shown].join("; "),
+            if impossible.len() > shown { "; ..." } else { "" }
+        );
+    }
+    Ok(())
+}
+
+/// The input files of a scan command (what its output must never replace).
+fn scan_inputs(args: &ScanArgs) -> Vec<PathBuf> {
+    let mut inputs: Vec<PathBuf> = [
+        &args.trajectory,
+        &args.plan,
+        &args.poses,
+        &args.setup,
+        &args.holder,
+        &args.joints,
+        &args.flat,
+        &args.dark,
+    ]
+    .into_iter()
+    .flatten()
+    .cloned()
+    .collect();
+    if !matches!(args.phantom.as_str(), "walnut" | "none") {
+        let (mhd, raw) = crate::io::mhd::volume_paths(Path::new(&args.phantom));
+        inputs.extend([mhd, raw]);
+    }
+    inputs
 }
 
 /// `robct scan --import`: scan.json for a folder of real frames and their joint readings.
@@ -440,25 +502,32 @@ fn run_import(
     }
     let poses = poses_from_joints(&setup, &joints, &joints_path.display().to_string())?;
     let d = &setup.detector;
+    let manifest_path = args.out.join("scan.json");
+    let mut inputs = scan_inputs(args);
+    inputs.extend(files.iter().cloned());
+    crate::io::outputs::check_not_inputs(&[(&manifest_path, "--out")], &inputs)?;
     let bar = progress::bar(files.len() as u64, "check", ctx.quiet);
-    for f in files.iter().chain(args.flat.iter()).chain(args.dark.iter()) {
-        let image = read_tiff(f)?;
-        if (image.cols, image.rows) != (d.cols, d.rows) {
-            bail!(
-                "{}: {} × {} pixels, but the setup's detector is {} × {}",
-                f.display(),
-                image.cols,
-                image.rows,
-                d.cols,
-                d.rows
-            );
+    for f in args.flat.iter().chain(args.dark.iter()) {
+        read_tiff_frame(f, Some((d.cols, d.rows)))?;
+    }
+    // A frame that cannot be read fails only itself: it is listed (calibrate marks it
+    // failed with the reason) and named here.
+    let mut unreadable = Vec::new();
+    for (i, f) in files.iter().enumerate() {
+        if let Err(e) = read_tiff_frame(f, Some((d.cols, d.rows))) {
+            unreadable.push(format!("frame {i}: {e}"));
         }
         bar.inc(1);
     }
     bar.finish_and_clear();
+    if unreadable.len() == files.len() {
+        bail!("no frame of {} can be read: {}", frames_dir.display(), unreadable.join("; "));
+    }
+    for problem in &unreadable {
+        eprintln!("warning: {problem}");
+    }
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
-    let manifest_path = args.out.join("scan.json");
     if manifest_path.exists() && !args.force {
         bail!(
             "{}: a scan is already here; pass --force to overwrite it",
@@ -493,7 +562,11 @@ fn run_import(
             frames_dir.display()
         ),
     );
-    Ok(ExitCode::SUCCESS)
+    Ok(if unreadable.is_empty() {
+        ExitCode::SUCCESS
+    } else {
+        super::frames_failed()
+    })
 }
 
 #[cfg(test)]

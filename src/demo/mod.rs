@@ -2,7 +2,6 @@
 //! side-by-side figure.
 
 mod figure;
-mod outdir;
 
 pub use figure::write_side_by_side;
-pub use outdir::StagingDir;
+pub use crate::io::staging::StagingDir;

@@ -12,5 +12,5 @@ pub use lab::{PAPER_BASE_POSE, PAPER_HOLDER_IN_FLANGE};
 pub use obstacle::{Obstacle, ObstacleShape};
 pub use pose::{Pose, PoseJson};
 pub use projection::{Beam, BeamKind, ProjectionGeometry};
-pub use setup::{Detector, RobotSetup, Setup};
-pub use volume::{Volume, VolumeGrid};
+pub use setup::{Detector, RobotSetup, Setup, MAX_DETECTOR_PX};
+pub use volume::{Volume, VolumeGrid, MAX_VOXEL_MM, MIN_VOXEL_MM};

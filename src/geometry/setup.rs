@@ -7,6 +7,15 @@ use nalgebra::{Point3, Vector2};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
+/// The most pixels along either side of a detector robct accepts.
+pub const MAX_DETECTOR_PX: usize = 65536;
+/// The largest pixel pitch robct accepts (mm).
+pub const MAX_PIXEL_MM: f64 = 100.0;
+/// The largest source-to-detector distance robct accepts (mm): 100 m.
+pub const MAX_SDD_MM: f64 = 1e5;
+/// How far from the detector's centre the principal point may lie, in detector widths.
+const PRINCIPAL_RANGE_DETECTORS: f64 = 10.0;
+
 /// A flat-panel detector perpendicular to the source frame's z axis.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Detector {
@@ -85,22 +94,39 @@ impl Detector {
 
     /// Checks that the numbers make sense; `what` names the file for the message.
     pub fn validate(&self, what: &str) -> Result<()> {
-        if self.cols == 0 || self.rows == 0 {
+        if self.cols == 0 || self.rows == 0 || self.cols > MAX_DETECTOR_PX || self.rows > MAX_DETECTOR_PX {
             return Err(Error::invalid(format!(
-                "{what}: detector.cols and detector.rows must be positive (got {} × {})",
+                "{what}: detector.cols and detector.rows must be 1 to {MAX_DETECTOR_PX} (got {} × {})",
                 self.cols, self.rows
             )));
         }
-        if !(self.pixel_mm[0] > 0.0 && self.pixel_mm[1] > 0.0) {
+        if self.cols as u64 * self.rows as u64 > crate::io::tiff::MAX_TIFF_PIXELS {
             return Err(Error::invalid(format!(
-                "{what}: detector.pixel_mm must be positive (got {:?})",
+                "{what}: a detector of {} × {} pixels has more than the {} pixels a frame may have",
+                self.cols,
+                self.rows,
+                crate::io::tiff::MAX_TIFF_PIXELS
+            )));
+        }
+        if !self
+            .pixel_mm
+            .iter()
+            .all(|&p| p > 0.0 && p <= MAX_PIXEL_MM)
+        {
+            return Err(Error::invalid(format!(
+                "{what}: detector.pixel_mm must be positive and at most {MAX_PIXEL_MM} mm (got {:?})",
                 self.pixel_mm
             )));
         }
-        if !self.principal_px.iter().all(|c| c.is_finite()) {
+        let size = [self.cols as f64, self.rows as f64];
+        let within = |a: usize| {
+            let c = self.principal_px[a];
+            c.is_finite() && (c - size[a] / 2.0).abs() <= PRINCIPAL_RANGE_DETECTORS * size[a]
+        };
+        if !(within(0) && within(1)) {
             return Err(Error::invalid(format!(
-                "{what}: detector.principal_px must be finite (got {:?})",
-                self.principal_px
+                "{what}: detector.principal_px must lie within {PRINCIPAL_RANGE_DETECTORS} detector widths of the detector (got {:?} for {} × {} pixels)",
+                self.principal_px, self.cols, self.rows
             )));
         }
         Ok(())
@@ -159,9 +185,9 @@ impl Setup {
 
     /// Checks the numbers; `what` names the file for the message.
     pub fn validate(&self, what: &str) -> Result<()> {
-        if !(self.sdd_mm > 0.0 && self.sdd_mm.is_finite()) {
+        if !(self.sdd_mm > 0.0 && self.sdd_mm <= MAX_SDD_MM) {
             return Err(Error::invalid(format!(
-                "{what}: sdd_mm must be a positive number of mm (got {})",
+                "{what}: sdd_mm must be a positive number of mm, at most {MAX_SDD_MM} (got {})",
                 self.sdd_mm
             )));
         }
@@ -170,6 +196,43 @@ impl Setup {
             obstacle.validate(what, i)?;
         }
         Ok(())
+    }
+
+    /// Why a holder whose origin sits at `pose` cannot have been imaged, if it cannot: the
+    /// origin must lie between the source (z = 0) and the detector (z = sdd).
+    pub fn pose_problem(&self, pose: &PoseJson) -> Option<String> {
+        let z = pose.t_mm[2];
+        if !pose.is_finite() {
+            Some("the pose is not finite".into())
+        } else if z <= 0.0 {
+            Some(format!(
+                "the holder is at or behind the X-ray source (t_mm z = {z} mm; the source is at z = 0)"
+            ))
+        } else if z >= self.sdd_mm {
+            Some(format!(
+                "the holder is at or behind the detector (t_mm z = {z} mm; the detector is at z = {} mm)",
+                self.sdd_mm
+            ))
+        } else {
+            None
+        }
+    }
+
+    /// The files this setup names (the robot's URDF, obstacle meshes and point clouds).
+    pub fn referenced_files(&self) -> Vec<std::path::PathBuf> {
+        let mut files: Vec<std::path::PathBuf> = self
+            .robot
+            .iter()
+            .filter_map(|r| r.urdf.as_ref().map(Into::into))
+            .collect();
+        for obstacle in &self.obstacles {
+            if let super::ObstacleShape::Mesh { file, .. }
+            | super::ObstacleShape::PointCloud { file, .. } = &obstacle.shape
+            {
+                files.push(file.into());
+            }
+        }
+        files
     }
 
     /// Makes relative paths inside the setup (the robot's URDF, obstacle meshes and point

@@ -3,6 +3,13 @@
 use crate::error::{Error, Result};
 use nalgebra::Point3;
 
+/// The smallest voxel robct accepts (mm): 0.1 µm, far below any X-ray detector's reach.
+pub const MIN_VOXEL_MM: f64 = 1e-4;
+/// The largest voxel robct accepts (mm): 10 m.
+pub const MAX_VOXEL_MM: f64 = 1e4;
+/// The most voxels a grid may have (2⁴⁰; memory is checked separately before use).
+pub const MAX_VOXELS: u128 = 1 << 40;
+
 /// A regular voxel grid. Voxel (i, j, k) has its centre at `origin_mm + (i, j, k) * voxel_mm`;
 /// storage is x fastest, then y, then z (FORMATS.md "Volumes").
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -33,14 +40,26 @@ impl VolumeGrid {
                 "volume size must be positive along every axis (got {size:?})"
             )));
         }
-        if !(voxel_mm > 0.0 && voxel_mm.is_finite()) {
+        if !(MIN_VOXEL_MM..=MAX_VOXEL_MM).contains(&voxel_mm) {
             return Err(Error::invalid(format!(
-                "voxel size must be a positive number of mm (got {voxel_mm})"
+                "voxel size must be {MIN_VOXEL_MM} to {MAX_VOXEL_MM} mm (got {voxel_mm})"
+            )));
+        }
+        let voxels: u128 = size.iter().map(|&n| n as u128).product();
+        if voxels > MAX_VOXELS {
+            return Err(Error::invalid(format!(
+                "volume size {size:?} has {voxels} voxels, more than {MAX_VOXELS}"
             )));
         }
         let mut origin_mm = [0.0; 3];
         for a in 0..3 {
             origin_mm[a] = centre_mm[a] - (size[a] as f64 - 1.0) / 2.0 * voxel_mm;
+            let far_mm = origin_mm[a] + (size[a] as f64 - 1.0) * voxel_mm;
+            if !(origin_mm[a].is_finite() && far_mm.is_finite()) {
+                return Err(Error::invalid(format!(
+                    "volume of {size:?} voxels of {voxel_mm} mm centred on {centre_mm:?} mm does not have finite corners"
+                )));
+            }
         }
         Ok(VolumeGrid {
             size,

@@ -5,6 +5,11 @@ use nalgebra::Point3;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
+/// The largest holder dimension robct accepts (mm).
+const MAX_HOLDER_MM: f64 = 1e4;
+/// The most spheres a holder may list.
+const MAX_SPHERES: usize = 10_000;
+
 /// The PLA cylinder that carries the spheres (holder frame: axis w, centred on the origin).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Cylinder {
@@ -74,6 +79,12 @@ impl Holder {
                 "spheres_mm is empty: a holder needs spheres",
             ));
         }
+        if self.spheres_mm.len() > MAX_SPHERES {
+            return Err(Error::file(
+                path,
+                format!("spheres_mm lists {} spheres, more than {MAX_SPHERES}", self.spheres_mm.len()),
+            ));
+        }
         if let Some(i) = self
             .spheres_mm
             .iter()
@@ -81,20 +92,52 @@ impl Holder {
         {
             return Err(Error::file(path, format!("spheres_mm[{i}] is not finite")));
         }
-        if self.sphere_diameter_mm.is_nan() || self.sphere_diameter_mm <= 0.0 {
-            return Err(Error::file(path, "sphere_diameter_mm must be positive"));
-        }
         let c = &self.cylinder;
         if !(c.inner_diameter_mm > 0.0
             && c.outer_diameter_mm > c.inner_diameter_mm
-            && c.height_mm > 0.0)
+            && c.outer_diameter_mm <= MAX_HOLDER_MM
+            && c.height_mm > 0.0
+            && c.height_mm <= MAX_HOLDER_MM)
         {
             return Err(Error::file(
                 path,
-                "cylinder needs 0 < inner_diameter_mm < outer_diameter_mm and height_mm > 0",
+                format!("cylinder needs 0 < inner_diameter_mm < outer_diameter_mm ≤ {MAX_HOLDER_MM} and 0 < height_mm ≤ {MAX_HOLDER_MM}"),
             ));
         }
+        let d = self.sphere_diameter_mm;
+        if !(d > 0.0 && d < c.outer_diameter_mm) {
+            return Err(Error::file(
+                path,
+                format!(
+                    "sphere_diameter_mm must be positive and smaller than the cylinder's outer diameter {} mm (got {d})",
+                    c.outer_diameter_mm
+                ),
+            ));
+        }
+        if let Some((i, j, gap)) = self.overlapping_spheres() {
+            return Err(Error::file(
+                path,
+                format!(
+                    "spheres_mm[{i}] and spheres_mm[{j}] are {gap:.3} mm apart, less than the sphere diameter {d} mm: solid spheres cannot overlap"
+                ),
+            ));
+        }
+        let a = &self.attenuation_per_mm;
+        if !(a.aluminium >= 0.0 && a.aluminium.is_finite() && a.pla >= 0.0 && a.pla.is_finite()) {
+            return Err(Error::file(path, "attenuation_per_mm must be finite and ≥ 0"));
+        }
         Ok(())
+    }
+
+    /// The first pair of spheres closer than one diameter (indices and centre distance).
+    fn overlapping_spheres(&self) -> Option<(usize, usize, f64)> {
+        let s = &self.spheres_mm;
+        (0..s.len()).find_map(|i| {
+            (i + 1..s.len()).find_map(|j| {
+                let gap = (0..3).map(|k| (s[i][k] - s[j][k]).powi(2)).sum::<f64>().sqrt();
+                (gap < self.sphere_diameter_mm).then_some((i, j, gap))
+            })
+        })
     }
 
     /// Sphere centres as points (mm, holder frame).

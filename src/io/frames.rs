@@ -2,7 +2,7 @@
 //! integrals as stored (FORMATS.md "A scan directory").
 
 use super::manifest::{LoadedScan, ValuesKind};
-use super::tiff::read_tiff;
+use super::tiff::read_tiff_frame;
 use super::Image;
 use crate::error::{Error, Result};
 use std::path::Path;
@@ -15,6 +15,33 @@ pub struct LineIntegrals {
     pub image: Image,
     /// Pixels clamped because they carried no signal.
     pub clamped: usize,
+}
+
+/// Counts clamped pixels over frames read in parallel, for the warning FORMATS.md asks for.
+#[derive(Debug, Default)]
+pub struct ClampedTally {
+    pixels: std::sync::atomic::AtomicUsize,
+    frames: std::sync::atomic::AtomicUsize,
+}
+
+impl ClampedTally {
+    /// Adds one frame's clamped-pixel count.
+    pub fn add(&self, clamped: usize) {
+        use std::sync::atomic::Ordering::Relaxed;
+        if clamped > 0 {
+            self.pixels.fetch_add(clamped, Relaxed);
+            self.frames.fetch_add(1, Relaxed);
+        }
+    }
+
+    /// The warning to print, if any pixel was clamped.
+    pub fn warning(&self) -> Option<String> {
+        use std::sync::atomic::Ordering::Relaxed;
+        let (pixels, frames) = (self.pixels.load(Relaxed), self.frames.load(Relaxed));
+        (pixels > 0).then(|| {
+            format!("warning: {pixels} pixels in {frames} frames carried no signal and were clamped")
+        })
+    }
 }
 
 /// Reads the frames of one scan as line integrals, with its flat and dark loaded once.
@@ -34,6 +61,23 @@ const MIN_TRANSMISSION: f32 = 1e-6;
 
 /// Percentile of a frame's pixels taken as its open-beam level when no flat is given.
 const OPEN_BEAM_PERCENTILE: f64 = 99.5;
+
+/// A frame with more than this share of its pixels clamped carries no usable signal: it
+/// fails with that reason instead of going on to a misleading one (no spheres found).
+const MAX_CLAMPED_SHARE: f64 = 0.95;
+
+/// Reads a TIFF of the detector's size, refusing 8-bit samples: frames are 16-bit unsigned
+/// or 32-bit float (FORMATS.md), and an 8-bit export has lost the counts' dynamic range.
+fn read_detector_tiff(path: &Path, cols: usize, rows: usize) -> Result<Image> {
+    let frame = read_tiff_frame(path, Some((cols, rows)))?;
+    if frame.bits_per_sample == 8 {
+        return Err(Error::file(
+            path,
+            "8-bit TIFF: frames must be 16-bit unsigned or 32-bit float (an 8-bit export has lost the counts)",
+        ));
+    }
+    Ok(frame.image)
+}
 
 fn check_frame(
     path: &Path,
@@ -81,38 +125,93 @@ impl FrameReader {
             match name {
                 Some(n) if scan.values == ValuesKind::Counts => {
                     let path = scan.dir.join(n);
-                    let img = read_tiff(&path)?;
+                    let img = read_detector_tiff(&path, cols, rows)?;
                     check_frame(&path, &img, cols, rows, ValuesKind::Counts)?;
                     Ok(Some(img))
                 }
                 _ => Ok(None),
             }
         };
+        let (flat, dark) = (load(&scan.manifest.flat)?, load(&scan.manifest.dark)?);
+        if let (Some(f), Some(d)) = (&flat, &dark) {
+            let no_beam = f
+                .data
+                .iter()
+                .zip(&d.data)
+                .filter(|(f, d)| **f - **d < MIN_COUNTS)
+                .count();
+            if no_beam as f64 > MAX_CLAMPED_SHARE * f.data.len() as f64 {
+                return Err(Error::file(
+                    scan.dir.join(scan.manifest.flat.as_deref().unwrap_or_default()),
+                    format!(
+                        "the flat is at most half a count above the dark ({}) in {no_beam} of {} pixels: \
+                         there is no open beam to divide by (are flat and dark the same frame?)",
+                        scan.manifest.dark.as_deref().unwrap_or_default(),
+                        f.data.len()
+                    ),
+                ));
+            }
+        }
         Ok(FrameReader {
             cols,
             rows,
             values: scan.values,
-            flat: load(&scan.manifest.flat)?,
-            dark: load(&scan.manifest.dark)?,
+            flat,
+            dark,
         })
     }
 
-    /// Reads the frame at `path` and converts it to line integrals.
+    /// Reads the frame at `path` and converts it to line integrals. A frame whose pixels
+    /// nearly all carry no signal (at or below dark, or zero transmission) is an error
+    /// that says so.
     pub fn read(&self, path: &Path) -> Result<LineIntegrals> {
-        let image = read_tiff(path)?;
+        self.read_counted(path, &ClampedTally::default())
+    }
+
+    /// [`Self::read`], adding the frame's clamped pixels to `tally` (also when there are
+    /// so many that the frame fails).
+    pub fn read_counted(&self, path: &Path, tally: &ClampedTally) -> Result<LineIntegrals> {
+        let image = read_detector_tiff(path, self.cols, self.rows)?;
         check_frame(path, &image, self.cols, self.rows, self.values)?;
-        Ok(match self.values {
+        let li = match self.values {
             ValuesKind::Counts => {
                 counts_to_line_integrals(&image, self.flat.as_ref(), self.dark.as_ref())
             }
             ValuesKind::Transmission => transmission_to_line_integrals(&image),
             ValuesKind::LineIntegral => LineIntegrals { image, clamped: 0 },
-        })
+        };
+        tally.add(li.clamped);
+        let pixels = li.image.data.len();
+        if li.clamped as f64 > MAX_CLAMPED_SHARE * pixels as f64 {
+            let what = match (self.values, self.dark.is_some()) {
+                (ValuesKind::Counts, true) => "at or below the dark frame",
+                (ValuesKind::Counts, false) => "without signal",
+                _ => "at or below zero transmission",
+            };
+            return Err(Error::file(
+                path,
+                format!(
+                    "{} of {pixels} pixels are {what} and were clamped: the frame carries no signal",
+                    li.clamped
+                ),
+            ));
+        }
+        Ok(li)
     }
 
     /// Reads frame `index` of `scan`.
     pub fn read_frame(&self, scan: &LoadedScan, index: usize) -> Result<LineIntegrals> {
         self.read(&scan.frame_path(index))
+    }
+
+    /// Reads frame `index` of `scan`, adding its clamped pixels to `tally`.
+    pub fn read_frame_counted(
+        &self,
+        scan: &LoadedScan,
+        index: usize,
+        tally: &ClampedTally,
+    ) -> Result<LineIntegrals> {
+        self.read_counted(&scan.frame_path(index), tally)
     }
 }
 

@@ -193,6 +193,11 @@ impl LoadedScan {
                         format!("{}: joints_rad is not finite", name()),
                     ))
                 }
+                (Some(p), _) => {
+                    if let Some(problem) = manifest.setup.pose_problem(p) {
+                        return Err(Error::file(&path, format!("{}: {problem}", name())));
+                    }
+                }
                 _ => {}
             }
         }
@@ -207,6 +212,20 @@ impl LoadedScan {
     /// The path of frame `index`'s file.
     pub fn frame_path(&self, index: usize) -> PathBuf {
         self.dir.join(&self.manifest.frames[index].file)
+    }
+
+    /// Every file this scan reads: scan.json, its holder file, frames, flat, dark and the
+    /// setup's files — what no command may overwrite.
+    pub fn input_files(&self) -> Vec<PathBuf> {
+        let mut files = vec![self.path.clone()];
+        if let HolderRef::Path(p) = &self.manifest.holder {
+            files.push(self.dir.join(p));
+        }
+        let m = &self.manifest;
+        let named = m.frames.iter().map(|f| &f.file).chain(&m.flat).chain(&m.dark);
+        files.extend(named.map(|f| self.dir.join(f)));
+        files.extend(m.setup.referenced_files());
+        files
     }
 
     /// The holder of this scan.
@@ -303,6 +322,14 @@ impl LoadedCalibration {
                 return Err(Error::file(
                     path,
                     format!("frames[{i}] ({}): pose is not finite", f.file),
+                ));
+            }
+            // Failed frames keep their nominal pose and are never used; an "ok" frame's
+            // pose must be one the holder can have been imaged at, as scan requires.
+            if let (true, Some(problem)) = (f.is_ok(), manifest.setup.pose_problem(&f.pose)) {
+                return Err(Error::file(
+                    path,
+                    format!("frames[{i}] ({}) has status \"ok\" but {problem}", f.file),
                 ));
             }
         }

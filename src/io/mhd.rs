@@ -3,7 +3,7 @@
 
 use super::atomic_write;
 use crate::error::{Error, Result};
-use crate::geometry::{Volume, VolumeGrid};
+use crate::geometry::{Volume, VolumeGrid, MAX_VOXEL_MM, MIN_VOXEL_MM};
 use std::collections::HashMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -13,10 +13,16 @@ pub fn volume_paths(out: &Path) -> (PathBuf, PathBuf) {
     (out.with_extension("mhd"), out.with_extension("raw"))
 }
 
-/// Writes `vol.raw` (f32 LE) and `vol.mhd` for `out` (either name), each atomically;
-/// the header is written last so that a header never names a missing or partial raw file.
+/// Writes `vol.raw` (f32 LE) and `vol.mhd` for `out` (either name), each atomically, as
+/// one unit: an old header is removed first and the new one written last, so that at no
+/// moment a header pairs with a raw file it does not describe (interrupted, the folder
+/// holds a raw file without header — never a volume that looks finished).
 pub fn write_volume(out: &Path, volume: &Volume) -> Result<()> {
     let (mhd, raw) = volume_paths(out);
+    match std::fs::remove_file(&mhd) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(Error::io(&mhd, e)),
+        _ => {}
+    }
     atomic_write(&raw, |w| {
         let mut bytes = Vec::with_capacity(volume.data.len() * 4);
         for v in &volume.data {
@@ -92,6 +98,18 @@ pub fn read_volume(path: &Path) -> Result<Volume> {
         Some(v) => numbers(&mhd, "Offset", v, 3)?,
         None => vec![0.0; 3],
     };
+    if size.contains(&0) {
+        return Err(Error::file(&mhd, format!("DimSize {size:?} has an empty axis")));
+    }
+    if !spacing.iter().all(|s| (MIN_VOXEL_MM..=MAX_VOXEL_MM).contains(s)) {
+        return Err(Error::file(
+            &mhd,
+            format!("ElementSpacing {spacing:?} must be {MIN_VOXEL_MM} to {MAX_VOXEL_MM} mm along every axis"),
+        ));
+    }
+    if !offset.iter().all(|o| o.is_finite()) {
+        return Err(Error::file(&mhd, format!("Offset {offset:?} is not finite")));
+    }
     if let Some(m) = fields.get("TransformMatrix") {
         let m: Vec<f64> = numbers(&mhd, "TransformMatrix", m, 9)?;
         let identity = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
@@ -127,19 +145,20 @@ pub fn read_volume(path: &Path) -> Result<Volume> {
     };
     let data_file = get("ElementDataFile")?;
     let raw_path = mhd.parent().unwrap_or(Path::new(".")).join(data_file);
-    let bytes = std::fs::read(&raw_path).map_err(|e| Error::io(&raw_path, e))?;
-    let count = size.iter().product::<usize>();
-    if bytes.len() != count * width {
+    // Compared with the file's length before reading it, in u128: a header cannot make
+    // robct allocate more than the raw file holds.
+    let count: u128 = size.iter().map(|&n| n as u128).product();
+    let needed = count * width as u128;
+    let length = std::fs::metadata(&raw_path)
+        .map_err(|e| Error::io(&raw_path, e))?
+        .len() as u128;
+    if length != needed {
         return Err(Error::file(
             &raw_path,
-            format!(
-                "holds {} bytes; DimSize {:?} of {element} needs {}",
-                bytes.len(),
-                size,
-                count * width
-            ),
+            format!("holds {length} bytes; DimSize {size:?} of {element} needs {needed}"),
         ));
     }
+    let bytes = std::fs::read(&raw_path).map_err(|e| Error::io(&raw_path, e))?;
     let data: Vec<f32> = bytes
         .chunks_exact(width)
         .map(|c| {

@@ -5,10 +5,20 @@ mod atomic;
 pub mod frames;
 pub mod manifest;
 pub mod mhd;
+pub mod outputs;
 pub mod png;
+pub mod staging;
 pub mod tiff;
 
 pub use atomic::{atomic_write, atomic_write_bytes, write_json};
+
+/// MemAvailable from /proc/meminfo in bytes; `None` where it cannot be read.
+pub fn available_memory_bytes() -> Option<u128> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kb: u128 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
 
 /// A single-channel image, row-major (`data[row * cols + col]`).
 #[derive(Debug, Clone, PartialEq)]

@@ -88,18 +88,21 @@ pub fn write_slice_previews(
     window: Option<(f32, f32)>,
 ) -> Result<Vec<PathBuf>> {
     let (lo, hi) = window.unwrap_or_else(|| percentile_window(&volume.data, 0.5, 99.5));
+    let paths = slice_preview_paths(out);
+    for ((w, h, values), path) in centre_slices(volume).into_iter().zip(&paths) {
+        write_gray_png(path, w, h, &values, lo, hi)?;
+    }
+    Ok(paths.to_vec())
+}
+
+/// The xy, xz and yz preview paths [`write_slice_previews`] writes for volume `out`.
+pub fn slice_preview_paths(out: &Path) -> [PathBuf; 3] {
     let stem = out
         .file_stem()
         .map(|s| s.to_string_lossy().into_owned())
         .unwrap_or_else(|| "vol".into());
     let dir = out.parent().unwrap_or(Path::new(""));
-    let mut written = Vec::new();
-    for ((w, h, values), name) in centre_slices(volume).into_iter().zip(["xy", "xz", "yz"]) {
-        let path = dir.join(format!("{stem}_{name}.png"));
-        write_gray_png(&path, w, h, &values, lo, hi)?;
-        written.push(path);
-    }
-    Ok(written)
+    ["xy", "xz", "yz"].map(|name| dir.join(format!("{stem}_{name}.png")))
 }
 
 #[cfg(test)]

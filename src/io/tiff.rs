@@ -9,23 +9,75 @@ use tiff::decoder::{Decoder, DecodingResult, Limits};
 use tiff::encoder::{colortype, TiffEncoder};
 use tiff::ColorType;
 
-/// Reads a single-channel TIFF as f32 values (counts keep their integer values).
+/// The largest frame any TIFF may declare (2²⁸ pixels, e.g. 16384²): a header asking for
+/// more is refused before any pixel buffer is allocated.
+pub const MAX_TIFF_PIXELS: u64 = 1 << 28;
+
+/// A TIFF frame as read: the pixels as f32 and the sample type they came from.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TiffFrame {
+    /// The pixels (counts keep their integer values).
+    pub image: Image,
+    /// Bits per sample as stored (8, 16, 32 or 64).
+    pub bits_per_sample: u8,
+}
+
+/// Reads a single-channel TIFF as f32 values (counts keep their integer values). The
+/// declared size is checked against [`MAX_TIFF_PIXELS`] before decoding.
 pub fn read_tiff(path: &Path) -> Result<Image> {
+    Ok(read_tiff_frame(path, None)?.image)
+}
+
+/// Reads a single-channel TIFF that must be `cols × rows` (when given): the declared size
+/// is compared with it before any pixel is decoded, so a header that declares a huge image
+/// costs nothing.
+pub fn read_tiff_frame(path: &Path, expected: Option<(usize, usize)>) -> Result<TiffFrame> {
     let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    decode_tiff(BufReader::new(file), path, expected)
+}
+
+/// [`read_tiff_frame`] from any reader; `path` names the source in messages.
+pub fn decode_tiff<R: std::io::Read + Seek>(
+    reader: R,
+    path: &Path,
+    expected: Option<(usize, usize)>,
+) -> Result<TiffFrame> {
     let bad = |e: tiff::TiffError| Error::file(path, format!("not a readable TIFF: {e}"));
-    let mut decoder = Decoder::new(BufReader::new(file))
-        .map_err(bad)?
-        .with_limits(Limits::unlimited());
+    let mut decoder = Decoder::new(reader).map_err(bad)?;
     let (cols, rows) = decoder.dimensions().map_err(bad)?;
-    match decoder.colortype().map_err(bad)? {
-        ColorType::Gray(_) => {}
+    let (cols, rows) = (cols as usize, rows as usize);
+    if let Some((want_cols, want_rows)) = expected {
+        if (cols, rows) != (want_cols, want_rows) {
+            return Err(Error::file(
+                path,
+                format!(
+                    "frame is {cols} × {rows} pixels; the setup's detector is {want_cols} × {want_rows}"
+                ),
+            ));
+        }
+    }
+    if cols as u64 * rows as u64 > MAX_TIFF_PIXELS {
+        return Err(Error::file(
+            path,
+            format!("TIFF declares {cols} × {rows} pixels, more than robct reads ({MAX_TIFF_PIXELS})"),
+        ));
+    }
+    let bits_per_sample = match decoder.colortype().map_err(bad)? {
+        ColorType::Gray(bits) => bits,
         other => {
             return Err(Error::file(
                 path,
                 format!("expected a single-channel (grayscale) TIFF, found {other:?}"),
             ))
         }
-    }
+    };
+    // Room for the declared image and no more: a strip or tile that would decode beyond
+    // it is an error, not an allocation.
+    let bytes_per_sample = usize::from(bits_per_sample.div_ceil(8).max(1));
+    let mut limits = Limits::default();
+    limits.decoding_buffer_size = (cols * rows * bytes_per_sample).max(1 << 16);
+    limits.intermediate_buffer_size = limits.decoding_buffer_size;
+    let mut decoder = decoder.with_limits(limits);
     let data: Vec<f32> = match decoder.read_image().map_err(bad)? {
         DecodingResult::U8(v) => v.into_iter().map(f32::from).collect(),
         DecodingResult::U16(v) => v.into_iter().map(f32::from).collect(),
@@ -40,7 +92,6 @@ pub fn read_tiff(path: &Path) -> Result<Image> {
             ))
         }
     };
-    let (cols, rows) = (cols as usize, rows as usize);
     if data.len() != cols * rows {
         return Err(Error::file(
             path,
@@ -50,7 +101,10 @@ pub fn read_tiff(path: &Path) -> Result<Image> {
             ),
         ));
     }
-    Ok(Image { cols, rows, data })
+    Ok(TiffFrame {
+        image: Image { cols, rows, data },
+        bits_per_sample,
+    })
 }
 
 fn encode<W: Write + Seek>(path: &Path, writer: W, image: &Image, as_u16: bool) -> Result<()> {
@@ -149,5 +203,53 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("garbage.tif"));
+    }
+
+    /// A 16-bit TIFF header declaring `cols × rows` pixels in one strip of 32 bytes.
+    fn bomb(cols: u32, rows: u32) -> Vec<u8> {
+        let mut b = b"II*\0".to_vec();
+        b.extend_from_slice(&8u32.to_le_bytes());
+        let entries: [(u16, u16, u32); 8] = [
+            (256, 4, cols),
+            (257, 4, rows),
+            (258, 3, 16),
+            (259, 3, 1),
+            (262, 3, 1),
+            (273, 4, 8 + 2 + 8 * 12 + 4),
+            (278, 4, rows),
+            (279, 4, 32),
+        ];
+        b.extend_from_slice(&(entries.len() as u16).to_le_bytes());
+        for (tag, kind, value) in entries {
+            b.extend_from_slice(&tag.to_le_bytes());
+            b.extend_from_slice(&kind.to_le_bytes());
+            b.extend_from_slice(&1u32.to_le_bytes());
+            if kind == 3 {
+                b.extend_from_slice(&(value as u16).to_le_bytes());
+                b.extend_from_slice(&[0, 0]);
+            } else {
+                b.extend_from_slice(&value.to_le_bytes());
+            }
+        }
+        b.extend_from_slice(&0u32.to_le_bytes());
+        b.extend_from_slice(&[7u8; 32]);
+        b
+    }
+
+    #[test]
+    fn a_header_declaring_a_huge_image_is_refused_before_decoding() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("bomb.tif");
+        std::fs::write(&p, bomb(1_000_000, 1_000_000)).unwrap();
+        let err = read_tiff(&p).unwrap_err().to_string();
+        assert!(err.contains("bomb.tif") && err.contains("1000000 × 1000000"), "{err}");
+        let err = read_tiff_frame(&p, Some((8, 4))).unwrap_err().to_string();
+        assert!(err.contains("detector is 8 × 4"), "{err}");
+        // The right size but too few bytes in the strip: an error, not a panic.
+        std::fs::write(&p, bomb(64, 64)).unwrap();
+        assert!(read_tiff_frame(&p, Some((64, 64))).is_err());
+        std::fs::write(&p, bomb(4, 4)).unwrap();
+        let frame = read_tiff_frame(&p, Some((4, 4))).unwrap();
+        assert_eq!(frame.bits_per_sample, 16);
     }
 }

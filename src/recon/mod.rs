@@ -4,6 +4,7 @@
 
 mod benchmark;
 mod circular;
+mod coverage;
 mod joseph;
 mod operator;
 mod reconstruct;
@@ -11,6 +12,7 @@ mod solver;
 
 pub use benchmark::{ProjectorCase, ProjectorTimings};
 pub use circular::{circular_geometries, circular_pose};
+pub use coverage::{coverage, Coverage};
 pub use joseph::JosephProjector;
 pub use operator::LinearOperator;
 pub use reconstruct::{

@@ -251,6 +251,30 @@ impl RobotModel {
         JointVector::from_fn(|i, _| self.joints[i].limits.jerk_rad_s3)
     }
 
+    /// The joint farthest outside its position limits, as (joint index from 0, how far
+    /// outside in rad, a description); `None` when every joint is within its limits.
+    pub fn limit_excess(&self, q: &JointVector) -> Option<(usize, f64, String)> {
+        self.joints
+            .iter()
+            .zip(q.iter())
+            .enumerate()
+            .map(|(i, (j, &x))| {
+                let l = &j.limits;
+                (i, (l.lower_rad - x).max(x - l.upper_rad), x, l)
+            })
+            .filter(|(_, excess, _, _)| *excess > 0.0)
+            .max_by(|a, b| a.1.total_cmp(&b.1))
+            .map(|(i, excess, x, l)| {
+                let text = format!(
+                    "joint {} is {x:.4} rad, outside its limits [{:.4}, {:.4}] rad",
+                    i + 1,
+                    l.lower_rad,
+                    l.upper_rad
+                );
+                (i, excess, text)
+            })
+    }
+
     /// Whether every joint lies within its position limits.
     pub fn within_limits(&self, q: &JointVector) -> bool {
         self.joints

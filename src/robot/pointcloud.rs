@@ -189,8 +189,12 @@ pub fn parse_ply(bytes: &[u8]) -> std::result::Result<Vec<Point3<f64>>, String> 
     };
     let xyz_index = [axis("x")?, axis("y")?, axis("z")?];
     let body = &bytes[header_end.1..];
-    let skip_rows: usize = elements[..vertex_index].iter().map(|e| e.count).sum();
-    let mut points = Vec::with_capacity(vertex.count);
+    let skip_rows = elements[..vertex_index]
+        .iter()
+        .try_fold(0usize, |sum, e| sum.checked_add(e.count))
+        .ok_or("PLY element counts overflow")?;
+    // A header's count is only a claim: reserve no more than the body could hold.
+    let mut points = Vec::with_capacity(vertex.count.min(body.len() / 3));
     if binary {
         let row_size = |e: &PlyElement| -> usize {
             e.properties
@@ -198,10 +202,11 @@ pub fn parse_ply(bytes: &[u8]) -> std::result::Result<Vec<Point3<f64>>, String> 
                 .map(|p| p.1.map_or(0, PlyType::size))
                 .sum()
         };
-        let skip: usize = elements[..vertex_index]
+        let overflow = || "PLY element sizes overflow".to_string();
+        let skip = elements[..vertex_index]
             .iter()
-            .map(|e| e.count * row_size(e))
-            .sum();
+            .try_fold(0usize, |sum, e| sum.checked_add(e.count.checked_mul(row_size(e))?))
+            .ok_or_else(overflow)?;
         let stride = row_size(vertex);
         let mut offsets = Vec::with_capacity(vertex.properties.len());
         let mut o = 0;
@@ -209,7 +214,11 @@ pub fn parse_ply(bytes: &[u8]) -> std::result::Result<Vec<Point3<f64>>, String> 
             offsets.push(o);
             o += p.1.map_or(0, PlyType::size);
         }
-        let need = skip + vertex.count * stride;
+        let need = vertex
+            .count
+            .checked_mul(stride)
+            .and_then(|n| n.checked_add(skip))
+            .ok_or_else(overflow)?;
         if body.len() < need {
             return Err(format!(
                 "PLY body is truncated: {} vertices need {need} bytes, found {}",
@@ -233,8 +242,8 @@ pub fn parse_ply(bytes: &[u8]) -> std::result::Result<Vec<Point3<f64>>, String> 
         let text =
             std::str::from_utf8(body).map_err(|_| "PLY ascii body is not text".to_string())?;
         let mut rows = text.lines().map(str::trim).filter(|l| !l.is_empty());
-        for _ in 0..skip_rows {
-            rows.next();
+        if skip_rows > 0 {
+            rows.nth(skip_rows - 1);
         }
         for i in 0..vertex.count {
             let row = rows

@@ -261,6 +261,17 @@ impl Renderer {
                 setup.sdd_mm
             )));
         }
+        let max_z = corners
+            .iter()
+            .map(|c| pose.apply(c).z)
+            .fold(f64::NEG_INFINITY, f64::max);
+        if max_z >= setup.sdd_mm {
+            return Err(Error::invalid(format!(
+                "the holder reaches behind the detector (its farthest point is at z = {max_z:.1} mm; \
+                 the detector is at z = {} mm)",
+                setup.sdd_mm
+            )));
+        }
         let g = ProjectionGeometry::from_pose(setup, pose, BeamKind::Cone);
         if footprint(&g, &corners, 0.0).is_none() {
             return Err(Error::invalid(

@@ -2,8 +2,9 @@
 //! directory"): `frame_NNNN.tif` (u16 counts), `flat.tif`, `dark.tif`, `truth.json`, and
 //! `scan.json` last.
 //!
-//! `scan.json` is removed first and written last, atomically, so a scan interrupted half
-//! way never leaves a manifest that lists frames missing from the disk.
+//! The scan is built in a hidden folder beside `out` and swapped into place when complete,
+//! so a scan interrupted half way never leaves a manifest that lists frames missing from
+//! the disk, and `--force` keeps the previous scan until the new one is whole.
 
 use super::noise::{Exposure, NoiseStream};
 use super::placement::PlacementModel;
@@ -17,6 +18,9 @@ use crate::io::tiff::write_tiff_u16;
 use crate::io::{write_json, Image};
 use indicatif::ProgressBar;
 use rayon::prelude::*;
+use crate::io::staging::StagingDir;
+use std::collections::HashSet;
+use std::ffi::OsString;
 use std::path::{Path, PathBuf};
 
 /// Everything about a simulated scan except its poses.
@@ -60,6 +64,59 @@ pub struct ScanOutput {
     pub manifest: ScanManifest,
     /// The true holder pose of each frame (also in `truth.json`).
     pub true_poses: Vec<Pose>,
+}
+
+/// Bytes a simulated frame needs per physical detector pixel while it renders (the f64
+/// transmission, supersampling and blur buffers, the counts), per worker thread.
+const RENDER_BYTES_PER_PIXEL: u128 = 40;
+
+/// Refuses a detector whose frames would not fit in the available memory, before any
+/// allocation (a 100000² detector would otherwise abort).
+fn check_memory(setup: &Setup) -> Result<()> {
+    let d = &setup.detector;
+    let workers = rayon::current_num_threads() as u128 + 1;
+    let needed = d.cols as u128 * d.rows as u128 * RENDER_BYTES_PER_PIXEL * workers;
+    match crate::io::available_memory_bytes() {
+        Some(available) if needed > available => Err(Error::invalid(format!(
+            "a detector of {} × {} pixels needs about {} MB to simulate on {workers} workers, \
+             but only {} MB are available; use a smaller detector or fewer --threads",
+            d.cols,
+            d.rows,
+            needed >> 20,
+            available >> 20
+        ))),
+        _ => Ok(()),
+    }
+}
+
+/// Names of the files in `out` that belong to the scan there (its manifest, truth,
+/// flat, dark and frames, also stale `frame_NNNN.tif`), which a new scan replaces; the
+/// rest of the folder is the user's and is kept.
+fn old_scan_files(out: &Path) -> HashSet<OsString> {
+    let mut own: HashSet<OsString> = ["scan.json", "truth.json", "flat.tif", "dark.tif"]
+        .into_iter()
+        .map(OsString::from)
+        .collect();
+    if let Ok(text) = std::fs::read_to_string(out.join("scan.json")) {
+        if let Ok(old) = serde_json::from_str::<ScanManifest>(&text) {
+            let named = old.frames.into_iter().map(|f| f.file);
+            own.extend(named.chain(old.flat).chain(old.dark).map(OsString::from));
+        }
+    }
+    if let Ok(entries) = std::fs::read_dir(out) {
+        for entry in entries.flatten() {
+            let name = entry.file_name();
+            let text = name.to_string_lossy();
+            let is_frame = text
+                .strip_prefix("frame_")
+                .and_then(|r| r.strip_suffix(".tif"))
+                .is_some_and(|n| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()));
+            if is_frame || (text.starts_with(".robct-") && text.ends_with(".part")) {
+                own.insert(name);
+            }
+        }
+    }
+    own
 }
 
 /// The file name of frame `index`.
@@ -106,17 +163,18 @@ pub fn simulate_scan(
         )));
     }
 
-    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
     let manifest_path = out.join("scan.json");
-    if manifest_path.exists() {
-        if !force {
-            return Err(Error::file(
-                &manifest_path,
-                "a scan is already here; pass --force to overwrite it",
-            ));
-        }
-        std::fs::remove_file(&manifest_path).map_err(|e| Error::io(&manifest_path, e))?;
+    if manifest_path.exists() && !force {
+        return Err(Error::file(
+            &manifest_path,
+            "a scan is already here; pass --force to overwrite it",
+        ));
     }
+    check_memory(&spec.setup)?;
+    // Built beside the old scan and swapped in when complete: interrupted, the old scan
+    // stays as it was; replaced, none of its frames is left behind.
+    let staging = StagingDir::beside(out)?;
+    let dir = staging.path();
 
     let as_image = |data: Vec<u16>| Image {
         cols: detector.cols,
@@ -133,14 +191,14 @@ pub fn simulate_scan(
             let counts =
                 spec.exposure
                     .counts(&transmission, spec.seed, NoiseStream::Frame(i as u64));
-            write_tiff_u16(&out.join(frame_file_name(i)), &as_image(counts))?;
+            write_tiff_u16(&dir.join(frame_file_name(i)), &as_image(counts))?;
             progress.inc(1);
             Ok(())
         })?;
     let flat = spec.exposure.flat(detector.cols, detector.rows, spec.seed);
-    write_tiff_u16(&out.join("flat.tif"), &as_image(flat))?;
+    write_tiff_u16(&dir.join("flat.tif"), &as_image(flat))?;
     write_tiff_u16(
-        &out.join("dark.tif"),
+        &dir.join("dark.tif"),
         &as_image(spec.exposure.dark(detector.cols, detector.rows)),
     )?;
 
@@ -149,7 +207,7 @@ pub fn simulate_scan(
         .enumerate()
         .map(|(i, p)| (frame_file_name(i), p.to_json()))
         .collect();
-    write_json(&out.join("truth.json"), &truth)?;
+    write_json(&dir.join("truth.json"), &truth)?;
 
     let manifest = ScanManifest {
         setup: Setup {
@@ -170,7 +228,9 @@ pub fn simulate_scan(
             })
             .collect(),
     };
-    write_json(&manifest_path, &manifest)?;
+    write_json(&dir.join("scan.json"), &manifest)?;
+    let old_files = old_scan_files(out);
+    staging.finish_keeping(|name| !old_files.contains(name))?;
     Ok(ScanOutput {
         manifest_path,
         manifest,
