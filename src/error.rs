@@ -9,7 +9,10 @@ pub enum Error {
     /// of the message and deliberately not a `#[source]`: anyhow's `{:#}` would print it a
     /// second time.
     #[error("{path}: {error}")]
-    Io { path: PathBuf, error: std::io::Error },
+    Io {
+        path: PathBuf,
+        error: std::io::Error,
+    },
     /// A file that could be read but whose content is not what robct expects.
     #[error("{path}: {message}")]
     File { path: PathBuf, message: String },

@@ -11,7 +11,11 @@ use std::time::{Duration, Instant};
 
 /// Runs `cmd` and kills it after `delay` (if it is still running); whether it finished.
 fn kill_after(mut cmd: Command, delay: Duration) -> bool {
-    let mut child = cmd.stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+    let mut child = cmd
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
     std::thread::sleep(delay);
     if child.try_wait().unwrap().is_some() {
         return true;
@@ -31,8 +35,21 @@ fn delays(full: Duration) -> Vec<Duration> {
 
 fn reconstruct_command(cal: &Path, out: &Path, size: &str) -> Command {
     let mut c = robct();
-    c.arg("reconstruct").arg("--calibration").arg(cal).arg("--out").arg(out)
-        .args(["--threads", "1", "--iterations", "15", "--voxel-mm", "0.5", "--size", size]);
+    c.arg("reconstruct")
+        .arg("--calibration")
+        .arg(cal)
+        .arg("--out")
+        .arg(out)
+        .args([
+            "--threads",
+            "1",
+            "--iterations",
+            "15",
+            "--voxel-mm",
+            "0.5",
+            "--size",
+            size,
+        ]);
     c
 }
 
@@ -42,7 +59,10 @@ fn killed_reconstruct_never_pairs_a_header_with_the_wrong_raw() {
     let scan = tiny_scan(dir.path(), 3);
     let cal = calibration(dir.path(), &scan, |_| {});
     let vol = dir.path().join("vol.raw");
-    assert!(reconstruct_command(&cal, &vol, "16").status().unwrap().success());
+    assert!(reconstruct_command(&cal, &vol, "16")
+        .status()
+        .unwrap()
+        .success());
     let start = Instant::now();
     let mut full = reconstruct_command(&cal, &dir.path().join("timing.raw"), "40");
     assert!(full.status().unwrap().success());
@@ -59,8 +79,14 @@ fn killed_reconstruct_never_pairs_a_header_with_the_wrong_raw() {
         }
     }
     assert!(killed > 0, "no run was interrupted (full run {full:?})");
-    assert!(reconstruct_command(&cal, &vol, "40").status().unwrap().success());
-    assert_eq!(robct::io::mhd::read_volume(&vol).unwrap().grid.size, [40; 3]);
+    assert!(reconstruct_command(&cal, &vol, "40")
+        .status()
+        .unwrap()
+        .success());
+    assert_eq!(
+        robct::io::mhd::read_volume(&vol).unwrap().grid.size,
+        [40; 3]
+    );
 }
 
 /// Asserts `out` holds one whole scan of 3 or 5 frames: every listed frame readable,
@@ -71,11 +97,16 @@ fn assert_whole_scan(out: &Path, when: &str) -> usize {
     assert!(n == 3 || n == 5, "{when}: {n} frames");
     let reader = robct::io::frames::FrameReader::new(&scan).unwrap();
     for i in 0..n {
-        reader.read_frame(&scan, i).unwrap_or_else(|e| panic!("{when}: {e}"));
+        reader
+            .read_frame(&scan, i)
+            .unwrap_or_else(|e| panic!("{when}: {e}"));
     }
     let truth = load_truth(&out.join("truth.json")).unwrap();
     assert_eq!(truth.len(), n, "{when}");
-    assert!(!out.join(robct::sim::frame_file_name(n)).exists(), "{when}: a frame beyond {n}");
+    assert!(
+        !out.join(robct::sim::frame_file_name(n)).exists(),
+        "{when}: a frame beyond {n}"
+    );
     n
 }
 
@@ -92,7 +123,9 @@ fn killed_scan_force_keeps_the_previous_scan_or_writes_the_whole_new_one() {
         if !out.exists() {
             // Killed between the two renames of the swap: the old scan is parked whole
             // under a hidden name, and the next run puts it back before anything else.
-            let parked = std::fs::read_dir(dir.path()).unwrap().flatten()
+            let parked = std::fs::read_dir(dir.path())
+                .unwrap()
+                .flatten()
                 .any(|e| e.file_name().to_string_lossy().starts_with(".scan.old-"));
             assert!(parked, "killed at {delay:?}: the scan is gone");
             continue;
@@ -100,12 +133,16 @@ fn killed_scan_force_keeps_the_previous_scan_or_writes_the_whole_new_one() {
         assert_whole_scan(&out, &format!("killed at {delay:?}"));
         // Back to the 3-frame scan whenever the 5-frame one got through.
         if LoadedScan::load(&out).unwrap().manifest.frames.len() == 5 {
-            let again = scan_command(dir.path(), &out, 3, &["--force"]).output().unwrap();
+            let again = scan_command(dir.path(), &out, 3, &["--force"])
+                .output()
+                .unwrap();
             assert_code(&again, 0);
         }
     }
     assert!(killed > 0, "no scan was interrupted (full run {full:?})");
-    let done = scan_command(dir.path(), &out, 5, &["--force"]).output().unwrap();
+    let done = scan_command(dir.path(), &out, 5, &["--force"])
+        .output()
+        .unwrap();
     assert_code(&done, 0);
     assert_eq!(assert_whole_scan(&out, "after a complete run"), 5);
     // The killed runs' staging folders are gone: later runs remove those of dead processes.

@@ -92,7 +92,10 @@ fn mutated(template: &str, picks: &[(usize, usize)], truncate: Option<usize>) ->
 }
 
 fn picks() -> impl Strategy<Value = (Vec<(usize, usize)>, Option<usize>)> {
-    (prop::collection::vec((any::<usize>(), any::<usize>()), 1..4), prop::option::weighted(0.2, any::<usize>()))
+    (
+        prop::collection::vec((any::<usize>(), any::<usize>()), 1..4),
+        prop::option::weighted(0.2, any::<usize>()),
+    )
 }
 
 fn file_in(dir: &Path, name: &str, bytes: &[u8]) -> PathBuf {
@@ -167,9 +170,16 @@ fn valid_tiff(compression: u8) -> Vec<u8> {
     use tiff::encoder::{colortype::Gray16, Compression, TiffEncoder};
     let mut bytes = std::io::Cursor::new(Vec::new());
     let data: Vec<u16> = (0..16 * 12).map(|i| (i * 331 % 60000) as u16).collect();
-    let c = [Compression::Uncompressed, Compression::Lzw, Compression::Deflate(Default::default())];
-    TiffEncoder::new(&mut bytes).unwrap().with_compression(c[compression as usize % 3])
-        .write_image::<Gray16>(16, 12, &data).unwrap();
+    let c = [
+        Compression::Uncompressed,
+        Compression::Lzw,
+        Compression::Deflate(Default::default()),
+    ];
+    TiffEncoder::new(&mut bytes)
+        .unwrap()
+        .with_compression(c[compression as usize % 3])
+        .write_image::<Gray16>(16, 12, &data)
+        .unwrap();
     bytes.into_inner()
 }
 
@@ -190,7 +200,8 @@ fn tiff_header(fields: &[(u16, u16, u32)], strip: &[u8]) -> Vec<u8> {
 }
 
 fn decode(bytes: Vec<u8>, expected: Option<(usize, usize)>) {
-    let result = robct::io::tiff::decode_tiff(std::io::Cursor::new(bytes), Path::new("f.tif"), expected);
+    let result =
+        robct::io::tiff::decode_tiff(std::io::Cursor::new(bytes), Path::new("f.tif"), expected);
     match result {
         Ok(frame) => {
             if let Some((c, r)) = expected {

@@ -107,9 +107,9 @@ fn run_case(args: &BenchArgs) -> anyhow::Result<CaseResult> {
     match args.case.as_str() {
         "B1" | "b1" => projector_case(crate::recon::ProjectorCase::b1()).map(figures),
         "B2" | "b2" => projector_case(crate::recon::ProjectorCase::b2()).map(figures),
-        "calibrate" => Ok(CaseResult::Json(crate::calib::bench::calibrate(
-            count(args, 12, 1000)?,
-        ))),
+        "calibrate" => Ok(CaseResult::Json(crate::calib::bench::calibrate(count(
+            args, 12, 1000,
+        )?))),
         "ik" => Ok(CaseResult::Json(crate::robot::bench::ik(count(
             args, 2000, 1_000_000,
         )?))),

@@ -326,7 +326,11 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
 /// of the scan's files (`--out scan/scan.json` would replace the manifest).
 fn check_outputs(args: &CalibrateArgs, scan: &LoadedScan) -> anyhow::Result<()> {
     let mut outputs = vec![(args.out.as_path(), "--out")];
-    outputs.extend(args.export.chunks(2).map(|pair| (Path::new(&pair[1]), "--export")));
+    outputs.extend(
+        args.export
+            .chunks(2)
+            .map(|pair| (Path::new(&pair[1]), "--export")),
+    );
     let inputs = scan.input_files();
     if let Some(dir) = &args.overlays {
         // Overlay PNGs are named after the frames; they must not land on an input either.
@@ -334,7 +338,12 @@ fn check_outputs(args: &CalibrateArgs, scan: &LoadedScan) -> anyhow::Result<()> 
             .manifest
             .frames
             .iter()
-            .filter_map(|f| Path::new(&f.file).with_extension("png").file_name().map(|n| dir.join(n)))
+            .filter_map(|f| {
+                Path::new(&f.file)
+                    .with_extension("png")
+                    .file_name()
+                    .map(|n| dir.join(n))
+            })
             .collect();
         let pngs: Vec<(&Path, &str)> = pngs.iter().map(|p| (p.as_path(), "--overlays")).collect();
         crate::io::outputs::check_not_inputs(&pngs, &inputs)?;
@@ -580,7 +589,7 @@ mod tests {
         std::fs::write(dir.path().join("holder.json"), holder).unwrap();
         let frames = vec![ScanFrame {
             file: "f.tif".into(),
-            pose: Some(Pose::identity().to_json()),
+            pose: Some(crate::recon::circular_pose(0.0, 400.0).to_json()),
             joints_rad: None,
         }];
         let m = manifest(HolderRef::Path("holder.json".into()), frames);

@@ -78,12 +78,16 @@ pub fn run_command(ctx: &Context, command: Command) -> anyhow::Result<ExitCode> 
     }
 }
 
+/// The most worker threads `--threads` may ask for (each costs a stack and, in
+/// reconstruct, a partial volume).
+const MAX_THREADS: usize = 1024;
+
 /// A worker pool of `threads` threads (default: all cores), with the count it has.
 pub fn thread_pool(threads: Option<usize>) -> anyhow::Result<(rayon::ThreadPool, usize)> {
     let threads =
         threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    if threads == 0 {
-        anyhow::bail!("--threads must be at least 1");
+    if !(1..=MAX_THREADS).contains(&threads) {
+        anyhow::bail!("--threads must be 1 to {MAX_THREADS} (got {threads})");
     }
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)

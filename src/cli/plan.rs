@@ -49,7 +49,10 @@ pub fn run(ctx: &Context, args: PlanArgs) -> anyhow::Result<ExitCode> {
     outputs.extend(args.preview.as_deref().map(|p| (p, "--preview")));
     crate::io::outputs::check_file_outputs(&outputs, &inputs)?;
     if args.preview.as_ref() == Some(&args.out) {
-        anyhow::bail!("--out and --preview name the same file {}", args.out.display());
+        anyhow::bail!(
+            "--out and --preview name the same file {}",
+            args.out.display()
+        );
     }
     let options = PlanOptions {
         margin_mm: args.margin_mm,

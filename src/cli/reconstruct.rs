@@ -256,7 +256,11 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
 
 /// Refuses outputs that are folders, in missing folders, or inputs (calibration.json,
 /// scan.json, frames, ...), before anything is read.
-fn check_outputs(out: &Path, calibration: &LoadedCalibration, scan: &LoadedScan) -> anyhow::Result<()> {
+fn check_outputs(
+    out: &Path,
+    calibration: &LoadedCalibration,
+    scan: &LoadedScan,
+) -> anyhow::Result<()> {
     let (mhd, raw) = crate::io::mhd::volume_paths(out);
     let previews = crate::io::png::slice_preview_paths(out);
     let mut outputs = vec![(raw.as_path(), "--out"), (mhd.as_path(), "--out (header)")];
@@ -264,7 +268,10 @@ fn check_outputs(out: &Path, calibration: &LoadedCalibration, scan: &LoadedScan)
     let mut inputs = scan.input_files();
     inputs.push(calibration.path.clone());
     // A folder given as --out would otherwise become `r.raw` beside it.
-    let outputs = [(out, "--out")].into_iter().chain(outputs).collect::<Vec<_>>();
+    let outputs = [(out, "--out")]
+        .into_iter()
+        .chain(outputs)
+        .collect::<Vec<_>>();
     crate::io::outputs::check_file_outputs(&outputs, &inputs)?;
     Ok(())
 }

@@ -393,12 +393,8 @@ pub fn poses_from_joints(
         .robot
         .as_ref()
         .with_context(|| format!("{what}: the setup has no \"robot\" (base_pose, holder_in_flange) for forward kinematics"))?;
-    let mut model = match &robot.urdf {
-        Some(urdf) => RobotModel::load(Path::new(urdf), PANDA_FLANGE_LINK, PANDA_HOLDER_LINK)?,
-        None => RobotModel::builtin_panda(),
-    };
+    let mut model = robot_model(setup)?;
     model.set_holder_in_flange(&Pose::from_json(&robot.holder_in_flange).iso);
-    check_joint_limits(&model, joints, what)?;
     let base = Pose::from_json(&robot.base_pose);
     Ok(joints
         .iter()
@@ -459,6 +455,14 @@ fn scan_inputs(args: &ScanArgs) -> Vec<PathBuf> {
     inputs
 }
 
+/// The setup's robot model: its URDF, or the built-in Panda.
+fn robot_model(setup: &Setup) -> anyhow::Result<RobotModel> {
+    Ok(match setup.robot.as_ref().and_then(|r| r.urdf.as_ref()) {
+        Some(urdf) => RobotModel::load(Path::new(urdf), PANDA_FLANGE_LINK, PANDA_HOLDER_LINK)?,
+        None => RobotModel::builtin_panda(),
+    })
+}
+
 /// `robct scan --import`: scan.json for a folder of real frames and their joint readings.
 fn run_import(
     ctx: &Context,
@@ -500,7 +504,9 @@ fn run_import(
             files.len()
         );
     }
-    let poses = poses_from_joints(&setup, &joints, &joints_path.display().to_string())?;
+    let what = joints_path.display().to_string();
+    check_joint_limits(&robot_model(&setup)?, &joints, &what)?;
+    let poses = poses_from_joints(&setup, &joints, &what)?;
     let d = &setup.detector;
     let manifest_path = args.out.join("scan.json");
     let mut inputs = scan_inputs(args);
@@ -521,7 +527,11 @@ fn run_import(
     }
     bar.finish_and_clear();
     if unreadable.len() == files.len() {
-        bail!("no frame of {} can be read: {}", frames_dir.display(), unreadable.join("; "));
+        bail!(
+            "no frame of {} can be read: {}",
+            frames_dir.display(),
+            unreadable.join("; ")
+        );
     }
     for problem in &unreadable {
         eprintln!("warning: {problem}");

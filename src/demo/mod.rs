@@ -3,5 +3,5 @@
 
 mod figure;
 
-pub use figure::write_side_by_side;
 pub use crate::io::staging::StagingDir;
+pub use figure::write_side_by_side;

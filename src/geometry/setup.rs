@@ -94,7 +94,11 @@ impl Detector {
 
     /// Checks that the numbers make sense; `what` names the file for the message.
     pub fn validate(&self, what: &str) -> Result<()> {
-        if self.cols == 0 || self.rows == 0 || self.cols > MAX_DETECTOR_PX || self.rows > MAX_DETECTOR_PX {
+        if self.cols == 0
+            || self.rows == 0
+            || self.cols > MAX_DETECTOR_PX
+            || self.rows > MAX_DETECTOR_PX
+        {
             return Err(Error::invalid(format!(
                 "{what}: detector.cols and detector.rows must be 1 to {MAX_DETECTOR_PX} (got {} × {})",
                 self.cols, self.rows
@@ -108,11 +112,7 @@ impl Detector {
                 crate::io::tiff::MAX_TIFF_PIXELS
             )));
         }
-        if !self
-            .pixel_mm
-            .iter()
-            .all(|&p| p > 0.0 && p <= MAX_PIXEL_MM)
-        {
+        if !self.pixel_mm.iter().all(|&p| p > 0.0 && p <= MAX_PIXEL_MM) {
             return Err(Error::invalid(format!(
                 "{what}: detector.pixel_mm must be positive and at most {MAX_PIXEL_MM} mm (got {:?})",
                 self.pixel_mm

@@ -82,7 +82,10 @@ impl Holder {
         if self.spheres_mm.len() > MAX_SPHERES {
             return Err(Error::file(
                 path,
-                format!("spheres_mm lists {} spheres, more than {MAX_SPHERES}", self.spheres_mm.len()),
+                format!(
+                    "spheres_mm lists {} spheres, more than {MAX_SPHERES}",
+                    self.spheres_mm.len()
+                ),
             ));
         }
         if let Some(i) = self
@@ -124,7 +127,10 @@ impl Holder {
         }
         let a = &self.attenuation_per_mm;
         if !(a.aluminium >= 0.0 && a.aluminium.is_finite() && a.pla >= 0.0 && a.pla.is_finite()) {
-            return Err(Error::file(path, "attenuation_per_mm must be finite and ≥ 0"));
+            return Err(Error::file(
+                path,
+                "attenuation_per_mm must be finite and ≥ 0",
+            ));
         }
         Ok(())
     }
@@ -134,7 +140,10 @@ impl Holder {
         let s = &self.spheres_mm;
         (0..s.len()).find_map(|i| {
             (i + 1..s.len()).find_map(|j| {
-                let gap = (0..3).map(|k| (s[i][k] - s[j][k]).powi(2)).sum::<f64>().sqrt();
+                let gap = (0..3)
+                    .map(|k| (s[i][k] - s[j][k]).powi(2))
+                    .sum::<f64>()
+                    .sqrt();
                 (gap < self.sphere_diameter_mm).then_some((i, j, gap))
             })
         })

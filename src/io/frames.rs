@@ -39,7 +39,9 @@ impl ClampedTally {
         use std::sync::atomic::Ordering::Relaxed;
         let (pixels, frames) = (self.pixels.load(Relaxed), self.frames.load(Relaxed));
         (pixels > 0).then(|| {
-            format!("warning: {pixels} pixels in {frames} frames carried no signal and were clamped")
+            format!(
+                "warning: {pixels} pixels in {frames} frames carried no signal and were clamped"
+            )
         })
     }
 }

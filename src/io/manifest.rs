@@ -222,7 +222,12 @@ impl LoadedScan {
             files.push(self.dir.join(p));
         }
         let m = &self.manifest;
-        let named = m.frames.iter().map(|f| &f.file).chain(&m.flat).chain(&m.dark);
+        let named = m
+            .frames
+            .iter()
+            .map(|f| &f.file)
+            .chain(&m.flat)
+            .chain(&m.dark);
         files.extend(named.map(|f| self.dir.join(f)));
         files.extend(m.setup.referenced_files());
         files

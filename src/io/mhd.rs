@@ -99,16 +99,25 @@ pub fn read_volume(path: &Path) -> Result<Volume> {
         None => vec![0.0; 3],
     };
     if size.contains(&0) {
-        return Err(Error::file(&mhd, format!("DimSize {size:?} has an empty axis")));
+        return Err(Error::file(
+            &mhd,
+            format!("DimSize {size:?} has an empty axis"),
+        ));
     }
-    if !spacing.iter().all(|s| (MIN_VOXEL_MM..=MAX_VOXEL_MM).contains(s)) {
+    if !spacing
+        .iter()
+        .all(|s| (MIN_VOXEL_MM..=MAX_VOXEL_MM).contains(s))
+    {
         return Err(Error::file(
             &mhd,
             format!("ElementSpacing {spacing:?} must be {MIN_VOXEL_MM} to {MAX_VOXEL_MM} mm along every axis"),
         ));
     }
     if !offset.iter().all(|o| o.is_finite()) {
-        return Err(Error::file(&mhd, format!("Offset {offset:?} is not finite")));
+        return Err(Error::file(
+            &mhd,
+            format!("Offset {offset:?} is not finite"),
+        ));
     }
     if let Some(m) = fields.get("TransformMatrix") {
         let m: Vec<f64> = numbers(&mhd, "TransformMatrix", m, 9)?;
@@ -204,6 +213,21 @@ mod tests {
         assert!(header.contains("DimSize = 5 4 3") && header.contains("ElementDataFile = vol.raw"));
         assert_eq!(read_volume(&out).unwrap(), vol);
         assert_eq!(std::fs::metadata(&out).unwrap().len(), 60 * 4);
+    }
+
+    #[test]
+    fn a_failed_raw_write_leaves_no_old_header_beside_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("v.raw");
+        let old = Volume::zeros(VolumeGrid::centred([2, 2, 2], 1.0, [0.0; 3]).unwrap());
+        write_volume(&out, &old).unwrap();
+        // The raw name taken by a non-empty folder: the rename of the new raw fails.
+        std::fs::remove_file(&out).unwrap();
+        std::fs::create_dir(&out).unwrap();
+        std::fs::write(out.join("x"), "x").unwrap();
+        let new = Volume::zeros(VolumeGrid::centred([3, 3, 3], 1.0, [0.0; 3]).unwrap());
+        assert!(write_volume(&out, &new).is_err());
+        assert!(!dir.path().join("v.mhd").exists());
     }
 
     #[test]

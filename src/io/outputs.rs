@@ -89,7 +89,10 @@ mod tests {
         let err = check_file_outputs(&[(&missing, "--preview")], &[])
             .unwrap_err()
             .to_string();
-        assert!(err.contains("nowhere") && err.contains("does not exist"), "{err}");
+        assert!(
+            err.contains("nowhere") && err.contains("does not exist"),
+            "{err}"
+        );
         let folder = dir.path().join("sub");
         assert!(check_file_outputs(&[(&folder, "--out")], &[]).is_err());
     }

@@ -47,19 +47,31 @@ fn clean_stale(parent: &Path, name: &str, target: &Path) -> Result<()> {
             "old" if !target.exists() => {
                 std::fs::rename(&path, target).map_err(|e| Error::io(target, e))?
             }
-            "partial" | "old" => {
-                std::fs::remove_dir_all(&path).map_err(|e| Error::io(&path, e))?
-            }
+            "partial" | "old" => std::fs::remove_dir_all(&path).map_err(|e| Error::io(&path, e))?,
             _ => {}
         }
     }
     Ok(())
 }
 
+/// The canonical folder and the name of `target`.
+fn parent_and_name(target: &Path) -> Result<(PathBuf, String)> {
+    let resolved = canonical(target);
+    let name = resolved
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .ok_or_else(|| Error::file(target, "cannot stage a folder without a name"))?;
+    let parent = resolved.parent().unwrap_or(Path::new("/")).to_path_buf();
+    Ok((parent, name))
+}
+
 impl StagingDir {
     /// Prepares to write `target`. An existing non-empty `target` is refused unless
     /// `force` (then it is replaced at [`StagingDir::finish`], not before).
     pub fn new(target: &Path, force: bool) -> Result<StagingDir> {
+        // Leftovers of killed runs go even when this run is refused.
+        let (parent, name) = parent_and_name(target)?;
+        clean_stale(&parent, &name, &parent.join(&name))?;
         if target.exists() {
             if !target.is_dir() {
                 return Err(Error::file(target, "exists and is not a folder"));
@@ -84,12 +96,8 @@ impl StagingDir {
         if target.exists() && !target.is_dir() {
             return Err(Error::file(target, "exists and is not a folder"));
         }
-        let resolved = canonical(target);
-        let name = resolved
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .ok_or_else(|| Error::file(target, "cannot stage a folder without a name"))?;
-        let parent = resolved.parent().unwrap_or(Path::new("/")).to_path_buf();
+        let (parent, name) = parent_and_name(target)?;
+        let resolved = parent.join(&name);
         std::fs::create_dir_all(&parent).map_err(|e| Error::io(&parent, e))?;
         clean_stale(&parent, &name, &resolved)?;
         let pid = std::process::id();
@@ -126,12 +134,14 @@ impl StagingDir {
     /// run if this one dies in between) and removed afterwards.
     pub fn finish_keeping(self, keep: impl Fn(&std::ffi::OsStr) -> bool) -> Result<PathBuf> {
         if self.target.is_dir() {
-            let entries = std::fs::read_dir(&self.target).map_err(|e| Error::io(&self.target, e))?;
+            let entries =
+                std::fs::read_dir(&self.target).map_err(|e| Error::io(&self.target, e))?;
             for entry in entries.flatten() {
                 let name = entry.file_name();
                 let moved = self.staging.join(&name);
                 if keep(&name) && !moved.exists() {
-                    std::fs::rename(entry.path(), &moved).map_err(|e| Error::io(entry.path(), e))?;
+                    std::fs::rename(entry.path(), &moved)
+                        .map_err(|e| Error::io(entry.path(), e))?;
                 }
             }
             std::fs::rename(&self.target, &self.parked).map_err(|e| Error::io(&self.target, e))?;
@@ -182,10 +192,11 @@ mod tests {
         assert!(target.join("scan.json").exists());
         std::fs::write(staging.path().join("scan.json"), "new").unwrap();
         std::fs::write(target.join("notes.txt"), "mine").unwrap();
-        let done = staging
-            .finish_keeping(|n| n == "notes.txt")
-            .unwrap();
-        assert_eq!(std::fs::read_to_string(done.join("scan.json")).unwrap(), "new");
+        let done = staging.finish_keeping(|n| n == "notes.txt").unwrap();
+        assert_eq!(
+            std::fs::read_to_string(done.join("scan.json")).unwrap(),
+            "new"
+        );
         assert!(done.join("notes.txt").exists());
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
     }

@@ -59,7 +59,9 @@ pub fn decode_tiff<R: std::io::Read + Seek>(
     if cols as u64 * rows as u64 > MAX_TIFF_PIXELS {
         return Err(Error::file(
             path,
-            format!("TIFF declares {cols} × {rows} pixels, more than robct reads ({MAX_TIFF_PIXELS})"),
+            format!(
+                "TIFF declares {cols} × {rows} pixels, more than robct reads ({MAX_TIFF_PIXELS})"
+            ),
         ));
     }
     let bits_per_sample = match decoder.colortype().map_err(bad)? {
@@ -242,7 +244,10 @@ mod tests {
         let p = dir.path().join("bomb.tif");
         std::fs::write(&p, bomb(1_000_000, 1_000_000)).unwrap();
         let err = read_tiff(&p).unwrap_err().to_string();
-        assert!(err.contains("bomb.tif") && err.contains("1000000 × 1000000"), "{err}");
+        assert!(
+            err.contains("bomb.tif") && err.contains("1000000 × 1000000"),
+            "{err}"
+        );
         let err = read_tiff_frame(&p, Some((8, 4))).unwrap_err().to_string();
         assert!(err.contains("detector is 8 × 4"), "{err}");
         // The right size but too few bytes in the strip: an error, not a panic.

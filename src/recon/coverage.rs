@@ -7,7 +7,8 @@ use nalgebra::Point3;
 
 /// Sample points per axis over the volume (its corner voxel centres included).
 const SAMPLES_PER_AXIS: usize = 9;
-/// Below this share of the volume inside at least one frame's beam, a warning is given.
+/// Below this share of the volume inside at least one frame's beam (or of the frames
+/// seeing a voxel, on average), a warning is given.
 const MIN_SEEN_SHARE: f64 = 0.5;
 
 /// What the rays of a scan see of a volume.
@@ -35,7 +36,13 @@ fn on_detector(g: &ProjectionGeometry, p: &Point3<f64>) -> bool {
 fn rays_through(g: &ProjectionGeometry, grid: &VolumeGrid) -> u64 {
     let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
     for corner in 0..8 {
-        let idx = |a: usize| if corner >> a & 1 == 1 { grid.size[a] - 1 } else { 0 };
+        let idx = |a: usize| {
+            if corner >> a & 1 == 1 {
+                grid.size[a] - 1
+            } else {
+                0
+            }
+        };
         let p = grid.voxel_centre_mm(idx(0), idx(1), idx(2));
         let Some((c, r)) = g.project(&p) else {
             return (g.cols * g.rows) as u64;
@@ -104,6 +111,13 @@ impl Coverage {
                 100.0 * self.seen_share
             ));
         }
+        if self.mean_frame_share < MIN_SEEN_SHARE {
+            warnings.push(format!(
+                "warning: a voxel is inside the beam in only {:.0} % of the frames on average; \
+                 the volume reaches far outside the field of view",
+                100.0 * self.mean_frame_share
+            ));
+        }
         if (self.rays_through as u128) < grid.len() as u128 {
             warnings.push(format!(
                 "warning: only {} rays ({:.1} % of the frames' pixels) cross the volume for its {} voxels: \
@@ -139,12 +153,34 @@ mod tests {
         let c = coverage(&g, &inside);
         assert_eq!(c.seen_share, 1.0);
         assert!(c.check(&inside).unwrap().is_empty(), "{c:?}");
-        let far = VolumeGrid::centred([32; 3], 0.5, [1000.0, 0.0, 0.0]).unwrap();
+        // Far along the turn axis w: no frame's beam ever reaches it.
+        let far = VolumeGrid::centred([32; 3], 0.5, [0.0, 0.0, 1000.0]).unwrap();
         let c = coverage(&g, &far);
         assert_eq!(c.seen_share, 0.0);
-        assert!(c.check(&far).unwrap_err().to_string().contains("outside every"));
+        assert!(c
+            .check(&far)
+            .unwrap_err()
+            .to_string()
+            .contains("outside every"));
+        // Far out in the turn plane: crossed only by the central rays of the frames that
+        // look along it, which is worth a warning, not a result that looks ordinary.
+        let side = VolumeGrid::centred([32; 3], 0.5, [1000.0, 0.0, 0.0]).unwrap();
+        let warnings = coverage(&g, &side).check(&side).unwrap();
+        assert!(
+            warnings.iter().any(|w| w.contains("of the frames")),
+            "{warnings:?}"
+        );
+        let c = coverage(&g, &far);
+        assert_eq!(c.seen_share, 0.0);
+        assert!(c
+            .check(&far)
+            .unwrap_err()
+            .to_string()
+            .contains("outside every"));
         let tiny = VolumeGrid::centred([32; 3], 1e-4, [0.0; 3]).unwrap();
-        let warnings = coverage(&g, &tiny).check(&tiny).unwrap_or_else(|e| vec![e.to_string()]);
+        let warnings = coverage(&g, &tiny)
+            .check(&tiny)
+            .unwrap_or_else(|e| vec![e.to_string()]);
         assert!(!warnings.is_empty());
     }
 }

@@ -205,7 +205,9 @@ pub fn parse_ply(bytes: &[u8]) -> std::result::Result<Vec<Point3<f64>>, String> 
         let overflow = || "PLY element sizes overflow".to_string();
         let skip = elements[..vertex_index]
             .iter()
-            .try_fold(0usize, |sum, e| sum.checked_add(e.count.checked_mul(row_size(e))?))
+            .try_fold(0usize, |sum, e| {
+                sum.checked_add(e.count.checked_mul(row_size(e))?)
+            })
             .ok_or_else(overflow)?;
         let stride = row_size(vertex);
         let mut offsets = Vec::with_capacity(vertex.properties.len());

@@ -128,17 +128,26 @@ struct FramePart {
     attenuation_per_mm: f64,
 }
 
+/// The most rays per pixel along an axis (64² = 4096 rays a pixel).
+const MAX_SUPERSAMPLE: usize = 64;
+/// The widest blur (σ, pixels) — its kernel spans 8 σ.
+const MAX_BLUR_PX: f64 = 1000.0;
+
 impl Renderer {
     /// A renderer for `holder` (None: the sample alone) carrying `sample`.
     pub fn new(holder: Option<&Holder>, sample: Sample, options: RenderOptions) -> Result<Self> {
-        if options.supersample == 0 || options.sample_supersample == 0 || options.bin == 0 {
-            return Err(Error::invalid(
-                "supersample, sample supersample and bin must be at least 1",
-            ));
-        }
-        if !(options.blur_sigma_px >= 0.0 && options.blur_sigma_px.is_finite()) {
+        let rays = 1..=MAX_SUPERSAMPLE;
+        if !rays.contains(&options.supersample)
+            || !rays.contains(&options.sample_supersample)
+            || options.bin == 0
+        {
             return Err(Error::invalid(format!(
-                "blur sigma must be a non-negative number of pixels (got {})",
+                "supersample and sample supersample must be 1 to {MAX_SUPERSAMPLE}, bin at least 1"
+            )));
+        }
+        if !(options.blur_sigma_px >= 0.0 && options.blur_sigma_px <= MAX_BLUR_PX) {
+            return Err(Error::invalid(format!(
+                "blur sigma must be 0 to {MAX_BLUR_PX} pixels (got {})",
                 options.blur_sigma_px
             )));
         }

@@ -45,7 +45,11 @@ pub fn poses(dir: &Path, n: usize) -> PathBuf {
     let list: Vec<Value> = (0..n)
         .map(|i| json!({"rz_ry_rx_deg": [0, i as f64 * 360.0 / n as f64, 90], "t_mm": [0, 0, 400]}))
         .collect();
-    write(dir, &format!("poses{n}.json"), &json!({ "poses": list }).to_string())
+    write(
+        dir,
+        &format!("poses{n}.json"),
+        &json!({ "poses": list }).to_string(),
+    )
 }
 
 /// `robct scan` of `n` frames (no sample, one thread) into `out`, with extra flags.
@@ -59,7 +63,16 @@ pub fn scan_command(dir: &Path, out: &Path, n: usize, extra: &[&str]) -> Command
         .arg(setup)
         .arg("--out")
         .arg(out)
-        .args(["--bin", "2", "--phantom", "none", "--threads", "1", "--supersample", "1"])
+        .args([
+            "--bin",
+            "2",
+            "--phantom",
+            "none",
+            "--threads",
+            "1",
+            "--supersample",
+            "1",
+        ])
         .args(extra);
     c
 }
