@@ -11,7 +11,7 @@ mod solver;
 
 pub use benchmark::{ProjectorCase, ProjectorTimings};
 pub use circular::{circular_geometries, circular_pose};
-pub use joseph::JosephProjector;
+pub use joseph::{cpu_features, JosephProjector, KernelCounts, SimdPath};
 pub use operator::LinearOperator;
 pub use reconstruct::{
     memory_needed_bytes, reconstruct, reconstruct_with_progress, ReconstructOptions, SolverKind,

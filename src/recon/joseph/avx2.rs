@@ -1,0 +1,643 @@
+//! The AVX2 kernels: eight rays of a detector row in 256-bit lanes.
+//!
+//! - Ray setup: four pixels at a time in f64 lanes with the scalar setup's IEEE
+//!   operations; the rounding and end checks are the scalar code's own
+//!   ([`super::rays::finish`]), so the rays are the scalar rays bit for bit.
+//! - Forward: on each plane that all eight rays visit and whose footprints fit a window
+//!   of 16 floats per volume row (rows b, b + 1 and, where some rays crossed into the next
+//!   row, b + 2), the rows are loaded whole and the samples picked by permutes; other
+//!   planes use masked gathers.
+//! - Back: on such planes the weights are spread to their window positions (an `expand`
+//!   built from a rank table and permutes, even and odd lanes apart where neighbours
+//!   share a voxel) and each row window is added to memory once; other planes go ray by
+//!   ray.
+
+use super::rays::{empty_ray, finish as finish_ray};
+use super::{FrameRays, Ray, LANES, OTHER_AXES};
+use std::arch::x86_64::*;
+
+
+/// Per-lane constants of eight rays that share a driving axis.
+pub(super) struct Lanes {
+    pub a0: __m256,
+    pub da: __m256,
+    pub b0: __m256,
+    pub db: __m256,
+    pub t_lo: __m256i,
+    pub t_hi: __m256i,
+    /// Planes any lane visits: `first..=last` (empty when first > last).
+    pub first: i32,
+    pub last: i32,
+    /// Planes every lane visits: `common_lo..=common_hi`.
+    pub common_lo: i32,
+    pub common_hi: i32,
+}
+
+#[target_feature(enable = "avx2")]
+pub(super) fn load(rays: &[Ray; LANES]) -> Lanes {
+    let lanes = |f: fn(&Ray) -> f32| {
+        let mut v = [0.0f32; LANES];
+        for (o, r) in v.iter_mut().zip(rays) {
+            *o = f(r);
+        }
+        v
+    };
+    let (a0, da, b0, db) = (
+        lanes(|r| r.a0),
+        lanes(|r| r.da),
+        lanes(|r| r.b0),
+        lanes(|r| r.db),
+    );
+    let mut t_lo = [0i32; LANES];
+    let mut t_hi = [0i32; LANES];
+    let (mut first, mut last) = (i32::MAX, i32::MIN);
+    let (mut common_lo, mut common_hi) = (i32::MIN, i32::MAX);
+    for (lane, r) in rays.iter().enumerate() {
+        t_lo[lane] = r.t_lo;
+        t_hi[lane] = r.t_hi;
+        if r.t_lo <= r.t_hi {
+            first = first.min(r.t_lo);
+            last = last.max(r.t_hi);
+        }
+        common_lo = common_lo.max(r.t_lo);
+        common_hi = common_hi.min(r.t_hi);
+    }
+    // SAFETY: unaligned loads from local arrays of eight elements.
+    unsafe {
+        Lanes {
+            a0: _mm256_loadu_ps(a0.as_ptr()),
+            da: _mm256_loadu_ps(da.as_ptr()),
+            b0: _mm256_loadu_ps(b0.as_ptr()),
+            db: _mm256_loadu_ps(db.as_ptr()),
+            t_lo: _mm256_loadu_si256(t_lo.as_ptr() as *const __m256i),
+            t_hi: _mm256_loadu_si256(t_hi.as_ptr() as *const __m256i),
+            first,
+            last,
+            common_lo,
+            common_hi,
+        }
+    }
+}
+
+/// (ia, ib, fa, fb) of all lanes at plane t, with the scalar kernel's arithmetic.
+#[target_feature(enable = "avx2")]
+#[inline]
+pub(super) fn coords(l: &Lanes, t: i32) -> (__m256i, __m256i, __m256, __m256) {
+    let tf = _mm256_set1_ps(t as f32);
+    let a = _mm256_add_ps(l.a0, _mm256_mul_ps(tf, l.da));
+    let b = _mm256_add_ps(l.b0, _mm256_mul_ps(tf, l.db));
+    let ia = _mm256_cvttps_epi32(a);
+    let ib = _mm256_cvttps_epi32(b);
+    let fa = _mm256_sub_ps(a, _mm256_cvtepi32_ps(ia));
+    let fb = _mm256_sub_ps(b, _mm256_cvtepi32_ps(ib));
+    (ia, ib, fa, fb)
+}
+
+/// Bilinear interpolation of the four corner samples.
+#[target_feature(enable = "avx2")]
+#[inline]
+pub(super) fn bilinear(
+    v00: __m256,
+    v10: __m256,
+    v01: __m256,
+    v11: __m256,
+    fa: __m256,
+    fb: __m256,
+) -> __m256 {
+    let v0 = _mm256_add_ps(v00, _mm256_mul_ps(fa, _mm256_sub_ps(v10, v00)));
+    let v1 = _mm256_add_ps(v01, _mm256_mul_ps(fa, _mm256_sub_ps(v11, v01)));
+    _mm256_add_ps(v0, _mm256_mul_ps(fb, _mm256_sub_ps(v1, v0)))
+}
+
+/// The samples of all lanes at plane t; lanes outside their own plane range are
+/// masked off (no load) and give 0.
+///
+/// # Safety
+/// Every lane's footprint at its own planes must lie inside the volume at `p`.
+#[target_feature(enable = "avx2")]
+#[inline]
+pub(super) unsafe fn gather_sample(
+    p: *const f32,
+    l: &Lanes,
+    t: i32,
+    sd: usize,
+    sb: usize,
+) -> __m256 {
+    let tv = _mm256_set1_epi32(t);
+    let outside = _mm256_or_si256(
+        _mm256_cmpgt_epi32(l.t_lo, tv),
+        _mm256_cmpgt_epi32(tv, l.t_hi),
+    );
+    let mask = _mm256_castsi256_ps(_mm256_xor_si256(outside, _mm256_set1_epi32(-1)));
+    let (ia, ib, fa, fb) = coords(l, t);
+    let idx = _mm256_add_epi32(
+        _mm256_add_epi32(ia, _mm256_mullo_epi32(ib, _mm256_set1_epi32(sb as i32))),
+        _mm256_set1_epi32(t * sd as i32),
+    );
+    let zero = _mm256_setzero_ps();
+    // SAFETY: only lanes inside their verified plane range load.
+    unsafe {
+        let v00 = _mm256_mask_i32gather_ps::<4>(zero, p, idx, mask);
+        let v10 = _mm256_mask_i32gather_ps::<4>(zero, p.add(1), idx, mask);
+        let v01 = _mm256_mask_i32gather_ps::<4>(zero, p.add(sb), idx, mask);
+        let v11 = _mm256_mask_i32gather_ps::<4>(zero, p.add(sb + 1), idx, mask);
+        bilinear(v00, v10, v01, v11, fa, fb)
+    }
+}
+
+/// The lane sums times each ray's step length.
+#[target_feature(enable = "avx2")]
+pub(super) fn finish(acc: __m256, rays: &[Ray; LANES]) -> [f32; LANES] {
+    let mut out = [0.0f32; LANES];
+    // SAFETY: unaligned store into a local array of eight elements.
+    unsafe { _mm256_storeu_ps(out.as_mut_ptr(), acc) };
+    for (o, r) in out.iter_mut().zip(rays) {
+        *o *= r.weight_mm;
+    }
+    out
+}
+
+/// `-x` (a sign flip, as the scalar negation).
+#[target_feature(enable = "avx2")]
+#[inline]
+fn neg(x: __m256d) -> __m256d {
+    _mm256_xor_pd(x, _mm256_set1_pd(-0.0))
+}
+
+/// `|x|`.
+#[target_feature(enable = "avx2")]
+#[inline]
+fn abs(x: __m256d) -> __m256d {
+    _mm256_andnot_pd(_mm256_set1_pd(-0.0), x)
+}
+
+/// As the scalar `clip`, per lane; `None` where a lane's bounds come out NaN (the scalar
+/// `max`/`min` treat NaN differently from the instructions).
+#[target_feature(enable = "avx2")]
+#[inline]
+fn clip(lo: &mut __m256d, hi: &mut __m256d, c0: __m256d, dc: __m256d, upper: f64) -> Option<()> {
+    let zero = _mm256_setzero_pd();
+    let upper = _mm256_set1_pd(upper);
+    let flat = _mm256_cmp_pd::<_CMP_EQ_OQ>(dc, zero);
+    let inv = _mm256_div_pd(_mm256_set1_pd(1.0), dc);
+    let t1 = _mm256_mul_pd(neg(c0), inv);
+    let t2 = _mm256_mul_pd(_mm256_sub_pd(upper, c0), inv);
+    let nan = _mm256_cmp_pd::<_CMP_UNORD_Q>(t1, t2);
+    if _mm256_movemask_pd(_mm256_andnot_pd(flat, nan)) != 0 {
+        return None;
+    }
+    let rising = _mm256_cmp_pd::<_CMP_GT_OQ>(dc, zero);
+    let tmin = _mm256_blendv_pd(t2, t1, rising);
+    let tmax = _mm256_blendv_pd(t1, t2, rising);
+    let new_lo = _mm256_max_pd(*lo, tmin);
+    let new_hi = _mm256_min_pd(*hi, tmax);
+    // dc == 0: the line keeps c0; empty unless 0 <= c0 <= upper.
+    let within = _mm256_and_pd(
+        _mm256_cmp_pd::<_CMP_GE_OQ>(c0, zero),
+        _mm256_cmp_pd::<_CMP_LE_OQ>(c0, upper),
+    );
+    let out = _mm256_andnot_pd(within, flat);
+    *lo = _mm256_blendv_pd(new_lo, *lo, flat);
+    *hi = _mm256_blendv_pd(new_hi, *hi, flat);
+    *lo = _mm256_blendv_pd(*lo, _mm256_set1_pd(f64::INFINITY), out);
+    *hi = _mm256_blendv_pd(*hi, _mm256_set1_pd(f64::NEG_INFINITY), out);
+    Some(())
+}
+
+/// The rays of pixels (col + lane, row), lane 0..4: their driving axis and rays, or `None`
+/// where the scalar code must do it (mixed driving axes, a ray parallel to a plane of its
+/// driving axis, NaNs in the clipping).
+#[target_feature(enable = "avx2")]
+fn rays4(
+    frame: &FrameRays,
+    n: [usize; 3],
+    voxel_mm: [f64; 3],
+    col: usize,
+    row: usize,
+) -> Option<(usize, [Ray; 4])> {
+    let c = _mm256_add_pd(
+        _mm256_set1_pd(col as f64),
+        _mm256_setr_pd(0.0, 1.0, 2.0, 3.0),
+    );
+    let r = row as f64;
+    let mut pixel = [_mm256_setzero_pd(); 3];
+    for (i, p) in pixel.iter_mut().enumerate() {
+        *p = _mm256_add_pd(
+            _mm256_add_pd(
+                _mm256_set1_pd(frame.origin[i]),
+                _mm256_mul_pd(c, _mm256_set1_pd(frame.u[i])),
+            ),
+            _mm256_set1_pd(r * frame.v[i]),
+        );
+    }
+    let mut start = pixel;
+    let mut dir = [_mm256_setzero_pd(); 3];
+    for i in 0..3 {
+        if frame.cone {
+            start[i] = _mm256_set1_pd(frame.source[i]);
+            dir[i] = _mm256_sub_pd(pixel[i], start[i]);
+        } else {
+            dir[i] = _mm256_set1_pd(frame.direction[i]);
+        }
+    }
+    let mag = [abs(dir[0]), abs(dir[1]), abs(dir[2])];
+    let x_driven = _mm256_movemask_pd(_mm256_and_pd(
+        _mm256_cmp_pd::<_CMP_GE_OQ>(mag[0], mag[1]),
+        _mm256_cmp_pd::<_CMP_GE_OQ>(mag[0], mag[2]),
+    ));
+    let y_driven = !x_driven & _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_GE_OQ>(mag[1], mag[2]));
+    let axis = match (x_driven, y_driven & 0xF) {
+        (0xF, _) => 0,
+        (_, 0xF) => 1,
+        (0, 0) => 2,
+        _ => return None,
+    };
+    let (ia, ib) = OTHER_AXES[axis];
+    let zero = _mm256_setzero_pd();
+    if _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_NEQ_OQ>(dir[axis], zero)) != 0xF {
+        return None;
+    }
+    let inv = _mm256_div_pd(_mm256_set1_pd(1.0), dir[axis]);
+    let da = _mm256_mul_pd(dir[ia], inv);
+    let db = _mm256_mul_pd(dir[ib], inv);
+    let a0 = _mm256_sub_pd(start[ia], _mm256_mul_pd(start[axis], da));
+    let b0 = _mm256_sub_pd(start[ib], _mm256_mul_pd(start[axis], db));
+    let mut lo = _mm256_set1_pd(1.0);
+    let mut hi = _mm256_set1_pd(n[axis] as f64);
+    clip(&mut lo, &mut hi, a0, da, n[ia] as f64 + 1.0)?;
+    clip(&mut lo, &mut hi, b0, db, n[ib] as f64 + 1.0)?;
+    if frame.cone {
+        let t_source = start[axis];
+        let t_pixel = _mm256_add_pd(start[axis], dir[axis]);
+        if _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_UNORD_Q>(t_source, t_pixel)) != 0 {
+            return None;
+        }
+        lo = _mm256_max_pd(lo, _mm256_min_pd(t_source, t_pixel));
+        hi = _mm256_min_pd(hi, _mm256_max_pd(t_source, t_pixel));
+    }
+    let mut norm2 = zero;
+    for (&d, &mm) in dir.iter().zip(&voxel_mm) {
+        let d_mm = _mm256_mul_pd(d, _mm256_set1_pd(mm));
+        norm2 = _mm256_add_pd(norm2, _mm256_mul_pd(d_mm, d_mm));
+    }
+    let weight = _mm256_mul_pd(_mm256_sqrt_pd(norm2), abs(inv));
+    let mut lanes = [[0.0f64; 4]; 7];
+    // SAFETY: unaligned stores into local arrays of four elements.
+    unsafe {
+        for (out, v) in lanes.iter_mut().zip([lo, hi, a0, da, b0, db, weight]) {
+            _mm256_storeu_pd(out.as_mut_ptr(), v);
+        }
+    }
+    let [lo, hi, a0, da, b0, db, weight] = lanes;
+    let mut rays = [Ray::default(); 4];
+    for (lane, ray) in rays.iter_mut().enumerate() {
+        // The scalar code's emptiness test (a NaN bound counts as empty too).
+        *ray = if lo[lane] <= hi[lane] {
+            let line = [a0[lane], da[lane], b0[lane], db[lane]];
+            finish_ray(axis, lo[lane], hi[lane], line, weight[lane], n)
+        } else {
+            empty_ray(axis)
+        };
+    }
+    Some((axis, rays))
+}
+
+/// The rays of pixels (col + lane, row), lane 0..8, bit for bit as the scalar setup, or
+/// `None` where the scalar code must do it.
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[target_feature(enable = "avx2")]
+pub(super) unsafe fn rays(
+    frame: &FrameRays,
+    n: [usize; 3],
+    voxel_mm: [f64; 3],
+    col: usize,
+    row: usize,
+) -> Option<[Ray; LANES]> {
+    let (axis_lo, low) = rays4(frame, n, voxel_mm, col, row)?;
+    let (axis_hi, high) = rays4(frame, n, voxel_mm, col + 4, row)?;
+    if axis_lo != axis_hi {
+        return None;
+    }
+    let mut rays = [Ray::default(); LANES];
+    rays[..4].copy_from_slice(&low);
+    rays[4..].copy_from_slice(&high);
+    Some(rays)
+}
+
+/// Where the eight lanes of one plane fall in a window of 16 floats per volume row: the
+/// window of rows b and b + 1 (b + 2 where some lanes sit one row higher) starts at float
+/// `start`; lane i's pair is at `rel[i]`, `rel[i] + 1` of rows `drow[i]`, `drow[i] + 1`
+/// (counted from b); `up` has all bits set in the lanes with `drow` = 1, `any_up` says
+/// whether there is one.
+struct Window {
+    start: usize,
+    rel: __m256i,
+    up: __m256,
+    any_up: bool,
+}
+
+/// The window of eight lanes (all visiting plane t) with footprints (ia, ib), or `None`
+/// where they do not fit one (spread over more than 14 voxels along a or 2 rows along b,
+/// or lanes not in order along a). Its start derives from a lane's footprint, which the
+/// ray setup verified in bounds, so the window starts inside the padded grid (at worst on
+/// the last padding voxel of the previous row).
+#[target_feature(enable = "avx2")]
+#[inline]
+fn window(ia: __m256i, ib: __m256i, t: i32, sd: usize, sb: usize) -> Option<Window> {
+    // Adjacent pixels: an end lane is the minimum (verified below).
+    let last = _mm256_extract_epi32::<7>(ia);
+    let a_min = _mm256_cvtsi256_si32(ia).min(last);
+    let b_min = _mm256_cvtsi256_si32(ib).min(_mm256_extract_epi32::<7>(ib));
+    let base = a_min - 1;
+    let rel = _mm256_sub_epi32(ia, _mm256_set1_epi32(base));
+    let drow = _mm256_sub_epi32(ib, _mm256_set1_epi32(b_min));
+    // Unsigned bounds (a lane below the minimum wraps to a huge value): rel <= 14 and
+    // drow <= 1 in every lane.
+    let rel_ok = _mm256_cmpeq_epi32(_mm256_max_epu32(rel, _mm256_set1_epi32(14)), _mm256_set1_epi32(14));
+    let one = _mm256_set1_epi32(1);
+    let drow_ok = _mm256_cmpeq_epi32(_mm256_max_epu32(drow, one), one);
+    if _mm256_movemask_ps(_mm256_castsi256_ps(_mm256_and_si256(rel_ok, drow_ok))) != 0xFF {
+        return None;
+    }
+    let up = _mm256_castsi256_ps(_mm256_cmpeq_epi32(drow, one));
+    Some(Window {
+        start: (t as usize * sd + b_min as usize * sb).wrapping_add(base as isize as usize),
+        rel,
+        up,
+        any_up: _mm256_movemask_ps(up) != 0,
+    })
+}
+
+/// The samples at window positions `rel` of a 16-float window (lo, hi): a permute of each
+/// half and a blend by `high` (the lanes with rel >= 8).
+#[target_feature(enable = "avx2")]
+#[inline]
+fn pick(lo: __m256, hi: __m256, rel: __m256i, high: __m256) -> __m256 {
+    _mm256_blendv_ps(
+        _mm256_permutevar8x32_ps(lo, rel),
+        _mm256_permutevar8x32_ps(hi, rel),
+        high,
+    )
+}
+
+/// Line integrals of eight rays that share a driving axis. On each plane that every ray
+/// visits and whose footprints fit a [`Window`], the rows are loaded as 16-float windows
+/// and the samples picked by permutes; other planes use masked gathers.
+///
+/// # Safety
+/// The CPU must support AVX2; every ray's planes must have their footprint inside
+/// `padded` (as the ray setup guarantees), and `padded` must extend WINDOW_SLACK (>= 16)
+/// floats past the grid.
+#[target_feature(enable = "avx2")]
+pub(super) unsafe fn forward_rays(
+    padded: &[f32],
+    rays: &[Ray; LANES],
+    sd: usize,
+    sb: usize,
+) -> [f32; LANES] {
+    let p = padded.as_ptr();
+    let l = load(rays);
+    let mut acc = _mm256_setzero_ps();
+    let one = _mm256_set1_epi32(1);
+    let seven = _mm256_set1_epi32(7);
+    for t in l.first..=l.last {
+        let all = t >= l.common_lo && t <= l.common_hi;
+        let (ia, ib, fa, fb) = coords(&l, t);
+        let Some(w) = all.then(|| window(ia, ib, t, sd, sb)).flatten() else {
+            // SAFETY: the caller's guarantee; lanes outside their planes do not load.
+            acc = _mm256_add_ps(acc, unsafe { gather_sample(p, &l, t, sd, sb) });
+            continue;
+        };
+        let rel1 = _mm256_add_epi32(w.rel, one);
+        let high = _mm256_castsi256_ps(_mm256_cmpgt_epi32(w.rel, seven));
+        let high1 = _mm256_castsi256_ps(_mm256_cmpgt_epi32(rel1, seven));
+        // SAFETY: the window starts inside the padded grid (see `window`); rows b and
+        // b + 1 hold a lane's footprint, row b + 2 is read only when some lane's footprint
+        // lies in rows b + 1 and b + 2; each window ends at most WINDOW_SLACK floats past
+        // the grid.
+        let row = |k: usize| unsafe {
+            let at = p.add(w.start + k * sb);
+            let (lo, hi) = (_mm256_loadu_ps(at), _mm256_loadu_ps(at.add(8)));
+            (pick(lo, hi, w.rel, high), pick(lo, hi, rel1, high1))
+        };
+        let (s00, s10) = row(0);
+        let (s01, s11) = row(1);
+        let (v00, v10, v01, v11) = if w.any_up {
+            let (s02, s12) = row(2);
+            (
+                _mm256_blendv_ps(s00, s01, w.up),
+                _mm256_blendv_ps(s10, s11, w.up),
+                _mm256_blendv_ps(s01, s02, w.up),
+                _mm256_blendv_ps(s11, s12, w.up),
+            )
+        } else {
+            (s00, s10, s01, s11)
+        };
+        acc = _mm256_add_ps(acc, bilinear(v00, v10, v01, v11, fa, fb));
+    }
+    finish(acc, rays)
+}
+
+/// For each byte m and bit position p: the number of set bits of m below p, i.e. the
+/// source lane of position p when lanes are spread to the set bits of m (an `expand`).
+static RANKS: [[u8; 8]; 256] = ranks();
+
+const fn ranks() -> [[u8; 8]; 256] {
+    let mut table = [[0u8; 8]; 256];
+    let mut m = 0;
+    while m < 256 {
+        let (mut p, mut rank) = (0, 0u8);
+        while p < 8 {
+            table[m][p] = rank;
+            rank += (m >> p & 1) as u8;
+            p += 1;
+        }
+        m += 1;
+    }
+    table
+}
+
+/// How to spread packed lanes to the set bits of a 16-bit position mask, as the two
+/// 8-float halves of a window: per half the source lanes and the positions kept.
+#[derive(Clone, Copy)]
+struct Spread {
+    from: [__m256i; 2],
+    keep: [__m256; 2],
+}
+
+#[target_feature(enable = "avx2")]
+#[inline]
+fn spread(mask: u32) -> Spread {
+    let bits = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
+    let half = |byte: u32, offset: i32| {
+        // SAFETY: an unaligned 8-byte load from a table row of eight bytes.
+        let ranks = unsafe { _mm_loadl_epi64(RANKS[byte as usize].as_ptr() as *const __m128i) };
+        let from = _mm256_add_epi32(_mm256_cvtepu8_epi32(ranks), _mm256_set1_epi32(offset));
+        let set = _mm256_and_si256(_mm256_set1_epi32(byte as i32), bits);
+        (from, _mm256_castsi256_ps(_mm256_cmpeq_epi32(set, bits)))
+    };
+    let (lo, hi) = (mask & 0xFF, (mask >> 8) & 0xFF);
+    let (from_lo, keep_lo) = half(lo, 0);
+    let (from_hi, keep_hi) = half(hi, lo.count_ones() as i32);
+    Spread {
+        from: [from_lo, from_hi],
+        keep: [keep_lo, keep_hi],
+    }
+}
+
+/// Packed lanes `w` spread by `s`: the two window halves.
+#[target_feature(enable = "avx2")]
+#[inline]
+fn apply(s: &Spread, w: __m256) -> [__m256; 2] {
+    [0, 1].map(|h| _mm256_and_ps(_mm256_permutevar8x32_ps(w, s.from[h]), s.keep[h]))
+}
+
+/// OR of `1 << rel[i]` over the lanes selected by `lanes` (all bits set in a lane).
+#[target_feature(enable = "avx2")]
+#[inline]
+fn position_mask(rel: __m256i, lanes: __m256i) -> u32 {
+    let bits = _mm256_and_si256(_mm256_sllv_epi32(_mm256_set1_epi32(1), rel), lanes);
+    let x = _mm256_or_si256(bits, _mm256_shuffle_epi32::<0x4E>(bits));
+    let x = _mm256_or_si256(x, _mm256_shuffle_epi32::<0xB1>(x));
+    (_mm256_cvtsi256_si32(x) | _mm256_extract_epi32::<4>(x)) as u32
+}
+
+/// How a plane's lane weights go into the window: lanes in increasing order along a,
+/// either all at distinct positions (one spread of all lanes, and one of the same lanes
+/// one voxel on), or with neighbours sharing a position but no three (the even lanes and
+/// the odd lanes each spread apart).
+enum Placement {
+    Distinct([Spread; 2]),
+    Split([Spread; 2], [Spread; 2]),
+}
+
+/// The placement of window positions `rel` (lanes in increasing order along a), or `None`
+/// where three lanes share a position or the order does not hold.
+#[target_feature(enable = "avx2")]
+#[inline]
+fn placement(rel: __m256i) -> Option<Placement> {
+    let next = _mm256_permutevar8x32_epi32(rel, _mm256_setr_epi32(1, 2, 3, 4, 5, 6, 7, 7));
+    let rising = _mm256_movemask_ps(_mm256_castsi256_ps(_mm256_cmpgt_epi32(next, rel)));
+    let pair = |m: u32| [spread(m), spread(m << 1)];
+    if rising & 0x7F == 0x7F {
+        return Some(Placement::Distinct(pair(position_mask(rel, _mm256_set1_epi32(-1)))));
+    }
+    let falling = _mm256_movemask_ps(_mm256_castsi256_ps(_mm256_cmpgt_epi32(rel, next)));
+    let next2 = _mm256_permutevar8x32_epi32(rel, _mm256_setr_epi32(2, 3, 4, 5, 6, 7, 7, 7));
+    let rising2 = _mm256_movemask_ps(_mm256_castsi256_ps(_mm256_cmpgt_epi32(next2, rel)));
+    if falling & 0x7F != 0 || rising2 & 0x3F != 0x3F {
+        return None;
+    }
+    let even = _mm256_setr_epi32(-1, 0, -1, 0, -1, 0, -1, 0);
+    let odd = _mm256_setr_epi32(0, -1, 0, -1, 0, -1, 0, -1);
+    Some(Placement::Split(
+        pair(position_mask(rel, even)),
+        pair(position_mask(rel, odd)),
+    ))
+}
+
+/// One row window's weights: `wa` at the lanes' positions plus `wb` one voxel on.
+#[target_feature(enable = "avx2")]
+#[inline]
+fn place(placement: &Placement, wa: __m256, wb: __m256) -> [__m256; 2] {
+    let add = |x: [__m256; 2], y: [__m256; 2]| [0, 1].map(|h| _mm256_add_ps(x[h], y[h]));
+    let both = |s: &[Spread; 2], wa: __m256, wb: __m256| add(apply(&s[0], wa), apply(&s[1], wb));
+    match placement {
+        Placement::Distinct(s) => both(s, wa, wb),
+        Placement::Split(even, odd) => {
+            let evens = _mm256_setr_epi32(0, 2, 4, 6, 0, 0, 0, 0);
+            let odds = _mm256_setr_epi32(1, 3, 5, 7, 0, 0, 0, 0);
+            let packed = |w: __m256, idx: __m256i| _mm256_permutevar8x32_ps(w, idx);
+            add(
+                both(even, packed(wa, evens), packed(wb, evens)),
+                both(odd, packed(wa, odds), packed(wb, odds)),
+            )
+        }
+    }
+}
+
+/// Adds `values` times the weights of eight rays that share a driving axis, in increasing
+/// order along a (see `super::increasing`), into the padded volume at `p` (the transpose
+/// of [`forward_rays`]). On each plane that every ray visits and whose footprints fit a
+/// [`Window`] at a [`Placement`], each row's weights are spread into a 16-float window and
+/// added to memory once; other planes go ray by ray.
+///
+/// # Safety
+/// As [`forward_rays`], for the volume at `p`, which is written (the windows are stored
+/// back whole); no other thread may write the planes the rays touch (nor one plane on
+/// either side, which the window stores may reach).
+#[target_feature(enable = "avx2")]
+pub(super) unsafe fn back_rays(
+    p: *mut f32,
+    rays: &[Ray; LANES],
+    values: &[f32; LANES],
+    sd: usize,
+    sb: usize,
+) {
+    let l = load(rays);
+    let mut r = [0.0f32; LANES];
+    for ((r, ray), &v) in r.iter_mut().zip(rays).zip(values) {
+        *r = v * ray.weight_mm;
+    }
+    let ray_by_ray = |t: i32| {
+        for (ray, &r) in rays.iter().zip(&r) {
+            if t >= ray.t_lo && t <= ray.t_hi && r != 0.0 {
+                // SAFETY: the ray's footprint at its own planes is in bounds.
+                unsafe { super::scatter_plane(p, ray, r, t, sd, sb) };
+            }
+        }
+    };
+    // SAFETY: unaligned load from a local array of eight elements.
+    let r_v = unsafe { _mm256_loadu_ps(r.as_ptr()) };
+    for t in l.first..=l.last {
+        if t < l.common_lo || t > l.common_hi {
+            ray_by_ray(t);
+            continue;
+        }
+        let (ia, ib, fa, fb) = coords(&l, t);
+        let Some((win, placement)) =
+            window(ia, ib, t, sd, sb).and_then(|w| placement(w.rel).map(|p| (w, p)))
+        else {
+            ray_by_ray(t);
+            continue;
+        };
+        let rb1 = _mm256_mul_ps(r_v, fb);
+        let rb0 = _mm256_sub_ps(r_v, rb1);
+        let w10 = _mm256_mul_ps(rb0, fa);
+        let w11 = _mm256_mul_ps(rb1, fa);
+        let (w00, w01) = (_mm256_sub_ps(rb0, w10), _mm256_sub_ps(rb1, w11));
+        // SAFETY: as in `forward_rays`, the window starts inside the padded grid and ends
+        // at most WINDOW_SLACK floats past it; row b + 2 is touched only where some lane's
+        // footprint lies in it; the caller guarantees no other thread writes here.
+        let add_row = |k: usize, v: [__m256; 2]| unsafe {
+            let at = p.add(win.start + k * sb);
+            _mm256_storeu_ps(at, _mm256_add_ps(_mm256_loadu_ps(at), v[0]));
+            let at = at.add(8);
+            _mm256_storeu_ps(at, _mm256_add_ps(_mm256_loadu_ps(at), v[1]));
+        };
+        if !win.any_up {
+            add_row(0, place(&placement, w00, w10));
+            add_row(1, place(&placement, w01, w11));
+            continue;
+        }
+        let up = win.up;
+        add_row(
+            0,
+            place(&placement, _mm256_andnot_ps(up, w00), _mm256_andnot_ps(up, w10)),
+        );
+        add_row(
+            1,
+            place(
+                &placement,
+                _mm256_blendv_ps(w01, w00, up),
+                _mm256_blendv_ps(w11, w10, up),
+            ),
+        );
+        add_row(
+            2,
+            place(&placement, _mm256_and_ps(up, w01), _mm256_and_ps(up, w11)),
+        );
+    }
+}

@@ -1,0 +1,627 @@
+//! Joseph's ray-driven projector for arbitrary per-frame cone- and parallel-beam geometry,
+//! and its exact adjoint (the same interpolation weights, transposed) as back projector.
+//!
+//! For each detector pixel the ray is parameterised by its *driving axis* d (the voxel axis
+//! along which the ray direction, in voxel units, has the largest component). The ray visits
+//! every voxel plane t = 0 … n_d − 1 it crosses, interpolates the volume bilinearly in the
+//! two other axes (a, b) at the crossing point, and weights the sum by the step length
+//! between planes, `voxel_d / |cos(ray, d)|` (mm). With the volume in attenuation per mm,
+//! a projection value is the line integral ∫ μ dl (dimensionless). Outside the grid the
+//! volume counts as zero.
+//!
+//! How it is fast:
+//! - the volume is copied into a zero-padded grid (one voxel on every side), so every
+//!   bilinear footprint inside the grid is in bounds; each ray's plane range is clipped
+//!   once and its ends checked with the loop's own f32 arithmetic ([`rays`]), so the
+//!   kernels need no per-step bounds checks;
+//! - axis a always has stride 1: x-driven rays use a copy stored y fastest;
+//! - adjacent rays of a detector row run in SIMD lanes ([`avx2`]: eight; [`avx512_wide`]:
+//!   sixteen), set up in f64 lanes bit for bit as the scalar setup ([`avx2::rays`],
+//!   [`avx512::rays`]). On each plane the rays' footprints are read or written as one
+//!   window per volume row; planes where they spread wider take gathers (forward) or go
+//!   ray by ray (back). [`scalar`] runs everywhere else, and is the reference;
+//! - detector rows are processed row-major over the frames (row 0 of every frame, then
+//!   row 1, …), so in a scan about one axis consecutive rows cross the same slabs;
+//! - back projection writes into one shared padded volume (two layouts), cut into slabs
+//!   along z, the slowest axis of both layouts: each task owns one slab and adds the
+//!   planes of every ray whose footprint lies in it. Slabs at least three planes thick,
+//!   run in two phases (even, then odd), never write the same memory at once, so the
+//!   memory does not grow with the thread count and the result depends on it only through
+//!   the slab boundaries.
+//!
+//! The kernel path is the best the CPU runs, or the one `ROBCT_SIMD` (`scalar`, `avx2`,
+//! `avx512`) forces; [`JosephProjector::kernel_counts`] says which kernels ran.
+
+use super::LinearOperator;
+use crate::error::{Error, Result};
+use crate::geometry::{Beam, ProjectionGeometry, VolumeGrid};
+use rayon::prelude::*;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, OnceLock};
+
+#[cfg(target_arch = "x86_64")]
+mod avx2;
+#[cfg(target_arch = "x86_64")]
+mod avx512;
+#[cfg(target_arch = "x86_64")]
+mod avx512_wide;
+mod rays;
+mod scalar;
+mod simd;
+#[cfg(test)]
+mod tests;
+
+use scalar::{back_ray, forward_ray, scatter_plane};
+pub use simd::{cpu_features, KernelCounts, SimdPath};
+use simd::{Kernel, Tally};
+
+/// Joseph forward projector and its adjoint for a list of frames on one volume grid.
+///
+/// Projection data are f32, frame-major, then detector row, then column (the order of
+/// `geometries`); volume data are f32 in the grid's order (x fastest), attenuation per mm.
+#[derive(Debug, Clone)]
+pub struct JosephProjector {
+    grid: VolumeGrid,
+    frames: Vec<FrameRays>,
+    /// Start of each frame in the projection data, plus the total length at the end.
+    offsets: Vec<usize>,
+    /// Padded voxel counts (n + 2 per axis).
+    padded: [usize; 3],
+    /// Which CPU kernels the projections use.
+    simd: SimdPath,
+    /// Rays per kernel since construction (shared by clones).
+    tally: Arc<Tally>,
+    /// The detector rows in back-projection order and where they reach along z, made
+    /// on the first back projection.
+    back_plan: OnceLock<BackPlan>,
+}
+
+/// Extra zero floats after each padded volume, so that a 16- or 32-float window that
+/// starts at a valid voxel never leaves the allocation.
+const WINDOW_SLACK: usize = 32;
+
+/// One frame's geometry in padded voxel coordinates (voxel (i, j, k) of the grid sits at
+/// (i + 1, j + 1, k + 1)).
+#[derive(Debug, Clone, Copy)]
+struct FrameRays {
+    /// Cone: the source point; parallel: unused.
+    source: [f64; 3],
+    /// Parallel: the ray direction; cone: unused.
+    direction: [f64; 3],
+    cone: bool,
+    origin: [f64; 3],
+    u: [f64; 3],
+    v: [f64; 3],
+    cols: usize,
+    rows: usize,
+}
+
+/// One ray, ready for the inner loop: along driving axis `axis` it visits padded planes
+/// `t_lo..=t_hi` (empty when `t_lo > t_hi`); at plane t the two other padded coordinates
+/// are `a0 + t * da` and `b0 + t * db`; `weight_mm` is the path length per plane.
+#[derive(Debug, Clone, Copy, Default)]
+struct Ray {
+    axis: usize,
+    t_lo: i32,
+    t_hi: i32,
+    a0: f32,
+    da: f32,
+    b0: f32,
+    db: f32,
+    weight_mm: f32,
+}
+
+/// Rays per group of the setup and of the AVX2 kernels.
+const LANES: usize = 8;
+
+/// The two interpolation axes for each driving axis.
+const OTHER_AXES: [(usize, usize); 3] = [(1, 2), (0, 2), (0, 1)];
+
+/// Where the rays of one driving axis read and write: in the transposed copy (y
+/// fastest) or the native one, the stride of the driving axis and that of axis b (axis a
+/// has stride 1).
+#[derive(Debug, Clone, Copy)]
+struct Layout {
+    transposed: bool,
+    sd: usize,
+    sb: usize,
+}
+
+/// The detector rows of all frames in back-projection order (row-major over the frames)
+/// and the footprint rows along z that each reaches (`(1, 0)` when none).
+#[derive(Debug, Clone)]
+struct BackPlan {
+    rows: Vec<(usize, usize)>,
+    z_extents: Vec<(i32, i32)>,
+    /// Whether some ray is x-driven (and needs the transposed volume).
+    x_driven: bool,
+}
+
+/// The padded volumes (native, transposed) that the slab tasks of a back projection write.
+struct SharedVolumes {
+    native: *mut f32,
+    transposed: *mut f32,
+}
+
+// SAFETY: the tasks that share these pointers write disjoint slabs (see
+// `JosephProjector::adjoint`), and the buffers outlive them.
+unsafe impl Sync for SharedVolumes {}
+
+impl JosephProjector {
+    /// A projector for `geometries` (one per frame, in projection-data order) on `grid`.
+    ///
+    /// Fails when there are no frames, a frame has no pixels or non-finite vectors, or the
+    /// padded grid is too large to index with 32-bit offsets (2³¹ voxels), or when
+    /// `ROBCT_SIMD` names a kernel path this CPU cannot run (see [`SimdPath::from_env`]).
+    pub fn new(geometries: &[ProjectionGeometry], grid: VolumeGrid) -> Result<Self> {
+        if geometries.is_empty() {
+            return Err(Error::invalid("projector: the frame list is empty"));
+        }
+        if grid.is_empty() {
+            return Err(Error::invalid("projector: the volume grid has no voxels"));
+        }
+        let padded = [grid.size[0] + 2, grid.size[1] + 2, grid.size[2] + 2];
+        let padded_len = padded.iter().map(|&n| n as u128).product::<u128>();
+        if padded_len >= i32::MAX as u128 {
+            return Err(Error::invalid(format!(
+                "projector: volume {:?} is too large (at most 2^31 voxels)",
+                grid.size
+            )));
+        }
+        let to_voxel_point = |p: [f64; 3]| {
+            [
+                (p[0] - grid.origin_mm[0]) / grid.voxel_mm[0] + 1.0,
+                (p[1] - grid.origin_mm[1]) / grid.voxel_mm[1] + 1.0,
+                (p[2] - grid.origin_mm[2]) / grid.voxel_mm[2] + 1.0,
+            ]
+        };
+        let to_voxel_vector = |v: [f64; 3]| {
+            [
+                v[0] / grid.voxel_mm[0],
+                v[1] / grid.voxel_mm[1],
+                v[2] / grid.voxel_mm[2],
+            ]
+        };
+        let mut frames = Vec::with_capacity(geometries.len());
+        let mut offsets = Vec::with_capacity(geometries.len() + 1);
+        let mut total = 0usize;
+        for (index, g) in geometries.iter().enumerate() {
+            if g.cols == 0 || g.rows == 0 {
+                return Err(Error::invalid(format!(
+                    "projector: frame {index} has no pixels ({} × {})",
+                    g.cols, g.rows
+                )));
+            }
+            let (source, direction, cone) = match g.beam {
+                Beam::Cone { source_mm } => (source_mm.coords, nalgebra::Vector3::zeros(), true),
+                Beam::Parallel { direction } => (nalgebra::Vector3::zeros(), direction, false),
+            };
+            let finite = [
+                source,
+                direction,
+                g.detector_origin_mm.coords,
+                g.u_mm,
+                g.v_mm,
+            ]
+            .iter()
+            .all(|v| v.iter().all(|c| c.is_finite()));
+            if !finite || (!cone && direction.norm() == 0.0) {
+                return Err(Error::invalid(format!(
+                    "projector: frame {index} has a non-finite or degenerate geometry"
+                )));
+            }
+            frames.push(FrameRays {
+                source: to_voxel_point(source.into()),
+                direction: to_voxel_vector(direction.into()),
+                cone,
+                origin: to_voxel_point(g.detector_origin_mm.coords.into()),
+                u: to_voxel_vector(g.u_mm.into()),
+                v: to_voxel_vector(g.v_mm.into()),
+                cols: g.cols,
+                rows: g.rows,
+            });
+            offsets.push(total);
+            total += g.cols * g.rows;
+        }
+        offsets.push(total);
+        Ok(JosephProjector {
+            grid,
+            frames,
+            offsets,
+            padded,
+            simd: SimdPath::from_env()?,
+            tally: Arc::default(),
+            back_plan: OnceLock::new(),
+        })
+    }
+
+
+    /// The same projector on kernel path `simd` (to compare or measure the paths on one
+    /// machine); fails when this CPU cannot run it.
+    pub fn with_simd(mut self, simd: SimdPath) -> Result<Self> {
+        simd.check()?;
+        self.simd = simd;
+        self.tally = Arc::default();
+        Ok(self)
+    }
+
+    /// The kernel path the projections use.
+    pub fn simd(&self) -> SimdPath {
+        self.simd
+    }
+
+    /// Rays per kernel (setup, forward, back) since construction or [`Self::with_simd`].
+    pub fn kernel_counts(&self) -> KernelCounts {
+        self.tally.counts()
+    }
+
+    /// The volume grid.
+    pub fn grid(&self) -> &VolumeGrid {
+        &self.grid
+    }
+
+    /// Number of frames.
+    pub fn frame_count(&self) -> usize {
+        self.frames.len()
+    }
+
+    /// The range of frame `index` in the projection data.
+    pub fn frame_range(&self, index: usize) -> std::ops::Range<usize> {
+        self.offsets[index]..self.offsets[index + 1]
+    }
+
+    /// Number of projection values (all pixels of all frames).
+    pub fn projection_len(&self) -> usize {
+        self.offsets[self.frames.len()]
+    }
+
+    /// Bytes of scratch memory a projection holds besides its input and output: two
+    /// padded volumes (the two layouts), whatever the thread count, plus the back
+    /// projection's row plan.
+    pub fn scratch_bytes(grid: &VolumeGrid, detector_rows: usize) -> u128 {
+        let padded: u128 = grid.size.iter().map(|&n| n as u128 + 2).product::<u128>();
+        let plan_row = std::mem::size_of::<(usize, usize)>() + std::mem::size_of::<(i32, i32)>();
+        2 * (padded + WINDOW_SLACK as u128) * 4 + detector_rows as u128 * plan_row as u128
+    }
+
+    fn padded_len(&self) -> usize {
+        self.padded[0] * self.padded[1] * self.padded[2]
+    }
+
+    /// Where rays of driving axis `axis` read and write: x-driven rays use a copy stored
+    /// y fastest (then x, z); the others the grid's own order (x fastest).
+    fn layout(&self, axis: usize) -> Layout {
+        let [px, py, _] = self.padded;
+        let (transposed, sd, sb) = match axis {
+            0 => (true, py, py * px),
+            1 => (false, px, px * py),
+            _ => (false, px * py, px),
+        };
+        Layout { transposed, sd, sb }
+    }
+
+    /// The volume copied into the zero-padded grid, in the grid's order (x fastest) or,
+    /// with `transposed`, y fastest.
+    fn padded_copy(&self, x: &[f32], transposed: bool) -> Vec<f32> {
+        let [nx, ny, nz] = self.grid.size;
+        let [px, py, _] = self.padded;
+        let mut padded = vec![0.0f32; self.padded_len() + WINDOW_SLACK];
+        padded[..self.padded_len()]
+            .par_chunks_mut(px * py)
+            .enumerate()
+            .filter(|(kp, _)| (1..=nz).contains(kp))
+            .for_each(|(kp, slab)| {
+                let k = kp - 1;
+                for j in 0..ny {
+                    let src = &x[(k * ny + j) * nx..(k * ny + j + 1) * nx];
+                    if transposed {
+                        for (i, &v) in src.iter().enumerate() {
+                            slab[(i + 1) * py + j + 1] = v;
+                        }
+                    } else {
+                        slab[(j + 1) * px + 1..(j + 1) * px + 1 + nx].copy_from_slice(src);
+                    }
+                }
+            });
+        padded
+    }
+
+    /// The rays of pixels `col .. col + count` of `row` (count <= LANES; the rest default),
+    /// eight at once in vector lanes where the path allows, bit for bit as the scalar setup.
+    #[inline]
+    fn group_rays(&self, frame: &FrameRays, col: usize, row: usize, count: usize, tally: &mut [u64]) -> [Ray; LANES] {
+        #[cfg(target_arch = "x86_64")]
+        if count == LANES && self.simd != SimdPath::Scalar {
+            let (n, mm) = (self.grid.size, self.grid.voxel_mm);
+            // SAFETY: the path's CPU features were checked when it was chosen.
+            let vector = unsafe {
+                if self.simd == SimdPath::Avx512 {
+                    avx512::rays(frame, n, mm, col, row)
+                } else {
+                    avx2::rays(frame, n, mm, col, row)
+                }
+            };
+            if let Some(rays) = vector {
+                tally[Kernel::setup(self.simd) as usize] += LANES as u64;
+                return rays;
+            }
+        }
+        tally[Kernel::SetupScalar as usize] += count as u64;
+        let mut rays = [Ray::default(); LANES];
+        for (lane, ray) in rays.iter_mut().enumerate().take(count) {
+            *ray = rays::ray(frame, self.grid.size, self.grid.voxel_mm, col + lane, row);
+        }
+        rays
+    }
+
+    /// Forward-projects one detector row from the padded copies (native, transposed).
+    fn forward_row(&self, volumes: [&[f32]; 2], frame: &FrameRays, row: usize, out: &mut [f32], tally: &mut [u64]) {
+        let mut col = 0;
+        while col < frame.cols {
+            let count = LANES.min(frame.cols - col);
+            let rays = self.group_rays(frame, col, row, count, tally);
+            #[cfg(target_arch = "x86_64")]
+            if self.simd == SimdPath::Avx512 && col + avx512_wide::WIDE <= frame.cols {
+                let more = self.group_rays(frame, col + LANES, row, LANES, tally);
+                if let Some(both) = same_axis_pair(&rays, &more) {
+                    let l = self.layout(both[0].axis);
+                    // SAFETY: AVX-512 was checked when the path was chosen; every ray's
+                    // planes were verified in bounds by the setup; the copies carry
+                    // WINDOW_SLACK (32) floats after the grid.
+                    let values =
+                        unsafe { avx512_wide::forward_rays(volumes[l.transposed as usize], &both, l.sd, l.sb) };
+                    out[col..col + avx512_wide::WIDE].copy_from_slice(&values);
+                    tally[Kernel::ForwardAvx512 as usize] += avx512_wide::WIDE as u64;
+                    col += avx512_wide::WIDE;
+                    continue;
+                }
+            }
+            #[cfg(target_arch = "x86_64")]
+            if self.simd != SimdPath::Scalar && count == LANES && same_axis(&rays) {
+                let l = self.layout(rays[0].axis);
+                // SAFETY: AVX2 was checked when the path was chosen; every ray's planes
+                // were verified in bounds by the setup; the copies carry WINDOW_SLACK
+                // floats after the grid.
+                let values = unsafe { avx2::forward_rays(volumes[l.transposed as usize], &rays, l.sd, l.sb) };
+                out[col..col + LANES].copy_from_slice(&values);
+                tally[Kernel::ForwardAvx2 as usize] += LANES as u64;
+                col += count;
+                continue;
+            }
+            for (lane, ray) in rays.iter().enumerate().take(count) {
+                let l = self.layout(ray.axis);
+                out[col + lane] = forward_ray(volumes[l.transposed as usize], ray, l.sd, l.sb);
+            }
+            tally[Kernel::ForwardScalar as usize] += count as u64;
+            col += count;
+        }
+    }
+
+    /// The back-projection plan: detector rows row-major over the frames, and the
+    /// footprint rows along z each reaches (from its rays' own setup).
+    fn make_back_plan(&self) -> BackPlan {
+        let mut rows: Vec<(usize, usize)> = (0..self.frames.len())
+            .flat_map(|f| (0..self.frames[f].rows).map(move |row| (f, row)))
+            .collect();
+        rows.sort_by_key(|&(f, row)| (row, f));
+        let reach: Vec<((i32, i32), bool)> = rows
+            .par_iter()
+            .map(|&(f, row)| {
+                let frame = &self.frames[f];
+                let mut scratch = [0u64; Kernel::COUNT];
+                let (mut lo, mut hi, mut x_driven) = (i32::MAX, i32::MIN, false);
+                for col in (0..frame.cols).step_by(LANES) {
+                    let count = LANES.min(frame.cols - col);
+                    for ray in &self.group_rays(frame, col, row, count, &mut scratch)[..count] {
+                        if let Some((z0, z1)) = rays::z_extent(ray) {
+                            (lo, hi) = (lo.min(z0), hi.max(z1));
+                            x_driven |= ray.axis == 0;
+                        }
+                    }
+                }
+                (if lo <= hi { (lo, hi) } else { (1, 0) }, x_driven)
+            })
+            .collect();
+        BackPlan {
+            rows,
+            z_extents: reach.iter().map(|r| r.0).collect(),
+            x_driven: reach.iter().any(|r| r.1),
+        }
+    }
+
+    /// The slabs of a back projection on `threads` threads: a partition of the footprint
+    /// rows along z (0 ..= n_z) into ranges at least three rows thick, about four per
+    /// thread; one slab where the planes are too small for the window stores' reach
+    /// (under 64 floats) or there is one thread.
+    fn slabs(&self, threads: usize) -> Vec<(i32, i32)> {
+        let total = self.grid.size[2] + 1;
+        let count = if threads <= 1 || self.padded[0] * self.padded[1] < 64 {
+            1
+        } else {
+            (4 * threads).min(total / 3).max(1)
+        };
+        (0..count)
+            .map(|s| ((s * total / count) as i32, ((s + 1) * total / count) as i32))
+            .collect()
+    }
+
+    /// Adds the planes of the rays of `proj` whose footprint rows along z lie in
+    /// `k0..k1` into the shared volumes.
+    ///
+    /// # Safety
+    /// The volumes must be padded volumes (with WINDOW_SLACK) of this projector, the
+    /// transposed one allocated when the plan has x-driven rays, and no other task may
+    /// write within one plane of rows `k0..=k1` meanwhile.
+    unsafe fn back_slab(&self, proj: &[f32], plan: &BackPlan, (k0, k1): (i32, i32), volumes: &SharedVolumes, tally: &mut [u64]) {
+        let target = |axis: usize| {
+            let l = self.layout(axis);
+            let p = if l.transposed { volumes.transposed } else { volumes.native };
+            (p, l.sd, l.sb)
+        };
+        for (&(f, row), &(z0, z1)) in plan.rows.iter().zip(&plan.z_extents) {
+            if z1 < k0 || z0 >= k1 {
+                continue;
+            }
+            let frame = &self.frames[f];
+            let data = &proj[self.frame_range(f)];
+            let values = &data[row * frame.cols..(row + 1) * frame.cols];
+            let mut col = 0;
+            while col < frame.cols {
+                let count = LANES.min(frame.cols - col);
+                let group = &values[col..col + count];
+                if group.iter().all(|&v| v == 0.0) {
+                    col += count;
+                    continue;
+                }
+                let mut rays = self.group_rays(frame, col, row, count, tally);
+                rays.iter_mut().take(count).for_each(|r| rays::clip_to_slab(r, k0, k1));
+                #[cfg(target_arch = "x86_64")]
+                if self.simd == SimdPath::Avx512 && col + avx512_wide::WIDE <= frame.cols {
+                    let mut more = self.group_rays(frame, col + LANES, row, LANES, tally);
+                    more.iter_mut().for_each(|r| rays::clip_to_slab(r, k0, k1));
+                    if let Some(mut both) = same_axis_pair(&rays, &more) {
+                        let (p, sd, sb) = target(both[0].axis);
+                        let mut lane_values = [0.0f32; avx512_wide::WIDE];
+                        lane_values.copy_from_slice(&values[col..col + avx512_wide::WIDE]);
+                        let planes = self.grid.size[both[0].axis];
+                        increasing(&mut both, &mut lane_values, planes);
+                        // SAFETY: AVX-512 was checked when the path was chosen; the rays'
+                        // planes were verified in bounds by the setup and clipped to this
+                        // slab, which the caller guarantees no other task writes.
+                        unsafe { avx512_wide::back_rays(p, &both, &lane_values, sd, sb) };
+                        tally[Kernel::BackAvx512 as usize] += avx512_wide::WIDE as u64;
+                        col += avx512_wide::WIDE;
+                        continue;
+                    }
+                }
+                #[cfg(target_arch = "x86_64")]
+                if self.simd != SimdPath::Scalar && count == LANES && same_axis(&rays) {
+                    let (p, sd, sb) = target(rays[0].axis);
+                    let mut lane_values = [0.0f32; LANES];
+                    lane_values.copy_from_slice(group);
+                    let planes = self.grid.size[rays[0].axis];
+                    increasing(&mut rays, &mut lane_values, planes);
+                    // SAFETY: AVX2 was checked when the path was chosen; the rest as above.
+                    unsafe { avx2::back_rays(p, &rays, &lane_values, sd, sb) };
+                    tally[Kernel::BackAvx2 as usize] += LANES as u64;
+                    col += count;
+                    continue;
+                }
+                for (ray, &value) in rays.iter().zip(group) {
+                    if value != 0.0 && ray.t_lo <= ray.t_hi {
+                        let (p, sd, sb) = target(ray.axis);
+                        // SAFETY: as above.
+                        unsafe { back_ray(p, ray, value, sd, sb) };
+                    }
+                }
+                tally[Kernel::BackScalar as usize] += count as u64;
+                col += count;
+            }
+        }
+    }
+}
+
+impl LinearOperator for JosephProjector {
+    fn domain_len(&self) -> usize {
+        self.grid.len()
+    }
+
+    fn range_len(&self) -> usize {
+        self.projection_len()
+    }
+
+    fn forward(&self, x: &[f32], y: &mut [f32]) {
+        assert_eq!(x.len(), self.domain_len(), "forward: volume length");
+        assert_eq!(y.len(), self.range_len(), "forward: projection length");
+        let native = self.padded_copy(x, false);
+        let transposed = self.padded_copy(x, true);
+        let mut rows: Vec<(usize, usize, &mut [f32])> = Vec::new();
+        let mut rest = y;
+        for (f, frame) in self.frames.iter().enumerate() {
+            let (this, tail) = rest.split_at_mut(frame.cols * frame.rows);
+            rest = tail;
+            for (row, data) in this.chunks_mut(frame.cols).enumerate() {
+                rows.push((f, row, data));
+            }
+        }
+        // Row-major over the frames: in a scan about one axis, row r of every frame
+        // crosses nearly the same slabs of the volume, which then stay in cache.
+        rows.sort_by_key(|&(f, row, _)| (row, f));
+        rows.into_par_iter().for_each(|(f, row, data)| {
+            let mut tally = [0u64; Kernel::COUNT];
+            self.forward_row([&native, &transposed], &self.frames[f], row, data, &mut tally);
+            self.tally.add(&tally);
+        });
+    }
+
+    fn adjoint(&self, y: &[f32], x: &mut [f32]) {
+        assert_eq!(y.len(), self.range_len(), "adjoint: projection length");
+        assert_eq!(x.len(), self.domain_len(), "adjoint: volume length");
+        let plan = self.back_plan.get_or_init(|| self.make_back_plan());
+        let mut native = vec![0.0f32; self.padded_len() + WINDOW_SLACK];
+        let mut transposed = if plan.x_driven {
+            vec![0.0f32; self.padded_len() + WINDOW_SLACK]
+        } else {
+            Vec::new()
+        };
+        let volumes = SharedVolumes {
+            native: native.as_mut_ptr(),
+            transposed: transposed.as_mut_ptr(),
+        };
+        let slabs = self.slabs(rayon::current_num_threads());
+        // Slab s writes rows k0 - 1 (its last float) to k1 + 1 at most; slabs of one
+        // phase are two apart, with a slab of at least three rows between them.
+        for phase in 0..2 {
+            slabs.par_iter().skip(phase).step_by(2).for_each(|&slab| {
+                let mut tally = [0u64; Kernel::COUNT];
+                // SAFETY: the volumes are this projector's padded volumes, the transposed
+                // one allocated where the plan needs it; tasks of one phase write rows at
+                // least one apart (see above).
+                unsafe { self.back_slab(y, plan, slab, &volumes, &mut tally) };
+                self.tally.add(&tally);
+            });
+        }
+        let [nx, ny, _] = self.grid.size;
+        let [px, py, _] = self.padded;
+        x.par_chunks_mut(nx * ny).enumerate().for_each(|(k, slab)| {
+            for j in 0..ny {
+                let start = ((k + 1) * py + j + 1) * px + 1;
+                let out = &mut slab[j * nx..(j + 1) * nx];
+                out.copy_from_slice(&native[start..start + nx]);
+                // The transposed volume holds voxel (i, j, k) at
+                // ((k + 1) * px + i + 1) * py + j + 1.
+                if !transposed.is_empty() {
+                    for (i, o) in out.iter_mut().enumerate() {
+                        *o += transposed[((k + 1) * px + i + 1) * py + j + 1];
+                    }
+                }
+            }
+        });
+    }
+}
+
+/// Whether all rays of a group share the driving axis.
+fn same_axis(rays: &[Ray]) -> bool {
+    rays.iter().all(|r| r.axis == rays[0].axis)
+}
+
+/// Two groups of eight as one of sixteen, where they all share the driving axis.
+#[cfg(target_arch = "x86_64")]
+fn same_axis_pair(first: &[Ray; LANES], second: &[Ray; LANES]) -> Option<[Ray; 2 * LANES]> {
+    let mut both = [Ray::default(); 2 * LANES];
+    both[..LANES].copy_from_slice(first);
+    both[LANES..].copy_from_slice(second);
+    same_axis(&both).then_some(both)
+}
+
+/// Puts the rays (and their values) in order of increasing position along a at the
+/// middle plane, the order the vector back kernels place by `expand` (the rays of a
+/// detector row keep their order along a on all planes); the sum does not depend on it.
+fn increasing<const N: usize>(rays: &mut [Ray; N], values: &mut [f32; N], planes: usize) {
+    let t = planes.div_ceil(2) as f32;
+    let at = |r: &Ray| r.a0 + t * r.da;
+    if at(&rays[N - 1]) < at(&rays[0]) {
+        rays.reverse();
+        values.reverse();
+    }
+}
