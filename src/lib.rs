@@ -10,6 +10,7 @@ pub mod cli;
 pub mod demo;
 pub mod error;
 pub mod eval;
+pub mod figure;
 pub mod geometry;
 pub mod holder;
 pub mod io;

@@ -14,6 +14,7 @@ pub mod helix_cost;
 pub mod overlay;
 pub mod preprocess;
 pub mod refine;
+pub mod report;
 pub mod score;
 pub mod sphere_model;
 pub mod tube;

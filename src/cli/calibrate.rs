@@ -2,7 +2,8 @@
 //! [--cost spheres|helix] [--median] [--export rtk geometry.xml] [--export astra vectors.txt]
 //! [--refine sdd[,principal]]`:
 //! detects the holder's spheres in every frame, fits each frame's pose, writes
-//! calibration.json (FORMATS.md), optional overlays and exports. Exits non-zero when any
+//! calibration.json (FORMATS.md), its report figure (calibration.png beside it), optional
+//! overlays and exports. Exits non-zero when any
 //! frame failed, after writing everything.
 
 use super::Context;
@@ -284,6 +285,10 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
         extra: refinement.into_iter().collect(),
     };
     crate::io::write_json(&args.out, &manifest)?;
+    let report = calib::report::report_path(&args.out);
+    let title = format!("{} (scan {})", args.out.display(), manifest.scan);
+    let figure = calib::report::calibration_report(&manifest, &options.fit, &title);
+    crate::io::png::write_rgb_png(&report, &figure)?;
     let poses: Vec<Pose> = manifest
         .frames
         .iter()
@@ -301,10 +306,11 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
     progress::info(
         ctx.quiet,
         format!(
-            "{n} frames: {} ok, {} failed; wrote {}",
+            "{n} frames: {} ok, {} failed; wrote {} and its report figure {}",
             n - failed.len(),
             failed.len(),
-            args.out.display()
+            args.out.display(),
+            report.display()
         ),
     );
     for f in &failed {
@@ -487,6 +493,19 @@ fn write_overlay(
     let radius_px =
         holder.sphere_radius_mm * camera.px_per_mm_at(frame.nominal.translation_mm().z.max(1.0));
     let calibrated = frame.fit.status.is_ok().then_some(&frame.fit.pose);
+    let fit = frame.fit;
+    let status = match calibrated {
+        Some(_) => format!(
+            "ok · {} of {} detections matched · RMS {:.3} px",
+            fit.spheres_matched, fit.circles_detected, fit.rms_reprojection_px
+        ),
+        None => fit.status.as_string(),
+    };
+    let caption = calib::overlay::Caption {
+        frame: &format!("frame {index} · {file}"),
+        status: &status,
+        ok: calibrated.is_some(),
+    };
     let img = calib::overlay::overlay(
         frame.line_integrals,
         camera,
@@ -495,6 +514,7 @@ fn write_overlay(
         frame.nominal,
         calibrated,
         radius_px,
+        &caption,
     );
     let stem = Path::new(file).file_stem().map_or_else(
         || format!("frame_{index:04}"),

@@ -7,7 +7,7 @@
 use super::Context;
 use crate::calib::score::{interior_grid, pose_error, quantile};
 use crate::calib::Camera;
-use crate::demo::{write_side_by_side, StagingDir};
+use crate::demo::{write_side_by_side, Column, StagingDir};
 use crate::eval::{compare, cylinder_mask, Scores};
 use crate::geometry::{Pose, VolumeGrid};
 use crate::io::manifest::{load_truth, LoadedCalibration};
@@ -325,8 +325,21 @@ pub fn run(ctx: &Context, args: DemoArgs) -> anyhow::Result<ExitCode> {
             pose_error_p95_um: quantile(&errors_um, 0.95),
         });
     }
-    let refs: Vec<&crate::geometry::Volume> = volumes.iter().chain([&phantom]).collect();
-    write_side_by_side(&dir.join("figure_slices.png"), &refs, 3)?;
+    let columns: Vec<Column> = variants
+        .iter()
+        .zip(&volumes)
+        .map(|((name, detail, _), volume)| Column {
+            name,
+            detail,
+            volume,
+        })
+        .chain([Column {
+            name: "phantom",
+            detail: "the truth, voxelised",
+            volume: &phantom,
+        }])
+        .collect();
+    write_side_by_side(&dir.join("figure_slices.png"), &columns, 3)?;
     let total_s = total.elapsed().as_secs_f64();
     times.push(("total".into(), total_s));
 

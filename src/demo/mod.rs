@@ -4,5 +4,5 @@
 mod figure;
 mod outdir;
 
-pub use figure::write_side_by_side;
+pub use figure::{write_side_by_side, Column};
 pub use outdir::StagingDir;

@@ -1,4 +1,4 @@
-//! 8-bit PNG previews: windowed grayscale images and centre slices of volumes.
+//! PNG output: windowed grayscale, centre slices of volumes and their labelled previews.
 
 use crate::error::{Error, Result};
 use crate::geometry::Volume;
@@ -40,19 +40,6 @@ fn save(
     super::atomic_write_bytes(path, buf.get_ref())
 }
 
-/// Writes a windowed grayscale PNG atomically.
-pub fn write_gray_png(
-    path: &Path,
-    cols: usize,
-    rows: usize,
-    values: &[f32],
-    lo: f32,
-    hi: f32,
-) -> Result<()> {
-    let img = to_gray(cols, rows, values, lo, hi);
-    save(path, |b| img.write_to(b, ImageFormat::Png))
-}
-
 /// Writes an RGB image (e.g. an overlay) as PNG atomically.
 pub fn write_rgb_png(path: &Path, img: &RgbImage) -> Result<()> {
     save(path, |b| img.write_to(b, ImageFormat::Png))
@@ -81,22 +68,36 @@ pub fn centre_slices(volume: &Volume) -> [(usize, usize, Vec<f32>); 3] {
 }
 
 /// Writes `<stem>_xy.png`, `<stem>_xz.png`, `<stem>_yz.png` beside `out` (e.g. `vol.raw` →
-/// `vol_xy.png`), all with one window (0.5 and 99.5 percentiles of the volume, or `window`).
+/// `vol_xy.png`), each a labelled figure (file, plane and its position, axis directions,
+/// scale bar, grey window), all with one window (0.5 and 99.5 percentiles of the volume,
+/// or `window`).
 pub fn write_slice_previews(
     out: &Path,
     volume: &Volume,
     window: Option<(f32, f32)>,
 ) -> Result<Vec<PathBuf>> {
+    let note = if window.is_some() {
+        ""
+    } else {
+        ", 0.5–99.5 percentiles of the volume"
+    };
     let (lo, hi) = window.unwrap_or_else(|| percentile_window(&volume.data, 0.5, 99.5));
     let stem = out
         .file_stem()
         .map(|s| s.to_string_lossy().into_owned())
         .unwrap_or_else(|| "vol".into());
+    let name = out
+        .file_name()
+        .map_or_else(|| stem.clone(), |s| s.to_string_lossy().into_owned());
     let dir = out.parent().unwrap_or(Path::new(""));
+    let [nx, ny, nz] = volume.grid.size;
+    let [vx, vy, vz] = volume.grid.voxel_mm;
+    let title = format!("{name}: {nx} × {ny} × {nz} voxels of {vx} × {vy} × {vz} mm");
     let mut written = Vec::new();
-    for ((w, h, values), name) in centre_slices(volume).into_iter().zip(["xy", "xz", "yz"]) {
-        let path = dir.join(format!("{stem}_{name}.png"));
-        write_gray_png(&path, w, h, &values, lo, hi)?;
+    for view in crate::figure::slices::centre_views(volume) {
+        let path = dir.join(format!("{stem}_{}.png", view.plane));
+        let img = crate::figure::slices::slice_figure(&view, &title, (lo, hi), note);
+        write_rgb_png(&path, &img)?;
         written.push(path);
     }
     Ok(written)
