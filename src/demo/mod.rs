@@ -4,4 +4,4 @@
 mod figure;
 
 pub use crate::io::staging::StagingDir;
-pub use figure::write_side_by_side;
+pub use figure::{write_side_by_side, Column};
