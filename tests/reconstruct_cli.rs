@@ -120,20 +120,30 @@ fn assert_refused(dir: &Path, calibration: &Path, size: &str, expected: &str) {
     assert!(!dir.join("vol.mhd").exists());
 }
 
+/// Runs a scene with one unusable frame: that frame alone fails (named, exit status 1) and
+/// the volume of the others is written.
+fn assert_frame_skipped(dir: &Path, calibration: &Path, frame: &str) {
+    let result = reconstruct(calibration, &dir.join("vol.raw"), "16");
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    assert_eq!(result.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains(frame), "message lacks {frame:?}: {stderr}");
+    assert!(dir.join("vol.mhd").exists() && dir.join("vol.raw").exists());
+}
+
 #[test]
 fn refuses_bad_input_naming_the_culprit() {
-    // Missing frame file.
+    // Missing frame file: fails only itself.
     let dir = tempfile::tempdir().unwrap();
     let calibration = write_scene(dir.path());
     std::fs::remove_file(dir.path().join("scan/frame_0005.tif")).unwrap();
-    assert_refused(dir.path(), &calibration, "16", "frame_0005.tif");
+    assert_frame_skipped(dir.path(), &calibration, "frame_0005.tif");
 
     // A frame of the wrong size.
     let dir = tempfile::tempdir().unwrap();
     let calibration = write_scene(dir.path());
     let small = Image::zeros(10, 12);
     robct::io::tiff::write_tiff_f32(&dir.path().join("scan/frame_0002.tif"), &small).unwrap();
-    assert_refused(dir.path(), &calibration, "16", "frame_0002.tif");
+    assert_frame_skipped(dir.path(), &calibration, "frame_0002.tif");
 
     // A NaN pixel.
     let dir = tempfile::tempdir().unwrap();
@@ -141,7 +151,7 @@ fn refuses_bad_input_naming_the_culprit() {
     let mut nan = Image::zeros(DETECTOR_PX, DETECTOR_PX);
     nan.data[40] = f32::NAN;
     robct::io::tiff::write_tiff_f32(&dir.path().join("scan/frame_0001.tif"), &nan).unwrap();
-    assert_refused(dir.path(), &calibration, "16", "frame_0001.tif");
+    assert_frame_skipped(dir.path(), &calibration, "frame_0001.tif");
 
     // An unknown `values` kind.
     let dir = tempfile::tempdir().unwrap();

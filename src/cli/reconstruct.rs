@@ -232,6 +232,15 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
     )?;
     bar.finish_and_clear();
     drop(projections);
+    // Old previews go first: killed after the volume, none is left showing the old one.
+    for old in crate::io::png::slice_preview_paths(&args.out) {
+        std::fs::remove_file(&old)
+            .or_else(|e| match e.kind() {
+                std::io::ErrorKind::NotFound => Ok(()),
+                _ => Err(e),
+            })
+            .with_context(|| format!("cannot replace {}", old.display()))?;
+    }
     crate::io::mhd::write_volume(&args.out, &volume)?;
     let previews = crate::io::png::write_slice_previews(&args.out, &volume, None)?;
     if let Some(last) = history.last() {
