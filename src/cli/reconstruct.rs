@@ -1,12 +1,16 @@
-//! `robct reconstruct --calibration calibration.json --out vol.raw --size N[,NY,NZ]
-//! --voxel-mm S ...`: reads the frames a calibration lists, reconstructs them with the
-//! calibrated poses, writes `vol.raw` + `vol.mhd` and three centre-slice PNGs.
+//! `robct reconstruct [--calibration calibration.json] --out vol.raw [--size N[,NY,NZ]]
+//! [--voxel-mm S] ...`: reads the frames a calibration lists, reconstructs them with the
+//! calibrated poses, writes `vol.raw` + `vol.mhd` and three centre-slice PNGs. Without
+//! `--size`, `--voxel-mm` or `--bin` the volume is chosen from the scan
+//! ([`crate::recon::plan_volume`]) and the choice is printed.
 
 use super::Context;
 use crate::geometry::{BeamKind, Pose, ProjectionGeometry, VolumeGrid};
 use crate::io::frames::FrameReader;
-use crate::io::manifest::{LoadedCalibration, LoadedScan};
-use crate::recon::{self, ReconstructOptions, SolverKind, SolverOptions};
+use crate::io::manifest::{CalibFrame, LoadedCalibration, LoadedScan};
+use crate::recon::{
+    self, ReconstructOptions, SolverKind, SolverOptions, VolumePlan, VolumeRequest,
+};
 use anyhow::{bail, Context as _};
 use rayon::prelude::*;
 use std::path::PathBuf;
@@ -15,18 +19,21 @@ use std::process::ExitCode;
 /// Arguments of `robct reconstruct`.
 #[derive(Debug, clap::Args)]
 pub struct ReconstructArgs {
-    /// calibration.json (its `scan` field names the scan.json whose frames are read).
-    #[arg(long)]
+    /// calibration.json (its `scan` field names the scan.json whose frames are read); the
+    /// default is where `robct calibrate` writes it.
+    #[arg(long, default_value = "calibration.json")]
     pub calibration: PathBuf,
     /// Output volume `vol.raw` (the header `vol.mhd` and the slice PNGs go beside it).
     #[arg(long)]
     pub out: PathBuf,
-    /// Voxel counts: N (a cube) or NX,NY,NZ.
+    /// Voxel counts: N (a cube) or NX,NY,NZ (default: the holder's interior cylinder padded
+    /// by its tube wall and 2 voxels).
     #[arg(long, value_parser = parse_size)]
-    pub size: [usize; 3],
-    /// Voxel size (mm).
+    pub size: Option<[usize; 3]>,
+    /// Voxel size (mm) (default: the pixel at the isocentre, pitch · source–object /
+    /// source–detector, times the binning).
     #[arg(long)]
-    pub voxel_mm: f64,
+    pub voxel_mm: Option<f64>,
     /// Centre of the volume in the holder frame (mm), x,y,z.
     #[arg(long, value_parser = parse_centre, default_value = "0,0,0")]
     pub center_mm: [f64; 3],
@@ -49,9 +56,11 @@ pub struct ReconstructArgs {
     #[arg(long)]
     pub threads: Option<usize>,
     /// Average B × B blocks of line integrals before reconstructing (a coarser, faster
-    /// detector; the principal point and pitch follow FORMATS.md's binning rule).
-    #[arg(long, default_value_t = 1)]
-    pub bin: usize,
+    /// detector; the principal point and pitch follow the binning rule of docs/formats.md).
+    /// Default: 1 when --voxel-mm is given, else the finest binning whose reconstruction
+    /// takes about a minute and half the free memory at most.
+    #[arg(long)]
+    pub bin: Option<usize>,
 }
 
 /// `--geometry`.
@@ -109,7 +118,7 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
     let calibration = LoadedCalibration::load(&args.calibration)?;
     let scan = LoadedScan::load(&calibration.scan_path())
         .with_context(|| format!("{}: field \"scan\"", calibration.path.display()))?;
-    if args.bin == 0 {
+    if args.bin == Some(0) {
         bail!("--bin must be at least 1");
     }
     let setup = &calibration.manifest.setup;
@@ -145,23 +154,29 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
             calibration.path.display()
         );
     }
-    let grid = VolumeGrid::centred(args.size, args.voxel_mm, args.center_mm)?;
     let solver = match args.solver {
         SolverArg::Cg => SolverKind::ConjugateGradient,
         SolverArg::Nonneg => SolverKind::NonNegative,
     };
+    let volume_plan = plan_the_volume(ctx, args, &calibration, &frames, threads, solver)?;
+    let (size, voxel_mm, bin) = (
+        volume_plan.choice.size,
+        volume_plan.choice.voxel_mm,
+        volume_plan.choice.bin,
+    );
+    let grid = VolumeGrid::centred(size, voxel_mm, args.center_mm)?;
     let mut binned_setup = setup.clone();
-    if args.bin > 1 {
+    if bin > 1 {
         let d = &setup.detector;
-        if !d.cols.is_multiple_of(args.bin) || !d.rows.is_multiple_of(args.bin) {
+        if !d.cols.is_multiple_of(bin) || !d.rows.is_multiple_of(bin) {
             bail!(
                 "--bin {}: the detector's {} × {} pixels are not a multiple of it",
-                args.bin,
+                bin,
                 d.cols,
                 d.rows
             );
         }
-        binned_setup.detector = d.binned(args.bin);
+        binned_setup.detector = d.binned(bin);
     }
     let setup = &binned_setup;
     let pixels = setup.detector.cols * setup.detector.rows;
@@ -169,9 +184,9 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
     if let Some(available) = available_memory_bytes() {
         if needed > available {
             bail!(
-                "--size {:?}: the reconstruction needs about {} MB ({} frames of {} × {}, {} threads) \
+                "volume {:?}: the reconstruction needs about {} MB ({} frames of {} × {}, {} threads) \
                  but only {} MB are available; use fewer voxels, a coarser detector binning or fewer threads",
-                args.size,
+                size,
                 needed >> 20,
                 frames.len(),
                 setup.detector.cols,
@@ -198,7 +213,7 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
         .zip(frames.par_iter())
         .map(|(out, frame)| {
             let line = reader.read(&scan.dir.join(&frame.file))?;
-            let image = crate::sim::binned(&line.image, args.bin)?;
+            let image = crate::sim::binned(&line.image, bin)?;
             out.copy_from_slice(&image.data);
             reading.inc(1);
             Ok(line.clamped)
@@ -251,4 +266,73 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
         );
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// The volume and binning: the flags given, the rest chosen from the scan and printed.
+fn plan_the_volume(
+    ctx: &Context,
+    args: &ReconstructArgs,
+    calibration: &LoadedCalibration,
+    frames: &[&CalibFrame],
+    threads: usize,
+    solver: SolverKind,
+) -> anyhow::Result<VolumePlan> {
+    let setup = &calibration.manifest.setup;
+    let holder = calibration
+        .manifest
+        .holder
+        .load(&calibration.dir)
+        .with_context(|| format!("{}: field \"holder\"", calibration.path.display()))?;
+    let mut distances: Vec<f64> = frames
+        .iter()
+        .map(|f| Pose::from_json(&f.pose).translation_mm().norm())
+        .collect();
+    distances.sort_by(f64::total_cmp);
+    let request = VolumeRequest {
+        size: args.size,
+        voxel_mm: args.voxel_mm,
+        bin: args.bin,
+        iterations: args.iterations,
+        threads,
+        frames: frames.len(),
+        available_bytes: available_memory_bytes(),
+        solver,
+    };
+    let plan = recon::plan_volume(
+        &setup.detector,
+        setup.sdd_mm,
+        distances[distances.len() / 2],
+        &holder.cylinder,
+        &request,
+    )?;
+    if plan.size_chosen || plan.bin_chosen {
+        let c = &plan.choice;
+        crate::progress::info(
+            ctx.quiet,
+            format!(
+                "volume {} × {} × {} voxels of {:.4} mm (holder ∅{} mm × {} mm with its wall and 2 voxels; \
+                 voxel = {} mm pixel × {:.1} / {} mm × bin {}), frames binned {} × {}: about {:.0} s (idle machine) and {} MB on {} threads",
+                c.size[0], c.size[1], c.size[2], c.voxel_mm,
+                holder.cylinder.inner_diameter_mm, holder.cylinder.height_mm,
+                setup.detector.pixel_mm[0].min(setup.detector.pixel_mm[1]),
+                plan.source_object_mm, setup.sdd_mm, c.bin, c.bin, c.bin,
+                c.estimated_s, c.memory_bytes >> 20, threads
+            ),
+        );
+    }
+    if let Some(finer) = plan.refused_finer {
+        crate::progress::info(
+            ctx.quiet,
+            format!(
+                "  capped at about {:.0} s / half the free memory; for finer voxels ask for them: --bin {} \
+                 ({:.4} mm voxels, about {:.0} s, {} MB), or --size and --voxel-mm",
+                recon::TIME_TARGET_S,
+                finer.bin,
+                finer.voxel_mm,
+                finer.estimated_s,
+                finer.memory_bytes >> 20
+            ),
+        );
+    }
+    Ok(plan)
 }

@@ -5,7 +5,7 @@
 //! with `robot::planner::plan`), from a plan (`--plan plan.json`, its waypoints' joints
 //! and forward-kinematics poses), or from a pose list (`--poses poses.json`):
 //! `{"poses": [{"rz_ry_rx_deg": [a, b, c], "t_mm": [x, y, z], "joints_rad": [...]}, ...]}`
-//! (holder → source poses in FORMATS.md's convention; `joints_rad` optional, copied into
+//! (holder → source poses in docs/formats.md's convention; `joints_rad` optional, copied into
 //! scan.json).
 //!
 //! Import reads a folder of TIFF frames (sorted by file name) and one joint reading per
@@ -73,8 +73,8 @@ pub struct ScanArgs {
     /// With --import: the dark frame.
     #[arg(long, value_name = "dark.tif", requires = "import")]
     pub dark: Option<PathBuf>,
-    /// Output scan directory.
-    #[arg(long, value_name = "DIR")]
+    /// Output scan directory (`robct calibrate frames/` reads it next).
+    #[arg(long, value_name = "DIR", default_value = "frames")]
     pub out: PathBuf,
     /// The lab (default: the paper's: 720 × 720 of 0.6 mm, sdd 2160 mm). Its detector is
     /// the physical one; with --bin the frames (and scan.json) get the binned detector.
@@ -108,7 +108,7 @@ pub struct ScanArgs {
     /// Seed of placement errors and noise.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Bin frames B × B (the setup's principal point and pitch change as FORMATS.md says).
+    /// Bin frames B × B (the setup's principal point and pitch change as docs/formats.md says).
     #[arg(long, default_value_t = 1)]
     pub bin: usize,
     /// Rays per pixel along each axis for the holder (spheres, tube edges).
@@ -273,12 +273,22 @@ pub fn run(ctx: &Context, args: ScanArgs) -> anyhow::Result<ExitCode> {
     progress::info(
         ctx.quiet,
         format!(
-            "wrote {} frames of {} × {} to {} ({})",
+            "wrote {} frames of {} × {} to {} ({})\n  setup: {}; holder: {}; sample: {}; dose {} counts, dark {}; \
+             placement error σ {} mm / {}° per axis, seed {}; bin {}",
             frames.len(),
             d.cols,
             d.rows,
             args.out.display(),
-            written.manifest_path.display()
+            written.manifest_path.display(),
+            args.setup.as_ref().map_or("the built-in lab (720 × 720 of 0.6 mm, sdd 2160 mm)".into(), |p| p.display().to_string()),
+            args.holder.as_ref().map_or("the built-in reference holder".into(), |p| p.display().to_string()),
+            args.phantom,
+            args.dose,
+            args.dark_counts,
+            args.error_mm,
+            args.error_deg,
+            args.seed,
+            args.bin
         ),
     );
     Ok(ExitCode::SUCCESS)
@@ -517,7 +527,7 @@ mod tests {
 
     #[test]
     fn forward_kinematics_of_zero_joints_is_the_published_flange_pose() {
-        // PANDA.md: q = 0 puts the flange at (88, 0, 926) mm with R = diag(1, -1, -1).
+        // docs/robot.md: q = 0 puts the flange at (88, 0, 926) mm with R = diag(1, -1, -1).
         let identity = Pose::identity().to_json();
         let mut setup = Setup::paper();
         setup.robot = Some(RobotSetup {

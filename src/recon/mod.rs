@@ -2,6 +2,7 @@
 //! see, and the solvers (conjugate gradients on the normal equations, and a separate
 //! non-negative projected-gradient solver).
 
+mod auto_volume;
 mod benchmark;
 mod circular;
 mod joseph;
@@ -9,6 +10,10 @@ mod operator;
 mod reconstruct;
 mod solver;
 
+pub use auto_volume::{
+    holder_volume_size, matched_voxel_mm, plan_volume, VolumeChoice, VolumePlan, VolumeRequest,
+    TIME_TARGET_S,
+};
 pub use benchmark::{ProjectorCase, ProjectorTimings};
 pub use circular::{circular_geometries, circular_pose};
 pub use joseph::JosephProjector;
