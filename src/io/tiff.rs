@@ -3,10 +3,9 @@
 
 use super::{atomic_write, Image};
 use crate::error::{Error, Result};
-use std::io::{BufReader, Seek, Write};
+use std::io::{BufReader, Write};
 use std::path::Path;
 use tiff::decoder::{Decoder, DecodingResult, Limits};
-use tiff::encoder::{colortype, TiffEncoder};
 use tiff::ColorType;
 
 /// Reads a single-channel TIFF as f32 values (counts keep their integer values).
@@ -53,40 +52,162 @@ pub fn read_tiff(path: &Path) -> Result<Image> {
     Ok(Image { cols, rows, data })
 }
 
-fn encode<W: Write + Seek>(path: &Path, writer: W, image: &Image, as_u16: bool) -> Result<()> {
-    let bad = |e: tiff::TiffError| Error::file(path, format!("cannot write TIFF: {e}"));
-    let mut encoder = TiffEncoder::new(writer).map_err(bad)?;
-    let (w, h) = (image.cols as u32, image.rows as u32);
-    if as_u16 {
-        let data: Vec<u16> = image
-            .data
-            .iter()
-            .map(|&v| v.round().clamp(0.0, 65535.0) as u16)
-            .collect();
-        encoder
-            .write_image::<colortype::Gray16>(w, h, &data)
-            .map_err(bad)
+/// Samples of a baseline TIFF robct writes.
+enum Samples<'a> {
+    U16(&'a [u16]),
+    F32(&'a [f32]),
+}
+
+/// One IFD entry: tag, TIFF type (3 SHORT, 4 LONG, 5 RATIONAL), count, value or offset.
+type Entry = (u16, u16, u32, u32);
+
+/// Strips of about 64 KiB, as baseline readers prefer to full-image strips.
+const STRIP_BYTES: usize = 1 << 16;
+
+/// Writes a clean baseline TIFF: little-endian, one grayscale sample per pixel,
+/// uncompressed (so no Predictor tag), SampleFormat uint or IEEE float, and the pixel
+/// pitch as XResolution/YResolution in pixels per centimetre (ResolutionUnit 3), or
+/// 1/1 with ResolutionUnit 1 ("none") where the pitch is not known.
+fn encode<W: Write>(
+    path: &Path,
+    mut writer: W,
+    cols: usize,
+    rows: usize,
+    samples: Samples,
+    pixel_mm: Option<[f64; 2]>,
+) -> Result<()> {
+    let (bits, format, bytes): (u16, u16, Vec<u8>) = match samples {
+        Samples::U16(v) => (16, 1, v.iter().flat_map(|x| x.to_le_bytes()).collect()),
+        Samples::F32(v) => (32, 3, v.iter().flat_map(|x| x.to_le_bytes()).collect()),
+    };
+    let too_big = || Error::file(path, "image too large for a baseline TIFF (4 GiB)");
+    let row_bytes = cols * usize::from(bits / 8);
+    let rows_per_strip = (STRIP_BYTES / row_bytes.max(1)).clamp(1, rows.max(1));
+    let strips = rows.div_ceil(rows_per_strip);
+    let resolution = |pitch_mm: f64| -> (u32, u32) {
+        // pixels per cm = 10 / pitch; the denominator keeps 1 nm of the pitch.
+        let denominator = (pitch_mm * 1e6).round();
+        if pitch_mm.is_finite() && denominator >= 1.0 && denominator < f64::from(u32::MAX) {
+            (10_000_000, denominator as u32)
+        } else {
+            (1, 1)
+        }
+    };
+    let (x_res, y_res, unit) = match pixel_mm {
+        Some([du, dv]) if resolution(du) != (1, 1) && resolution(dv) != (1, 1) => {
+            (resolution(du), resolution(dv), 3)
+        }
+        _ => ((1, 1), (1, 1), 1),
+    };
+    const ENTRIES: usize = 13;
+    let ifd_bytes = 2 + ENTRIES * 12 + 4;
+    // Layout: header, IFD, strip offsets, strip byte counts, two rationals, image data.
+    let offsets_at = 8 + ifd_bytes;
+    let counts_at = offsets_at + 4 * strips;
+    let rationals_at = counts_at + 4 * strips;
+    let data_at = rationals_at + 16;
+    let u32_of = |v: usize| u32::try_from(v).map_err(|_| too_big());
+    let strip_len = |k: usize| (rows_per_strip.min(rows - k * rows_per_strip)) * row_bytes;
+    let (offsets_value, counts_value) = if strips == 1 {
+        (u32_of(data_at)?, u32_of(strip_len(0))?)
     } else {
-        encoder
-            .write_image::<colortype::Gray32Float>(w, h, &image.data)
-            .map_err(bad)
+        (u32_of(offsets_at)?, u32_of(counts_at)?)
+    };
+    let entries: [Entry; ENTRIES] = [
+        (256, 4, 1, u32_of(cols)?),
+        (257, 4, 1, u32_of(rows)?),
+        (258, 3, 1, u32::from(bits)),
+        (259, 3, 1, 1),
+        (262, 3, 1, 1),
+        (273, 4, u32_of(strips)?, offsets_value),
+        (277, 3, 1, 1),
+        (278, 4, 1, u32_of(rows_per_strip)?),
+        (279, 4, u32_of(strips)?, counts_value),
+        (282, 5, 1, u32_of(rationals_at)?),
+        (283, 5, 1, u32_of(rationals_at + 8)?),
+        (296, 3, 1, unit),
+        (339, 3, 1, u32::from(format)),
+    ];
+    u32_of(data_at + bytes.len())?;
+    let mut head = Vec::with_capacity(data_at);
+    head.extend_from_slice(b"II");
+    head.extend_from_slice(&42u16.to_le_bytes());
+    head.extend_from_slice(&8u32.to_le_bytes());
+    head.extend_from_slice(&(ENTRIES as u16).to_le_bytes());
+    for (tag, kind, count, value) in entries {
+        head.extend_from_slice(&tag.to_le_bytes());
+        head.extend_from_slice(&kind.to_le_bytes());
+        head.extend_from_slice(&count.to_le_bytes());
+        // A SHORT value sits in the first two bytes of the field (little-endian).
+        head.extend_from_slice(&value.to_le_bytes());
     }
+    head.extend_from_slice(&0u32.to_le_bytes()); // no next IFD
+    let mut at = data_at;
+    for k in 0..strips {
+        head.extend_from_slice(&u32_of(at)?.to_le_bytes());
+        at += strip_len(k);
+    }
+    for k in 0..strips {
+        head.extend_from_slice(&u32_of(strip_len(k))?.to_le_bytes());
+    }
+    for (n, d) in [x_res, y_res] {
+        head.extend_from_slice(&n.to_le_bytes());
+        head.extend_from_slice(&d.to_le_bytes());
+    }
+    debug_assert_eq!(head.len(), data_at);
+    let io = |e| Error::io(path, e);
+    writer.write_all(&head).map_err(io)?;
+    writer.write_all(&bytes).map_err(io)
+}
+
+fn as_u16(image: &Image) -> Vec<u16> {
+    image
+        .data
+        .iter()
+        .map(|&v| v.round().clamp(0.0, 65535.0) as u16)
+        .collect()
 }
 
 /// Writes a 16-bit unsigned TIFF (values rounded and clamped to 0..=65535), atomically.
 pub fn write_tiff_u16(path: &Path, image: &Image) -> Result<()> {
-    atomic_write(path, |w| encode(path, w, image, true))
+    write_frame_u16(path, image, None)
+}
+
+/// Writes a 16-bit unsigned TIFF frame whose resolution tags carry the detector pitch
+/// `pixel_mm` = [du, dv] (as pixels per cm), atomically.
+pub fn write_frame_u16(path: &Path, image: &Image, pixel_mm: Option<[f64; 2]>) -> Result<()> {
+    let data = as_u16(image);
+    atomic_write(path, |w| {
+        encode(
+            path,
+            w,
+            image.cols,
+            image.rows,
+            Samples::U16(&data),
+            pixel_mm,
+        )
+    })
 }
 
 /// Writes a 32-bit float TIFF, atomically.
 pub fn write_tiff_f32(path: &Path, image: &Image) -> Result<()> {
-    atomic_write(path, |w| encode(path, w, image, false))
+    atomic_write(path, |w| {
+        encode(
+            path,
+            w,
+            image.cols,
+            image.rows,
+            Samples::F32(&image.data),
+            None,
+        )
+    })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use tiff::encoder::Compression;
+    use tiff::encoder::{colortype, Compression, TiffEncoder};
+    use tiff::tags::Tag;
 
     fn ramp(cols: usize, rows: usize) -> Image {
         Image {
@@ -149,5 +270,37 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("garbage.tif"));
+    }
+
+    #[test]
+    fn frames_are_baseline_tiff_with_the_pitch_as_resolution() {
+        let dir = tempfile::tempdir().unwrap();
+        // Tall enough for several 64 KiB strips.
+        let img = ramp(300, 130);
+        let p = dir.path().join("frame.tif");
+        write_frame_u16(&p, &img, Some([0.6, 0.15])).unwrap();
+        assert_eq!(read_tiff(&p).unwrap(), img);
+        let mut d = Decoder::new(std::fs::File::open(&p).unwrap()).unwrap();
+        assert!(
+            d.find_tag(Tag::Predictor).unwrap().is_none(),
+            "Predictor tag written"
+        );
+        assert_eq!(d.get_tag_u32(Tag::Compression).unwrap(), 1);
+        assert_eq!(d.get_tag_u32(Tag::ResolutionUnit).unwrap(), 3);
+        let mut per_cm = |tag| match d.get_tag(tag).unwrap() {
+            tiff::decoder::ifd::Value::Rational(n, den) => f64::from(n) / f64::from(den),
+            other => panic!("{other:?}"),
+        };
+        assert!((per_cm(Tag::XResolution) - 10.0 / 0.6).abs() < 1e-9);
+        assert!((per_cm(Tag::YResolution) - 10.0 / 0.15).abs() < 1e-9);
+        assert!(d.get_tag_u32_vec(Tag::StripOffsets).unwrap().len() > 1);
+        // Without a pitch: no unit, and floats keep their sample format.
+        let f = dir.path().join("f.tif");
+        write_tiff_f32(&f, &img).unwrap();
+        let mut d = Decoder::new(std::fs::File::open(&f).unwrap()).unwrap();
+        assert!(d.find_tag(Tag::Predictor).unwrap().is_none());
+        assert_eq!(d.get_tag_u32(Tag::ResolutionUnit).unwrap(), 1);
+        assert_eq!(d.get_tag_u32(Tag::SampleFormat).unwrap(), 3);
+        assert_eq!(read_tiff(&f).unwrap(), img);
     }
 }

@@ -1,4 +1,4 @@
-//! A whole simulated acquisition written as a scan directory (FORMATS.md "A scan
+//! A whole simulated acquisition written as a scan directory (docs/formats.md "The scan
 //! directory"): `frame_NNNN.tif` (u16 counts), `flat.tif`, `dark.tif`, `truth.json`, and
 //! `scan.json` last.
 //!
@@ -13,7 +13,7 @@ use crate::error::{Error, Result};
 use crate::geometry::{Pose, Setup};
 use crate::holder::Holder;
 use crate::io::manifest::{HolderRef, ScanFrame, ScanManifest, Truth};
-use crate::io::tiff::write_tiff_u16;
+use crate::io::tiff::write_frame_u16;
 use crate::io::{write_json, Image};
 use indicatif::ProgressBar;
 use rayon::prelude::*;
@@ -133,15 +133,24 @@ pub fn simulate_scan(
             let counts =
                 spec.exposure
                     .counts(&transmission, spec.seed, NoiseStream::Frame(i as u64));
-            write_tiff_u16(&out.join(frame_file_name(i)), &as_image(counts))?;
+            write_frame_u16(
+                &out.join(frame_file_name(i)),
+                &as_image(counts),
+                Some(detector.pixel_mm),
+            )?;
             progress.inc(1);
             Ok(())
         })?;
     let flat = spec.exposure.flat(detector.cols, detector.rows, spec.seed);
-    write_tiff_u16(&out.join("flat.tif"), &as_image(flat))?;
-    write_tiff_u16(
+    write_frame_u16(
+        &out.join("flat.tif"),
+        &as_image(flat),
+        Some(detector.pixel_mm),
+    )?;
+    write_frame_u16(
         &out.join("dark.tif"),
         &as_image(spec.exposure.dark(detector.cols, detector.rows)),
+        Some(detector.pixel_mm),
     )?;
 
     let truth: Truth = true_poses
