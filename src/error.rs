@@ -5,12 +5,13 @@ use std::path::PathBuf;
 /// Errors raised by robct's library modules.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
-    /// An operating-system error while reading or writing `path`.
-    #[error("{path}: {source}")]
+    /// An operating-system error while reading or writing `path`. The OS error is part of
+    /// the message and deliberately not a `source`, so a printed error chain does not say
+    /// it twice.
+    #[error("{path}: {cause}")]
     Io {
         path: PathBuf,
-        #[source]
-        source: std::io::Error,
+        cause: std::io::Error,
     },
     /// A file that could be read but whose content is not what robct expects.
     #[error("{path}: {message}")]
@@ -28,7 +29,7 @@ impl Error {
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         Error::Io {
             path: path.into(),
-            source,
+            cause: source,
         }
     }
 

@@ -62,18 +62,71 @@ fn numbers<T: std::str::FromStr>(path: &Path, key: &str, value: &str, n: usize) 
     }
 }
 
-/// Reads a MetaImage volume (header `.mhd` or the `.raw` beside it). Element types
-/// MET_FLOAT, MET_DOUBLE, MET_USHORT, MET_SHORT and MET_UCHAR are accepted and converted
-/// to f32; only an identity TransformMatrix is supported.
-pub fn read_volume(path: &Path) -> Result<Volume> {
-    let (mhd, _) = volume_paths(path);
-    let text = std::fs::read_to_string(&mhd).map_err(|e| Error::io(&mhd, e))?;
+/// The header file of a volume named `x.mhd`, `x.raw` (the header beside it) or `x.mha`
+/// (header and data in one file, as ITK writes by default).
+fn header_path(path: &Path) -> PathBuf {
+    match path.extension().and_then(|e| e.to_str()) {
+        Some(e) if e.eq_ignore_ascii_case("mha") => path.to_path_buf(),
+        _ => volume_paths(path).0,
+    }
+}
+
+/// The `key = value` lines of a MetaImage header, and where the data start when they
+/// follow the header in the same file (`ElementDataFile = LOCAL`, always the last field).
+fn parse_header(path: &Path, bytes: &[u8]) -> Result<(HashMap<String, String>, usize)> {
     let mut fields = HashMap::new();
-    for line in text.lines() {
+    let mut at = 0;
+    while at < bytes.len() {
+        let end = bytes[at..]
+            .iter()
+            .position(|&b| b == b'\n')
+            .map_or(bytes.len(), |p| at + p);
+        let line = std::str::from_utf8(&bytes[at..end])
+            .map_err(|_| Error::file(path, "MetaImage header is not text"))?;
+        at = (end + 1).min(bytes.len());
         if let Some((k, v)) = line.split_once('=') {
-            fields.insert(k.trim().to_string(), v.trim().to_string());
+            let key = k.trim().to_string();
+            let last = key == "ElementDataFile";
+            fields.insert(key, v.trim().to_string());
+            if last {
+                break;
+            }
         }
     }
+    Ok((fields, at))
+}
+
+/// Refuses a non-identity direction matrix under any of MetaIO's three names for it: robct
+/// volumes live on the holder axes, and reading a flipped or turned volume as if it were
+/// not would place the sample wrongly without a word.
+fn check_orientation(path: &Path, fields: &HashMap<String, String>) -> Result<()> {
+    let identity = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
+    for key in ["TransformMatrix", "Orientation", "Rotation"] {
+        if let Some(m) = fields.get(key) {
+            let m: Vec<f64> = numbers(path, key, m, 9)?;
+            if m.iter().zip(identity).any(|(a, b)| (a - b).abs() > 1e-9) {
+                return Err(Error::file(
+                    path,
+                    format!(
+                        "{key} = {} is not the identity: robct reads volumes on the holder axes \
+                         only; resample the volume to an identity orientation first",
+                        fields[key]
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Reads a MetaImage volume: a header `.mhd` (or the `.raw` beside it) naming its data
+/// file, or a single-file `.mha` / `ElementDataFile = LOCAL`. Element types MET_FLOAT,
+/// MET_DOUBLE, MET_USHORT, MET_SHORT and MET_UCHAR are accepted and converted to f32; a
+/// non-identity TransformMatrix / Orientation / Rotation is refused.
+pub fn read_volume(path: &Path) -> Result<Volume> {
+    let mhd = header_path(path);
+    let header_bytes = std::fs::read(&mhd).map_err(|e| Error::io(&mhd, e))?;
+    let (fields, data_start) = parse_header(&mhd, &header_bytes)?;
     let get = |key: &str| {
         fields
             .get(key)
@@ -92,16 +145,7 @@ pub fn read_volume(path: &Path) -> Result<Volume> {
         Some(v) => numbers(&mhd, "Offset", v, 3)?,
         None => vec![0.0; 3],
     };
-    if let Some(m) = fields.get("TransformMatrix") {
-        let m: Vec<f64> = numbers(&mhd, "TransformMatrix", m, 9)?;
-        let identity = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
-        if m.iter().zip(identity).any(|(a, b)| (a - b).abs() > 1e-9) {
-            return Err(Error::file(
-                &mhd,
-                "only an identity TransformMatrix is supported (axes must be the holder axes)",
-            ));
-        }
-    }
+    check_orientation(&mhd, &fields)?;
     if fields
         .get("CompressedData")
         .is_some_and(|v| v.eq_ignore_ascii_case("true"))
@@ -126,8 +170,14 @@ pub fn read_volume(path: &Path) -> Result<Volume> {
         }
     };
     let data_file = get("ElementDataFile")?;
-    let raw_path = mhd.parent().unwrap_or(Path::new(".")).join(data_file);
-    let bytes = std::fs::read(&raw_path).map_err(|e| Error::io(&raw_path, e))?;
+    let external;
+    let (raw_path, bytes): (PathBuf, &[u8]) = if data_file.eq_ignore_ascii_case("LOCAL") {
+        (mhd.clone(), &header_bytes[data_start..])
+    } else {
+        let raw_path = mhd.parent().unwrap_or(Path::new(".")).join(data_file);
+        external = std::fs::read(&raw_path).map_err(|e| Error::io(&raw_path, e))?;
+        (raw_path, &external)
+    };
     let count = size.iter().product::<usize>();
     if bytes.len() != count * width {
         return Err(Error::file(
@@ -196,5 +246,83 @@ mod tests {
         std::fs::write(&out, [0u8; 5]).unwrap();
         let err = read_volume(&out).unwrap_err().to_string();
         assert!(err.contains("v.raw") && err.contains("needs 32"), "{err}");
+    }
+
+    fn sample_volume() -> Volume {
+        let mut vol = Volume::zeros(VolumeGrid::centred([3, 2, 2], 0.5, [0.0; 3]).unwrap());
+        vol.data
+            .iter_mut()
+            .enumerate()
+            .for_each(|(i, v)| *v = i as f32 - 4.5);
+        vol
+    }
+
+    /// A single-file MetaImage as ITK writes it: the header, then the samples.
+    fn write_mha(path: &Path, header_extra: &str, vol: &Volume) {
+        let g = &vol.grid;
+        let mut bytes = format!(
+            "ObjectType = Image\nNDims = 3\nBinaryData = True\nBinaryDataByteOrderMSB = False\n\
+             {header_extra}Offset = {} {} {}\nElementSpacing = 0.5 0.5 0.5\nDimSize = 3 2 2\n\
+             ElementType = MET_FLOAT\nElementDataFile = LOCAL\n",
+            g.origin_mm[0], g.origin_mm[1], g.origin_mm[2]
+        )
+        .into_bytes();
+        for v in &vol.data {
+            bytes.extend_from_slice(&v.to_le_bytes());
+        }
+        std::fs::write(path, bytes).unwrap();
+    }
+
+    #[test]
+    fn single_file_mha_is_read() {
+        let dir = tempfile::tempdir().unwrap();
+        let vol = sample_volume();
+        let p = dir.path().join("ball.mha");
+        write_mha(&p, "TransformMatrix = 1 0 0 0 1 0 0 0 1\n", &vol);
+        assert_eq!(read_volume(&p).unwrap(), vol);
+        let mut short = std::fs::read(&p).unwrap();
+        short.truncate(short.len() - 3);
+        std::fs::write(&p, short).unwrap();
+        let err = read_volume(&p).unwrap_err().to_string();
+        assert!(
+            err.contains("ball.mha") && err.contains("needs 48"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn a_missing_volume_is_named_once() {
+        let dir = tempfile::tempdir().unwrap();
+        let err = read_volume(&dir.path().join("ball.mha")).unwrap_err();
+        let chain = format!("{:#}", anyhow::Error::from(err));
+        assert_eq!(chain.matches("No such file").count(), 1, "{chain}");
+        assert!(chain.contains("ball.mha"), "{chain}");
+    }
+
+    #[test]
+    fn a_non_identity_orientation_is_refused_under_any_key() {
+        let dir = tempfile::tempdir().unwrap();
+        let vol = sample_volume();
+        let flipped = "1 0 0 0 -1 0 0 0 1";
+        for key in ["TransformMatrix", "Orientation", "Rotation"] {
+            let p = dir.path().join(format!("{key}.mha"));
+            write_mha(&p, &format!("{key} = {flipped}\n"), &vol);
+            let err = read_volume(&p).unwrap_err().to_string();
+            assert!(err.contains(key) && err.contains("identity"), "{err}");
+            // The same key in a .mhd header beside its .raw.
+            let out = dir.path().join(format!("{key}.raw"));
+            write_volume(&out, &vol).unwrap();
+            let mhd = out.with_extension("mhd");
+            let header = std::fs::read_to_string(&mhd).unwrap().replace(
+                "TransformMatrix = 1 0 0 0 1 0 0 0 1\n",
+                &format!("{key} = {flipped}\n"),
+            );
+            std::fs::write(&mhd, header).unwrap();
+            let err = read_volume(&mhd).unwrap_err().to_string();
+            assert!(err.contains(key), "{err}");
+        }
+        let p = dir.path().join("identity.mha");
+        write_mha(&p, "Orientation = 1 0 0 0 1 0 0 0 1\n", &vol);
+        assert_eq!(read_volume(&p).unwrap(), vol);
     }
 }
