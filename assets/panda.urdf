@@ -1,6 +1,7 @@
 <?xml version="1.0"?>
 <!-- Franka Emika Panda (FER) for robct: Franka's modified-DH chain as URDF joint origins,
-     joint limits (position, velocity, acceleration, jerk: URDF 1.2 attributes), Franka's
+     joint limits (position, velocity; acceleration and jerk as extra attributes that ROS's
+     urdfdom ignores, so the file stays URDF version 1.0 for ROS tools), Franka's
      self-collision capsules with franka_ros' 0.03 m margin written as cylinder + two end
      spheres, the fixed flange (panda_link8, d = 0.107 m), the Franka Hand (rpy 0 0 -pi/4 on the
      flange; TCP 0.1034 m along hand z) and the CT sample holder as one fixed link "holder":
@@ -10,7 +11,7 @@
      flange axis (about the hand's y axis, the finger closing direction) so that a circle about
      w does not rest on joint 7 alone (joint 7 spans only 332 degrees).
      Units: metres, radians, rad/s, rad/s^2, rad/s^3, N m. -->
-<robot name="panda" version="1.2">
+<robot name="panda" version="1.0">
   <link name="panda_link0">
     <collision name="link0">
       <origin xyz="-0.075 0 0.06" rpy="0 1.5707963267949 0"/>
@@ -175,9 +176,10 @@
     </collision>
   </link>
   <link name="holder">
-    <!-- holder.stl (written by robct holder, mm, holder frame): the notched tube (40 mm x 56 mm),
-         the lid closing its +w end and the grasped stem, a 0.03 x 0.02 x 0.0816 m box at
-         xyz 0.0204 0 0.0633 m, rpy pi pi/6 0. -->
+    <!-- holder.stl (written by robct holder, mm, holder frame), one watertight solid: the
+         notched tube (40 mm x 56 mm), the lid on its +w rim and the grasped stem, a
+         0.025 x 0.02 x 0.0816 m box at xyz 0.0204 0 0.0633 m, rpy pi pi/6 0, cut by the lid's
+         top face. -->
     <collision name="holder_mesh">
       <origin xyz="0 0 0"/>
       <geometry><mesh filename="holder.stl" scale="0.001 0.001 0.001"/></geometry>
