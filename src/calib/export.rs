@@ -11,6 +11,12 @@
 //!   row `rows − 1 − j`), so its column vector is −v; the detector position is the
 //!   detector centre, i.e. RTK projections must carry a centred origin
 //!   (−(N − 1)/2 × spacing per axis).
+//!
+//! RTK's world can be the holder frame ([`RtkFrame::Holder`], exact for any trajectory) or
+//! the holder frame re-expressed as (x, y, z) = (u, w, −v) ([`RtkFrame::AxisY`]): a circle
+//! about the holder axis w then turns about RTK's y, which RTK's FDK (its angular-gap
+//! weights and short-scan logic) assumes. Both are exact; they differ only in which axes
+//! RTK's volume has.
 
 use crate::geometry::{Beam, BeamKind, Pose, ProjectionGeometry, Setup};
 use nalgebra::{Matrix3, Matrix3x4, Matrix4};
@@ -83,10 +89,44 @@ fn rot_z(a: f64) -> Matrix3<f64> {
     Matrix3::new(a.cos(), -a.sin(), 0.0, a.sin(), a.cos(), 0.0, 0.0, 0.0, 1.0)
 }
 
+/// The world RTK's geometry is written in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RtkFrame {
+    /// The holder frame (u, v, w), as every other robct file.
+    Holder,
+    /// (x, y, z) = (u, w, −v): the holder axis is RTK's y, the axis RTK's FDK expects a
+    /// circular scan to turn about. A right-handed rotation of the holder frame.
+    AxisY,
+}
+
+impl RtkFrame {
+    /// The pose of the holder frame in this frame: `p_rtk = R · p_holder`.
+    pub fn from_holder(self) -> Pose {
+        match self {
+            RtkFrame::Holder => Pose::identity(),
+            RtkFrame::AxisY => Pose::new(
+                nalgebra::UnitQuaternion::from_rotation_matrix(
+                    &nalgebra::Rotation3::from_matrix_unchecked(Matrix3::new(
+                        1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, -1.0, 0.0,
+                    )),
+                ),
+                nalgebra::Vector3::zeros(),
+            ),
+        }
+    }
+}
+
 /// The RTK projection of one frame from its source S, detector centre D, row direction r
 /// (robct's u) and column direction c (−v, RTK's bottom-up rows), all in the holder frame.
 pub fn rtk_projection(setup: &Setup, pose: &Pose) -> RtkProjection {
-    let g = ProjectionGeometry::from_pose(setup, pose, BeamKind::Cone);
+    rtk_projection_in(setup, pose, RtkFrame::Holder)
+}
+
+/// [`rtk_projection`] with RTK's world in `frame`: the frame's pose is
+/// `pose ∘ frame⁻¹` (holder → source composed with RTK world → holder).
+pub fn rtk_projection_in(setup: &Setup, pose: &Pose, frame: RtkFrame) -> RtkProjection {
+    let pose = pose.compose(&frame.from_holder().inverse());
+    let g = ProjectionGeometry::from_pose(setup, &pose, BeamKind::Cone);
     let Beam::Cone { source_mm } = g.beam else {
         unreachable!("cone geometry requested")
     };
@@ -132,17 +172,29 @@ pub fn rtk_projection(setup: &Setup, pose: &Pose) -> RtkProjection {
     }
 }
 
-/// RTK's geometry XML for `poses`, every parameter written per projection.
+/// RTK's geometry XML for `poses` in the holder frame, every parameter per projection.
 pub fn rtk_xml(setup: &Setup, poses: &[Pose]) -> String {
+    rtk_xml_in(setup, poses, RtkFrame::Holder)
+}
+
+/// RTK's geometry XML for `poses` with RTK's world in `frame`.
+pub fn rtk_xml_in(setup: &Setup, poses: &[Pose], frame: RtkFrame) -> String {
     let mut out = String::new();
     out.push_str("<?xml version=\"1.0\"?>\n<!DOCTYPE RTKGEOMETRY>\n");
     out.push_str(
         "<!-- written by robct: projections need a centred origin and RTK's bottom-up rows \
          (RTK row j = robct row rows-1-j) -->\n",
     );
+    out.push_str(match frame {
+        RtkFrame::Holder => "<!-- world: the holder frame (x, y, z) = (u, v, w) -->\n",
+        RtkFrame::AxisY => {
+            "<!-- world: (x, y, z) = (u, w, -v) of the holder frame, so that a circle about \
+             the holder axis turns about RTK's y as its FDK expects -->\n"
+        }
+    });
     out.push_str("<RTKThreeDCircularGeometry version=\"3\">\n");
     for pose in poses {
-        let p = rtk_projection(setup, pose);
+        let p = rtk_projection_in(setup, pose, frame);
         out.push_str("  <Projection>\n");
         for (name, value) in [
             ("GantryAngle", p.gantry_rad.to_degrees()),
@@ -244,5 +296,52 @@ mod tests {
             assert!(off.norm() < 1e-9);
         }
         assert_eq!(astra_text(&setup, &poses()).lines().count(), 4);
+    }
+
+    #[test]
+    fn axis_y_frame_turns_a_circle_about_rtk_y_with_exact_matrices() {
+        let mut setup = Setup::paper();
+        setup.detector.principal_px = [352.25, 366.75];
+        let d = setup.detector;
+        let n = 36;
+        let to_rtk = RtkFrame::AxisY.from_holder();
+        let mut gantry = Vec::new();
+        for i in 0..n {
+            let pose =
+                crate::recon::circular_pose(i as f64 * std::f64::consts::TAU / n as f64, 400.0);
+            let p = rtk_projection_in(&setup, &pose, RtkFrame::AxisY);
+            // A pure gantry rotation: no out-of-plane or in-plane angle.
+            for a in [p.out_of_plane_rad, p.in_plane_rad] {
+                let a = a.min(std::f64::consts::TAU - a);
+                assert!(a < 1e-9, "out-of-plane / in-plane {a}");
+            }
+            gantry.push(p.gantry_rad.to_degrees());
+            // Exact: a holder point, expressed in RTK's world, projects where robct puts it.
+            for x in [
+                Point3::new(10.0, -15.0, 20.0),
+                Point3::new(-17.0, 5.0, -25.0),
+            ] {
+                let expected = setup.project(&pose, &x);
+                let h = p.matrix * to_rtk.apply(&x).to_homogeneous();
+                let col = h.x / h.z / d.pixel_mm[0] + (d.cols as f64 - 1.0) / 2.0;
+                let row =
+                    d.rows as f64 - 1.0 - (h.y / h.z / d.pixel_mm[1] + (d.rows as f64 - 1.0) / 2.0);
+                assert!((col - expected.x).abs() < 1e-6 && (row - expected.y).abs() < 1e-6);
+            }
+        }
+        // Evenly spaced gantry angles: RTK's angular gaps are all 10°.
+        let mut sorted = gantry.clone();
+        sorted.sort_by(f64::total_cmp);
+        for pair in sorted.windows(2) {
+            assert!((pair[1] - pair[0] - 10.0).abs() < 1e-6, "{gantry:?}");
+        }
+        // In the holder frame the same circle is not a gantry rotation (the defect labs
+        // saw: RTK's FDK weighted it wrongly).
+        let p = rtk_projection(&setup, &crate::recon::circular_pose(0.3, 400.0));
+        let deviation = |a: f64| a.min(std::f64::consts::TAU - a);
+        let off = deviation(p.out_of_plane_rad).max(deviation(p.in_plane_rad));
+        assert!(off > 0.1, "{p:?}");
+        let xml = rtk_xml_in(&setup, &poses(), RtkFrame::AxisY);
+        assert!(xml.contains("(u, w, -v)"));
     }
 }

@@ -1,8 +1,8 @@
 //! `robct calibrate scan/ [--out calibration.json] [--overlays dir/] [--threads T]
-//! [--cost spheres|helix] [--median] [--export rtk geometry.xml] [--export astra vectors.txt]
+//! [--cost spheres|helix] [--median] [--export rtk|rtk-fdk geometry.xml] [--export astra vectors.txt]
 //! [--refine sdd[,principal]]`:
 //! detects the holder's spheres in every frame, fits each frame's pose, writes
-//! calibration.json (FORMATS.md), optional overlays and exports. Exits non-zero when any
+//! calibration.json (docs/formats.md), optional overlays and exports. Exits non-zero when any
 //! frame failed, after writing everything.
 
 use super::Context;
@@ -41,7 +41,9 @@ pub struct CalibrateArgs {
     #[arg(long)]
     pub median: bool,
     /// Export the calibrated geometry: `--export rtk geometry.xml` or
-    /// `--export astra vectors.txt` (repeatable).
+    /// `--export astra vectors.txt` (repeatable). `rtk-fdk` writes RTK's world as
+    /// (u, w, −v) of the holder frame, so a circle about the holder axis turns about RTK's
+    /// y as RTK's FDK expects (docs/formats.md, "Exports").
     #[arg(long, num_args = 2, value_names = ["KIND", "PATH"], action = clap::ArgAction::Append)]
     pub export: Vec<String>,
     /// After the per-frame fits, refine detector parameters jointly over all ok frames
@@ -160,8 +162,11 @@ pub fn run(ctx: &Context, args: CalibrateArgs) -> anyhow::Result<ExitCode> {
         bail!("--export takes a kind and a path, e.g. --export rtk geometry.xml");
     }
     for pair in args.export.chunks(2) {
-        if pair[0] != "rtk" && pair[0] != "astra" {
-            bail!("--export {}: unknown kind (expected rtk or astra)", pair[0]);
+        if !["rtk", "rtk-fdk", "astra"].contains(&pair[0].as_str()) {
+            bail!(
+                "--export {}: unknown kind (expected rtk, rtk-fdk or astra)",
+                pair[0]
+            );
         }
     }
     pool.install(|| calibrate(ctx, &args))
@@ -291,10 +296,10 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
         .collect();
     for pair in args.export.chunks(2) {
         let path = Path::new(&pair[1]);
-        let text = if pair[0] == "rtk" {
-            export::rtk_xml(&setup, &poses)
-        } else {
-            export::astra_text(&setup, &poses)
+        let text = match pair[0].as_str() {
+            "rtk" => export::rtk_xml(&setup, &poses),
+            "rtk-fdk" => export::rtk_xml_in(&setup, &poses, export::RtkFrame::AxisY),
+            _ => export::astra_text(&setup, &poses),
         };
         crate::io::atomic_write_bytes(path, text.as_bytes())?;
     }
@@ -592,9 +597,12 @@ mod tests {
         a.overlays = Some(dir.path().join("overlays"));
         let xml = dir.path().join("geometry.xml");
         let vec = dir.path().join("vectors.txt");
+        let fdk = dir.path().join("geometry_fdk.xml");
         a.export = vec![
             "rtk".into(),
             xml.display().to_string(),
+            "rtk-fdk".into(),
+            fdk.display().to_string(),
             "astra".into(),
             vec.display().to_string(),
         ];
@@ -621,6 +629,8 @@ mod tests {
         assert!(dist < 0.05 && angle < 1e-3, "{dist} mm");
         assert!(dir.path().join("overlays").join("good.png").exists());
         assert_eq!(std::fs::read_to_string(&vec).unwrap().lines().count(), 4);
+        let fdk_xml = std::fs::read_to_string(&fdk).unwrap();
+        assert!(fdk_xml.contains("(u, w, -v)") && fdk_xml.matches("<Projection>").count() == 4);
         assert_eq!(
             std::fs::read_to_string(&xml)
                 .unwrap()
