@@ -2,7 +2,7 @@
 //! (a 12-projection circle): plan → scan → calibrate → reconstruct with calibrated, true
 //! and nominal poses. Asserts that calibration brings the reconstruction much closer to the
 //! true-pose reference than the nominal poses do, that every file written follows
-//! FORMATS.md, and that the demo refuses a non-empty output folder.
+//! docs/formats.md, and that the demo refuses a non-empty output folder.
 
 use robct::geometry::Pose;
 use robct::io::manifest::{load_truth, LoadedCalibration, LoadedScan};
@@ -109,7 +109,7 @@ fn plan_scan_calibrate_reconstruct_file_to_file() {
         "0.7",
     ]);
 
-    // scan/ as FORMATS.md describes it.
+    // scan/ as docs/formats.md describes it.
     let manifest = json(&scan.join("scan.json"));
     assert_eq!(manifest["values"], "counts");
     for key in ["sdd_mm", "detector"] {

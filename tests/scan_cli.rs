@@ -61,7 +61,7 @@ fn scan_writes_a_directory_the_readers_accept_and_refuses_bad_input() {
     assert_success(&out);
     let scan = LoadedScan::load(&out_dir).unwrap();
     let d = &scan.manifest.setup.detector;
-    // FORMATS.md binning: 160 → 80 columns, cx (79.5 - 0.5) / 2, pitch doubled.
+    // docs/formats.md binning: 160 → 80 columns, cx (79.5 - 0.5) / 2, pitch doubled.
     assert_eq!((d.cols, d.rows), (80, 80));
     assert!((d.principal_px[0] - 39.5).abs() < 1e-12 && (d.pixel_mm[0] - 1.2).abs() < 1e-12);
     let reader = FrameReader::new(&scan).unwrap();

@@ -1,10 +1,10 @@
-//! The pinhole projection of FORMATS.md with its derivative, and small-rotation algebra
+//! The pinhole projection of docs/formats.md with its derivative, and small-rotation algebra
 //! for pose increments.
 
 use crate::geometry::{Pose, Setup};
 use nalgebra::{Matrix2x3, Matrix2x6, Matrix3, Rotation3, Vector2, Vector3};
 
-/// FORMATS.md's projection `col = sdd/du · x/z + cx`, `row = sdd/dv · y/z + cy` for points
+/// docs/formats.md's projection `col = sdd/du · x/z + cx`, `row = sdd/dv · y/z + cy` for points
 /// in the source frame (mm), on a detector of `cols × rows`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Camera {

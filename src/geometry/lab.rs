@@ -1,12 +1,12 @@
 //! The built-in lab, laid out like the paper's hutch (source frame, mm).
 //!
 //! The source frame's +y (increasing detector row) points **down**, towards the floor, so
-//! row 0 of a frame is its top edge and an upright holder (w = −y, FORMATS.md's Rx(90°))
+//! row 0 of a frame is its top edge and an upright holder (w = −y, docs/formats.md's Rx(90°))
 //! stands upright on the image. The beam runs along +z at height y = 0; the object sits at
 //! the isocentre [0, 0, 400] (source–object 400 mm, object–detector 1760 mm). The Panda
 //! stands on a table beside the beam, at x = −450 mm, 400 mm below the beam, and holds the
 //! holder from above: the holder's axis w points up, to the hand (the built-in URDF's
-//! convention), so the upright pose Rx(90°) of FORMATS.md has the hand above the sample.
+//! convention), so the upright pose Rx(90°) of docs/formats.md has the hand above the sample.
 //!
 //! | obstacle | centre (mm) | size (mm) | notes |
 //! |---|---|---|---|

@@ -1,5 +1,5 @@
 //! Frames of reference, poses, the lab setup and per-frame projection geometry
-//! (FORMATS.md: "Frames of reference", "Pose", "Projection").
+//! (docs/formats.md: "Frames of reference", "Pose", "Projection").
 
 mod lab;
 mod obstacle;

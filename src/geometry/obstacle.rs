@@ -1,8 +1,8 @@
-//! Obstacles of the lab as `setup.json` lists them (robct's extension of FORMATS.md
+//! Obstacles of the lab as `setup.json` lists them (robct's extension of docs/formats.md
 //! "setup.json"; the schema is in `docs/setup.md`).
 //!
 //! Every obstacle has a `name` (used in clearance and collision reports), a `kind`, an
-//! optional `pose` placing the obstacle's local frame in the source frame (FORMATS.md pose,
+//! optional `pose` placing the obstacle's local frame in the source frame (docs/formats.md pose,
 //! mm; identity when absent), and optional `allowed_links`: robot links that may touch it
 //! (the robot's base links on the table it stands on).
 

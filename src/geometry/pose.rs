@@ -15,7 +15,7 @@ pub struct Pose {
     pub iso: Isometry3<f64>,
 }
 
-/// The file form of a pose (FORMATS.md): `{"rz_ry_rx_deg": [a, b, c], "t_mm": [x, y, z]}`.
+/// The file form of a pose (docs/formats.md): `{"rz_ry_rx_deg": [a, b, c], "t_mm": [x, y, z]}`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct PoseJson {
     /// Rotation angles a, b, c in degrees of `Rz(a) * Ry(b) * Rx(c)`.

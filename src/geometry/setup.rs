@@ -1,5 +1,5 @@
 //! The lab: detector, source-to-detector distance, robot placement, obstacles
-//! (FORMATS.md "setup.json").
+//! (docs/formats.md "setup.json").
 
 use super::{Obstacle, Pose, PoseJson};
 use crate::error::{Error, Result};
@@ -126,7 +126,7 @@ impl Setup {
     }
 
     /// Projects a point given in the source frame (mm) to detector (col, row) by
-    /// FORMATS.md's eqs.: `col = sdd/du * x/z + cx`, `row = sdd/dv * y/z + cy`.
+    /// docs/formats.md's eqs.: `col = sdd/du * x/z + cx`, `row = sdd/dv * y/z + cy`.
     pub fn project_source_point(&self, q: &Point3<f64>) -> Vector2<f64> {
         let d = &self.detector;
         Vector2::new(

@@ -4,7 +4,7 @@ use crate::error::{Error, Result};
 use nalgebra::Point3;
 
 /// A regular voxel grid. Voxel (i, j, k) has its centre at `origin_mm + (i, j, k) * voxel_mm`;
-/// storage is x fastest, then y, then z (FORMATS.md "Volumes").
+/// storage is x fastest, then y, then z (docs/formats.md "Volumes").
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct VolumeGrid {
     /// Voxel counts [nx, ny, nz].

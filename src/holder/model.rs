@@ -29,7 +29,7 @@ pub struct HolderAttenuation {
     pub pla: f64,
 }
 
-/// The calibration holder as `holder.json` describes it (FORMATS.md "holder.json").
+/// The calibration holder as `holder.json` describes it (docs/formats.md "holder.json").
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Holder {
     /// Human-readable name.

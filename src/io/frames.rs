@@ -1,5 +1,5 @@
 //! Frames of a scan as line integrals: counts with flat and dark, transmission, or line
-//! integrals as stored (FORMATS.md "A scan directory").
+//! integrals as stored (docs/formats.md "The scan directory").
 
 use super::manifest::{LoadedScan, ValuesKind};
 use super::tiff::read_tiff;

@@ -1,4 +1,4 @@
-//! serde types for the files FORMATS.md fixes: `scan.json`, `calibration.json`,
+//! serde types for the files docs/formats.md fixes: `scan.json`, `calibration.json`,
 //! `truth.json`. Unknown fields are ignored; missing required fields are errors naming the
 //! field and the file; relative paths resolve against the folder of the file naming them.
 

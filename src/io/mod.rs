@@ -1,4 +1,4 @@
-//! Files: manifests (FORMATS.md), TIFF frames, MetaImage volumes, PNG previews, and
+//! Files: manifests (docs/formats.md), TIFF frames, MetaImage volumes, PNG previews, and
 //! the atomic write that keeps partial outputs from ever looking complete.
 
 mod atomic;

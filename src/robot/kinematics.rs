@@ -116,7 +116,7 @@ mod tests {
     use rand::{RngExt, SeedableRng};
     use std::f64::consts::{FRAC_PI_2, FRAC_PI_4, PI};
 
-    /// Franka's modified-DH table (PANDA.md §1): (a, d, alpha) in metres/radians, row 8 the
+    /// Franka's modified-DH table (docs/robot.md §1): (a, d, alpha) in metres/radians, row 8 the
     /// flange.
     const DH: [(f64, f64, f64); 8] = [
         (0.0, 0.333, 0.0),

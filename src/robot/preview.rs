@@ -3,7 +3,7 @@
 //! waypoints.
 //!
 //! Left panel: the side view, looking along −x: the beam (+z) runs to the right and +y
-//! (down, FORMATS.md row direction) points down the image. Right panel: the top view,
+//! (down, docs/formats.md row direction) points down the image. Right panel: the top view,
 //! looking down (along +y): +z to the right, +x up the image. Both panels share one scale.
 
 use super::occlusion::{convex_hull_2d, BeamCone};

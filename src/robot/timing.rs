@@ -7,7 +7,7 @@
 //! parameter by `V = min v_i / |Δq_i|`, `A = min a_i / |Δq_i|`, `J = min j_i / |Δq_i|`;
 //! the time-optimal rest-to-rest profile for those bounds gives the duration.
 //!
-//! Limits carry libfranka's margins (PANDA.md §2): its rate limiter uses the table value
+//! Limits carry libfranka's margins (docs/robot.md §2): its rate limiter uses the table value
 //! minus `kLimitEps` = 1e-3 and, for velocities, minus 3 lost packets × 1 ms × q̈_max; on top
 //! of that robct plans at a fraction of the limits (default 90 %).
 

@@ -5,11 +5,11 @@
 //! * `circle` — `count` projections, angle `start_deg + range_deg * k / count`
 //!   (k = 0 … count − 1, so a 360° circle does not repeat its first pose) about `axis`
 //!   (source frame, through the isocentre; default [0, −1, 0], up), applied to
-//!   `start_pose` (default: the holder upright at the isocentre, FORMATS.md's
+//!   `start_pose` (default: the holder upright at the isocentre, docs/formats.md's
 //!   Rx(90°), t = isocentre). `range_deg` in (0, 360].
 //! * `helix` — a circle whose `range_deg` may reach 3600 (ten turns) plus a travel of
 //!   `travel_mm` along the axis, linear in the angle, centred on the start pose.
-//! * `orientations` — an explicit list `poses` of FORMATS.md poses in the source frame.
+//! * `orientations` — an explicit list `poses` of docs/formats.md poses in the source frame.
 //! * `sphere` — `count` viewing directions from a Fibonacci lattice over the full sphere.
 //!   A viewing direction d is the beam direction (+z of the source frame) seen in the
 //!   holder frame; the holder is turned so that d maps to +z and its grasp end (+w, where
@@ -294,7 +294,7 @@ impl Trajectory {
     }
 }
 
-/// The holder upright at `isocentre`: FORMATS.md's Rx(90°), w → −y.
+/// The holder upright at `isocentre`: docs/formats.md's Rx(90°), w → −y.
 pub fn upright_pose(isocentre_mm: &Vector3<f64>) -> Pose {
     Pose::from_rz_ry_rx(0.0, 0.0, PI / 2.0, *isocentre_mm)
 }

@@ -5,7 +5,7 @@ use crate::error::{Error, Result};
 use crate::io::Image;
 use rayon::prelude::*;
 
-/// The mean of each `factor × factor` block of `image` (FORMATS.md: the principal point
+/// The mean of each `factor × factor` block of `image` (docs/formats.md: the principal point
 /// moves to `(c - (factor - 1) / 2) / factor`, see [`crate::geometry::Detector::binned`]).
 pub fn binned(image: &Image, factor: usize) -> Result<Image> {
     if factor == 0 || !image.cols.is_multiple_of(factor) || !image.rows.is_multiple_of(factor) {

@@ -1,6 +1,6 @@
 //! The X-ray renderer: noiseless transmission images of the holder and its sample.
 //!
-//! Per frame and pixel (cone beam from the focal spot, FORMATS.md geometry):
+//! Per frame and pixel (cone beam from the focal spot, docs/formats.md geometry):
 //! - the PLA tube: exact chord through the hollow cylinder × μ_PLA;
 //! - the aluminium spheres: exact chord × (μ_Al − μ_PLA) for spheres embedded in the wall
 //!   (they displace PLA; a sphere whose centre lies outside the wall counts μ_Al);
