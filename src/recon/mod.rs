@@ -5,6 +5,7 @@
 mod auto_volume;
 mod benchmark;
 mod circular;
+mod coverage;
 mod joseph;
 mod operator;
 mod reconstruct;
@@ -16,7 +17,8 @@ pub use auto_volume::{
 };
 pub use benchmark::{ProjectorCase, ProjectorTimings};
 pub use circular::{circular_geometries, circular_pose};
-pub use joseph::JosephProjector;
+pub use coverage::{coverage, Coverage};
+pub use joseph::{cpu_features, JosephProjector, KernelCounts, SimdPath};
 pub use operator::LinearOperator;
 pub use reconstruct::{
     memory_needed_bytes, reconstruct, reconstruct_with_progress, ReconstructOptions, SolverKind,
