@@ -106,12 +106,12 @@ fn every_md_reference_resolves_inside_the_repository() {
 
 #[test]
 fn the_reference_scanner_finds_what_a_reader_would_follow() {
-    let text = "see [the contract](docs/formats.md#pose), `robot.md` and FORMATS.md; not x.mdx";
+    let text = "see [the contract](docs/formats.md#pose), `robot.md` and NOT_HERE.md; not x.mdx";
     assert_eq!(
         md_references(text),
-        ["docs/formats.md", "robot.md", "FORMATS.md"]
+        ["docs/formats.md", "robot.md", "NOT_HERE.md"]
     );
     let readme = Path::new(ROOT).join("README.md");
     assert!(resolves("docs/formats.md", &readme));
-    assert!(!resolves("FORMATS.md", &readme));
+    assert!(!resolves("NOT_HERE.md", &readme));
 }

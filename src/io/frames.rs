@@ -17,7 +17,7 @@ pub struct LineIntegrals {
     pub clamped: usize,
 }
 
-/// Counts clamped pixels over frames read in parallel, for the warning FORMATS.md asks for.
+/// Counts clamped pixels over frames read in parallel, for the warning docs/formats.md asks for.
 #[derive(Debug, Default)]
 pub struct ClampedTally {
     pixels: std::sync::atomic::AtomicUsize,
@@ -69,7 +69,7 @@ const OPEN_BEAM_PERCENTILE: f64 = 99.5;
 const MAX_CLAMPED_SHARE: f64 = 0.95;
 
 /// Reads a TIFF of the detector's size, refusing 8-bit samples: frames are 16-bit unsigned
-/// or 32-bit float (FORMATS.md), and an 8-bit export has lost the counts' dynamic range.
+/// or 32-bit float (docs/formats.md), and an 8-bit export has lost the counts' dynamic range.
 fn read_detector_tiff(path: &Path, cols: usize, rows: usize) -> Result<Image> {
     let frame = read_tiff_frame(path, Some((cols, rows)))?;
     if frame.bits_per_sample == 8 {
