@@ -3,7 +3,7 @@
 
 use super::{atomic_write, Image};
 use crate::error::{Error, Result};
-use std::io::{BufReader, Write};
+use std::io::{BufReader, Seek, Write};
 use std::path::Path;
 use tiff::decoder::{Decoder, DecodingResult, Limits};
 use tiff::ColorType;
