@@ -337,9 +337,33 @@ fn parse(
     holder_link: &str,
     embedded_meshes: &[(&str, &[u8])],
 ) -> Result<RobotModel> {
-    let urdf = urdf_rs::read_from_string(text)
+    let urdf = urdf_rs::read_from_string(&with_limit_extensions(text))
         .map_err(|e| Error::file(source, format!("not a valid URDF: {e}")))?;
     build(&urdf, source, flange_link, holder_link, embedded_meshes)
+}
+
+/// The URDF text with `<robot version="1.0">` (or no version) read as 1.2: ROS's urdfdom
+/// accepts only 1.0, so robct's URDF declares 1.0 and carries `acceleration` and `jerk` on
+/// `<limit>` as extra attributes (docs/robot.md), which urdf-rs would drop below 1.2.
+fn with_limit_extensions(text: &str) -> std::borrow::Cow<'_, str> {
+    let Some(at) = text
+        .match_indices("<robot")
+        .map(|(i, _)| i)
+        .find(|&i| text[i + 6..].starts_with(|c: char| c.is_whitespace() || c == '>'))
+    else {
+        return text.into();
+    };
+    let end = text[at..].find('>').map_or(text.len(), |e| at + e);
+    let tag = &text[at..end];
+    let declared = ["version=\"1.0\"", "version='1.0'"]
+        .into_iter()
+        .find(|v| tag.contains(v));
+    let new_tag = match declared {
+        Some(v) => tag.replacen(v, "version=\"1.2\"", 1),
+        None if !tag.contains("version") => format!("{tag} version=\"1.2\""),
+        None => return text.into(),
+    };
+    format!("{}{new_tag}{}", &text[..at], &text[end..]).into()
 }
 
 fn build(

@@ -1086,8 +1086,8 @@ mod mesh_tests {
     #[test]
     fn holder_mesh_has_one_hull_per_shell() {
         let (body, _) = holder_body();
-        // Tube, lid and grasped stem.
-        assert_eq!(body.shapes[0].envelope.len(), 3);
+        // Tube, lid and grasped stem are one solid.
+        assert_eq!(body.shapes[0].envelope.len(), 1);
     }
 
     #[test]
