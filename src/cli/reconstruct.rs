@@ -329,11 +329,16 @@ fn plan_the_volume(
     solver: SolverKind,
 ) -> anyhow::Result<VolumePlan> {
     let setup = &calibration.manifest.setup;
-    let holder = calibration
-        .manifest
-        .holder
-        .load(&calibration.dir)
-        .with_context(|| format!("{}: field \"holder\"", calibration.path.display()))?;
+    // The holder sizes the volume only when --size is not given (a pose list from another
+    // tool need not name a holder file that exists).
+    let holder = match args.size {
+        Some(_) => crate::holder::Holder::builtin(),
+        None => calibration
+            .manifest
+            .holder
+            .load(&calibration.dir)
+            .with_context(|| format!("{}: field \"holder\"", calibration.path.display()))?,
+    };
     let mut distances: Vec<f64> = frames
         .iter()
         .map(|f| Pose::from_json(&f.pose).translation_mm().norm())
