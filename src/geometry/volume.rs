@@ -11,7 +11,7 @@ pub const MAX_VOXEL_MM: f64 = 1e4;
 pub const MAX_VOXELS: u128 = 1 << 40;
 
 /// A regular voxel grid. Voxel (i, j, k) has its centre at `origin_mm + (i, j, k) * voxel_mm`;
-/// storage is x fastest, then y, then z (FORMATS.md "Volumes").
+/// storage is x fastest, then y, then z (docs/formats.md "Volumes").
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct VolumeGrid {
     /// Voxel counts [nx, ny, nz].

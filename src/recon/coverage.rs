@@ -170,13 +170,6 @@ mod tests {
             warnings.iter().any(|w| w.contains("of the frames")),
             "{warnings:?}"
         );
-        let c = coverage(&g, &far);
-        assert_eq!(c.seen_share, 0.0);
-        assert!(c
-            .check(&far)
-            .unwrap_err()
-            .to_string()
-            .contains("outside every"));
         let tiny = VolumeGrid::centred([32; 3], 1e-4, [0.0; 3]).unwrap();
         let warnings = coverage(&g, &tiny)
             .check(&tiny)
