@@ -11,22 +11,38 @@ use std::process::ExitCode;
 /// Arguments of `robct bench`.
 #[derive(Debug, clap::Args)]
 pub struct BenchArgs {
-    /// The case to run (B1, B2: projector and CG on the standard cone-beam scans).
+    /// The case to run (B1, B2: projector and CG on the standard cone-beam scans; B1S:
+    /// B1 on a full-sphere trajectory; paper: the paper's size, extrapolated).
     #[arg(long)]
     pub case: String,
+    /// Projector kernels (scalar, avx2, avx512; default: the best this CPU runs, or
+    /// ROBCT_SIMD). An error where the CPU lacks them.
+    #[arg(long)]
+    pub simd: Option<String>,
     /// Print exactly one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
     /// Worker threads (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
-    /// Problem size where a case has one (ik: number of poses).
+    /// Problem size where a case has one (ik: number of poses; paper: frames measured,
+    /// default 4, and twice as many).
     #[arg(long)]
     pub count: Option<usize>,
 }
 
 /// The cases `run_case` knows.
-pub const CASES: &[&str] = &["B1", "B2", "calibrate", "collision", "ik", "plan", "render"];
+pub const CASES: &[&str] = &[
+    "B1",
+    "B1S",
+    "B2",
+    "paper",
+    "calibrate",
+    "collision",
+    "ik",
+    "plan",
+    "render",
+];
 
 /// One measured number with its unit.
 #[derive(Debug, Clone, PartialEq)]
@@ -60,7 +76,7 @@ pub fn run(ctx: &Context, args: BenchArgs) -> anyhow::Result<ExitCode> {
     object.insert("case".into(), args.case.clone().into());
     object.insert("threads".into(), threads.into());
     match result {
-        CaseResult::Figures(mut figures) => {
+        CaseResult::Figures(mut figures, extra) => {
             figures.push(Figure::new(
                 "peak_rss_mb",
                 peak_rss_mb().unwrap_or(f64::NAN),
@@ -70,8 +86,12 @@ pub fn run(ctx: &Context, args: BenchArgs) -> anyhow::Result<ExitCode> {
                 for f in &figures {
                     println!("{:<24} {:>12.4e} {}", f.name, f.value, f.unit);
                 }
+                for (key, value) in &extra {
+                    println!("{key:<24} {value}");
+                }
                 return Ok(ExitCode::SUCCESS);
             }
+            object.extend(extra);
             for f in &figures {
                 let value = serde_json::Number::from_f64(f.value)
                     .map(serde_json::Value::Number)
@@ -95,18 +115,39 @@ pub fn run(ctx: &Context, args: BenchArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// What a case measured: flat figures with units, or a structured JSON report.
+/// What a case measured: flat figures with units (and further JSON fields), or a
+/// structured JSON report.
 enum CaseResult {
-    Figures(Vec<Figure>),
+    Figures(Vec<Figure>, serde_json::Map<String, serde_json::Value>),
     Json(serde_json::Value),
 }
 
 /// Runs one case by name.
 fn run_case(args: &BenchArgs) -> anyhow::Result<CaseResult> {
-    let figures = CaseResult::Figures;
+    use crate::recon::ProjectorCase;
+    let simd = args
+        .simd
+        .as_deref()
+        .map(crate::recon::SimdPath::from_name)
+        .transpose()?;
     match args.case.as_str() {
-        "B1" | "b1" => projector_case(crate::recon::ProjectorCase::b1()).map(figures),
-        "B2" | "b2" => projector_case(crate::recon::ProjectorCase::b2()).map(figures),
+        "B1" | "b1" => projector_case(ProjectorCase::b1(), None, simd),
+        "B1S" | "b1s" => {
+            // The nominal poses `robct plan` gives a full-sphere trajectory of 180 views.
+            let sphere = crate::robot::trajectory::Trajectory::from_json_str(
+                r#"{"kind": "sphere", "count": 180}"#,
+                std::path::Path::new("B1S trajectory"),
+            )?;
+            projector_case(ProjectorCase::b1s(), Some(&sphere.poses()), simd)
+        }
+        "B2" | "b2" => projector_case(ProjectorCase::b2(), None, simd),
+        "paper" => {
+            let estimate = crate::recon::paper_estimate(args.count.unwrap_or(4), simd)?;
+            let mut value = serde_json::to_value(estimate)?;
+            value["cpu_features"] = crate::recon::cpu_features().into();
+            value["peak_memory_gb"] = (estimate.peak_memory_bytes as f64 / 1e9).into();
+            Ok(CaseResult::Json(value))
+        }
         "calibrate" => Ok(CaseResult::Json(crate::calib::bench::calibrate(
             args.count.unwrap_or(12),
         ))),
@@ -129,9 +170,13 @@ fn run_case(args: &BenchArgs) -> anyhow::Result<CaseResult> {
     }
 }
 
-fn projector_case(case: crate::recon::ProjectorCase) -> anyhow::Result<Vec<Figure>> {
-    let t = case.run()?;
-    Ok(vec![
+fn projector_case(
+    case: crate::recon::ProjectorCase,
+    poses: Option<&[crate::geometry::Pose]>,
+    simd: Option<crate::recon::SimdPath>,
+) -> anyhow::Result<CaseResult> {
+    let t = case.run_with(poses, simd)?;
+    let figures = vec![
         Figure::new("updates_per_pass", t.updates_per_pass, "ray-voxel updates"),
         Figure::new(
             "forward_updates_per_s",
@@ -158,7 +203,15 @@ fn projector_case(case: crate::recon::ProjectorCase) -> anyhow::Result<Vec<Figur
             "s (all threads)",
         ),
         Figure::new("cpu_share", t.cpu_share, "of the threads' cores"),
-    ])
+        Figure::new("ray_setup_s_per_pass", t.rays.setup_s, "s"),
+    ];
+    let mut extra = serde_json::Map::new();
+    extra.insert("simd".into(), t.simd.name().into());
+    extra.insert("kernels_ran".into(), t.kernels.ran().into());
+    extra.insert("kernel_rays".into(), serde_json::to_value(t.kernels)?);
+    extra.insert("rays".into(), serde_json::to_value(t.rays)?);
+    extra.insert("cpu_features".into(), crate::recon::cpu_features().into());
+    Ok(CaseResult::Figures(figures, extra))
 }
 
 /// Peak resident memory of this process (VmHWM in /proc/self/status), MB; `None` where

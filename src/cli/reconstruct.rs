@@ -101,11 +101,11 @@ fn available_memory_bytes() -> Option<u128> {
 
 /// Runs `robct reconstruct`.
 pub fn run(ctx: &Context, args: ReconstructArgs) -> anyhow::Result<ExitCode> {
-    let (pool, threads) = super::thread_pool(args.threads)?;
-    pool.install(|| reconstruct(ctx, &args, threads))
+    let (pool, _threads) = super::thread_pool(args.threads)?;
+    pool.install(|| reconstruct(ctx, &args))
 }
 
-fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow::Result<ExitCode> {
+fn reconstruct(ctx: &Context, args: &ReconstructArgs) -> anyhow::Result<ExitCode> {
     let calibration = LoadedCalibration::load(&args.calibration)?;
     let scan = LoadedScan::load(&calibration.scan_path())
         .with_context(|| format!("{}: field \"scan\"", calibration.path.display()))?;
@@ -165,18 +165,18 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
     }
     let setup = &binned_setup;
     let pixels = setup.detector.cols * setup.detector.rows;
-    let needed = recon::memory_needed_bytes(&grid, pixels * frames.len(), threads, solver);
+    let rows = setup.detector.rows * frames.len();
+    let needed = recon::memory_needed_bytes(&grid, pixels * frames.len(), rows, solver);
     if let Some(available) = available_memory_bytes() {
         if needed > available {
             bail!(
-                "--size {:?}: the reconstruction needs about {} MB ({} frames of {} × {}, {} threads) \
-                 but only {} MB are available; use fewer voxels, a coarser detector binning or fewer threads",
+                "--size {:?}: the reconstruction needs about {} MB ({} frames of {} × {}) \
+                 but only {} MB are available; use fewer voxels or a coarser detector binning",
                 args.size,
                 needed >> 20,
                 frames.len(),
                 setup.detector.cols,
                 setup.detector.rows,
-                threads,
                 available >> 20
             );
         }

@@ -1,10 +1,16 @@
-//! The projector benchmark cases B1 and B2: forward and back projection throughput and
-//! the cost of one CG iteration on a standard circular cone-beam scan.
+//! The projector benchmark cases: B1 and B2 (forward and back projection throughput and
+//! the cost of one CG iteration on a standard circular cone-beam scan), B1S (B1's sizes on
+//! views the caller gives, e.g. a full sphere), and the paper's size extrapolated from a
+//! measured fraction of its projections.
 
 use super::SolverOptions;
-use super::{circular_geometries, conjugate_gradient, JosephProjector, LinearOperator};
-use crate::error::Result;
-use crate::geometry::{BeamKind, Detector, Setup, VolumeGrid};
+use super::{
+    circular_geometries, conjugate_gradient, memory_needed_bytes, JosephProjector,
+    KernelCounts, LinearOperator, RayCensus, SimdPath, SolverKind,
+};
+use crate::error::{Error, Result};
+use crate::geometry::{BeamKind, Detector, Pose, ProjectionGeometry, Setup, VolumeGrid};
+use rayon::prelude::*;
 use std::time::Instant;
 
 /// A standard geometry: sdd 2160 mm, source–object 400 mm, `frames` views over 360° about
@@ -33,6 +39,12 @@ pub struct ProjectorCase {
 /// What a [`ProjectorCase`] measured.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct ProjectorTimings {
+    /// The kernel path the projector took.
+    pub simd: SimdPath,
+    /// Rays per kernel over the whole run (passes and CG).
+    pub kernels: KernelCounts,
+    /// Where the rays go: see [`RayCensus`].
+    pub rays: RayCensus,
     /// Ray-voxel updates per pass: projections × pixels × nx.
     pub updates_per_pass: f64,
     /// Forward projection, seconds per pass (mean of the repetitions).
@@ -111,11 +123,20 @@ impl ProjectorCase {
         }
     }
 
-    /// Runs the case on the current rayon pool.
-    pub fn run(&self) -> Result<ProjectorTimings> {
+    /// B1S: B1's sizes on 180 views the caller gives (robct bench passes the nominal
+    /// poses of a full-sphere Fibonacci trajectory, as `robct plan` makes them).
+    pub fn b1s() -> Self {
+        ProjectorCase {
+            name: "B1S",
+            ..ProjectorCase::b1()
+        }
+    }
+
+    /// The case's lab: sdd 2160 mm, a square detector centred on the central ray.
+    pub fn setup(&self) -> Setup {
         let n = self.detector_px;
         let centre = (n as f64 - 1.0) / 2.0;
-        let setup = Setup {
+        Setup {
             sdd_mm: 2160.0,
             detector: Detector {
                 cols: n,
@@ -125,10 +146,33 @@ impl ProjectorCase {
             },
             robot: None,
             obstacles: Vec::new(),
+        }
+    }
+
+    /// Runs the case on the current rayon pool, on the standard circle.
+    pub fn run(&self) -> Result<ProjectorTimings> {
+        self.run_with(None, None)
+    }
+
+    /// Runs the case on the current rayon pool, on the holder poses `poses` (one per
+    /// frame; the standard circle where `None`), on kernel path `simd` (the projector's
+    /// default where `None`).
+    pub fn run_with(&self, poses: Option<&[Pose]>, simd: Option<SimdPath>) -> Result<ProjectorTimings> {
+        let setup = self.setup();
+        let n = self.detector_px;
+        let geometries = match poses {
+            None => circular_geometries(&setup, self.frames, 400.0, BeamKind::Cone),
+            Some(poses) => poses
+                .iter()
+                .map(|p| ProjectionGeometry::from_pose(&setup, p, BeamKind::Cone))
+                .collect(),
         };
-        let geometries = circular_geometries(&setup, self.frames, 400.0, BeamKind::Cone);
         let grid = VolumeGrid::centred([self.voxels; 3], self.voxel_mm, [0.0; 3])?;
-        let projector = JosephProjector::new(&geometries, grid)?;
+        let mut projector = JosephProjector::new(&geometries, grid)?;
+        if let Some(simd) = simd {
+            projector = projector.with_simd(simd)?;
+        }
+        let rays = projector.ray_census();
         let volume = cylinder_phantom(&grid);
         let mut projections = vec![0.0f32; projector.range_len()];
         let mut back = vec![0.0f32; projector.domain_len()];
@@ -170,8 +214,11 @@ impl ProjectorCase {
         };
         let wall = forward_s + back_s + cg_s * self.cg_iterations as f64;
         let cpu = forward_cpu_s + back_cpu_s + cg_cpu_s * self.cg_iterations as f64;
-        let updates = (self.frames * n * n * self.voxels) as f64;
+        let updates = (geometries.len() * n * n * self.voxels) as f64;
         Ok(ProjectorTimings {
+            simd: projector.simd(),
+            kernels: projector.kernel_counts(),
+            rays,
             updates_per_pass: updates,
             forward_s_per_pass: forward_s / reps,
             back_s_per_pass: back_s / reps,
@@ -189,16 +236,16 @@ impl ProjectorCase {
 /// A test object filling most of the grid: a cylinder about z with a denser off-centre rod
 /// (0.02 and 0.05 per mm), so every ray carries a value.
 fn cylinder_phantom(grid: &VolumeGrid) -> Vec<f32> {
-    let [nx, ny, nz] = grid.size;
+    let [nx, ny, _] = grid.size;
     let half_width = grid.voxel_mm[0] * nx as f64 / 2.0;
     let mut data = vec![0.0f32; grid.len()];
-    for k in 0..nz {
+    data.par_chunks_mut(nx * ny).enumerate().for_each(|(k, slab)| {
         for j in 0..ny {
             for i in 0..nx {
                 let p = grid.voxel_centre_mm(i, j, k);
                 let r = (p.x * p.x + p.y * p.y).sqrt();
                 let rod = ((p.x - 0.3 * half_width).powi(2) + p.y * p.y).sqrt();
-                data[grid.index(i, j, k)] = if rod < 0.15 * half_width {
+                slab[j * nx + i] = if rod < 0.15 * half_width {
                     0.05
                 } else if r < 0.8 * half_width {
                     0.02
@@ -207,6 +254,114 @@ fn cylinder_phantom(grid: &VolumeGrid) -> Vec<f32> {
                 };
             }
         }
-    }
+    });
     data
+}
+
+/// What [`paper_estimate`] measured and extrapolated: the paper's 1000 frames of 720 × 720
+/// (the binned detector) into a 720³ volume of 0.1 mm, on the current rayon pool.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct PaperEstimate {
+    /// The kernel path the projector took.
+    pub simd: SimdPath,
+    /// Frames measured: the smaller and the larger fraction (evenly spaced over the
+    /// paper's circle).
+    pub measured_frames: [usize; 2],
+    /// Forward projection, s per frame (the slope between the two fractions).
+    pub forward_s_per_frame: f64,
+    /// Back projection, s per frame.
+    pub back_s_per_frame: f64,
+    /// Forward and back projection, s per pass not proportional to the frames (padded
+    /// copies, the final sum).
+    pub fixed_s_per_pass: f64,
+    /// One axpy over a volume-sized vector, s (CG makes three per iteration).
+    pub volume_axpy_s: f64,
+    /// One axpy over all 1000 frames' pixels, s (CG makes four per iteration).
+    pub projection_axpy_s: f64,
+    /// Extrapolated forward projection of 1000 frames, s.
+    pub forward_s_per_pass: f64,
+    /// Extrapolated back projection of 1000 frames, s.
+    pub back_s_per_pass: f64,
+    /// Extrapolated CG iteration: one forward, one back projection and the vector work.
+    pub cg_s_per_iteration: f64,
+    /// Threads that ran the measurement.
+    pub threads: usize,
+    /// Peak memory of a CG reconstruction at this size, bytes, as `robct reconstruct`
+    /// estimates it ([`memory_needed_bytes`]; the same for any thread count and
+    /// trajectory).
+    pub peak_memory_bytes: u128,
+}
+
+/// The paper's case, from `measured_frames` and twice as many frames actually projected.
+pub fn paper_estimate(measured_frames: usize, simd: Option<SimdPath>) -> Result<PaperEstimate> {
+    const FRAMES: usize = 1000;
+    if measured_frames == 0 || 2 * measured_frames > FRAMES {
+        return Err(Error::invalid(format!(
+            "paper estimate: measure 1 to {} frames, not {measured_frames}",
+            FRAMES / 2
+        )));
+    }
+    let setup = Setup::paper();
+    let circle = circular_geometries(&setup, FRAMES, 400.0, BeamKind::Cone);
+    let grid = VolumeGrid::centred([720; 3], 0.1, [0.0; 3])?;
+    let volume = cylinder_phantom(&grid);
+    let mut back = vec![0.0f32; grid.len()];
+    let mut passes = Vec::new();
+    let mut path = SimdPath::Scalar;
+    for frames in [measured_frames, 2 * measured_frames] {
+        let subset: Vec<_> = (0..frames).map(|i| circle[i * FRAMES / frames]).collect();
+        let mut projector = JosephProjector::new(&subset, grid)?;
+        if let Some(simd) = simd {
+            projector = projector.with_simd(simd)?;
+        }
+        path = projector.simd();
+        let mut projections = vec![0.0f32; projector.range_len()];
+        // The back projection's plan is made once per projector: not timed.
+        projector.adjoint(&projections, &mut back);
+        let (forward_s, _) = timed(&mut || projector.forward(&volume, &mut projections));
+        let (back_s, _) = timed(&mut || projector.adjoint(&projections, &mut back));
+        passes.push((frames as f64, forward_s, back_s));
+    }
+    let (f1, fw1, bk1) = passes[0];
+    let (f2, fw2, bk2) = passes[1];
+    let forward_s_per_frame = ((fw2 - fw1) / (f2 - f1)).max(fw2 / f2 * 0.5);
+    let back_s_per_frame = ((bk2 - bk1) / (f2 - f1)).max(bk2 / f2 * 0.5);
+    let fixed_s_per_pass = ((fw2 + bk2) - (forward_s_per_frame + back_s_per_frame) * f2).max(0.0) / 2.0;
+    let (volume_axpy_s, _) = timed(&mut || axpy(0.5, &volume, &mut back));
+    let pixels = setup.detector.cols * setup.detector.rows;
+    let mut a = vec![0.0f32; pixels * measured_frames];
+    let b = vec![1.0f32; pixels * measured_frames];
+    let (fraction_axpy_s, _) = timed(&mut || axpy(0.5, &b, &mut a));
+    let projection_axpy_s = fraction_axpy_s * FRAMES as f64 / measured_frames as f64;
+    let forward_s_per_pass = fixed_s_per_pass + forward_s_per_frame * FRAMES as f64;
+    let back_s_per_pass = fixed_s_per_pass + back_s_per_frame * FRAMES as f64;
+    Ok(PaperEstimate {
+        simd: path,
+        measured_frames: [measured_frames, 2 * measured_frames],
+        forward_s_per_frame,
+        back_s_per_frame,
+        fixed_s_per_pass,
+        volume_axpy_s,
+        projection_axpy_s,
+        forward_s_per_pass,
+        back_s_per_pass,
+        cg_s_per_iteration: forward_s_per_pass
+            + back_s_per_pass
+            + 3.0 * volume_axpy_s
+            + 4.0 * projection_axpy_s,
+        threads: rayon::current_num_threads(),
+        peak_memory_bytes: memory_needed_bytes(
+            &grid,
+            pixels * FRAMES,
+            setup.detector.rows * FRAMES,
+            SolverKind::ConjugateGradient,
+        ),
+    })
+}
+
+/// `y += alpha x`, in parallel, as the solvers do it.
+fn axpy(alpha: f32, x: &[f32], y: &mut [f32]) {
+    y.par_chunks_mut(1 << 16)
+        .zip(x.par_chunks(1 << 16))
+        .for_each(|(y, x)| y.iter_mut().zip(x).for_each(|(y, x)| *y += alpha * x));
 }

@@ -9,9 +9,9 @@ mod operator;
 mod reconstruct;
 mod solver;
 
-pub use benchmark::{ProjectorCase, ProjectorTimings};
+pub use benchmark::{paper_estimate, PaperEstimate, ProjectorCase, ProjectorTimings};
 pub use circular::{circular_geometries, circular_pose};
-pub use joseph::{cpu_features, JosephProjector, KernelCounts, SimdPath};
+pub use joseph::{cpu_features, JosephProjector, KernelCounts, RayCensus, SimdPath};
 pub use operator::LinearOperator;
 pub use reconstruct::{
     memory_needed_bytes, reconstruct, reconstruct_with_progress, ReconstructOptions, SolverKind,

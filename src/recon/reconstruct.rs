@@ -81,23 +81,27 @@ pub fn reconstruct_with_progress(
     ))
 }
 
-/// Bytes a reconstruction holds at its peak: the solver's volume-sized vectors (3), the
-/// projector's scratch (two padded layouts per thread during a back projection, which
-/// is more than the two copies of a forward pass), and the projection-sized vectors (the
-/// data plus the solver's 2, or 3 for the non-negative solver).
+/// Bytes a reconstruction holds at its peak, whatever the thread count: the solver's
+/// volume-sized vectors (3), the projector's scratch ([`JosephProjector::scratch_bytes`]:
+/// two padded volumes and the back projection's plan of the `detector_rows` of all
+/// frames), and the projection-sized vectors (the data plus the solver's 2, or 3 for the
+/// non-negative solver):
+/// `4 · (3 n_x n_y n_z + 2 (n_x + 2)(n_y + 2)(n_z + 2) + k · pixels) + 24 · rows` bytes,
+/// k = 3 (CG) or 4.
 pub fn memory_needed_bytes(
     grid: &VolumeGrid,
     projection_values: usize,
-    threads: usize,
+    detector_rows: usize,
     solver: SolverKind,
 ) -> u128 {
-    let padded: u128 = grid.size.iter().map(|&n| n as u128 + 2).product::<u128>() * 4;
     let projection = projection_values as u128 * 4;
     let range_vectors = match solver {
         SolverKind::ConjugateGradient => 3,
         SolverKind::NonNegative => 4,
     };
-    grid.bytes() * 3 + padded * 2 * threads.max(1) as u128 + projection * range_vectors
+    grid.bytes() * 3
+        + JosephProjector::scratch_bytes(grid, detector_rows)
+        + projection * range_vectors
 }
 
 #[cfg(test)]

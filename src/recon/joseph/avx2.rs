@@ -1,8 +1,8 @@
 //! The AVX2 kernels: eight rays of a detector row in 256-bit lanes.
 //!
-//! - Ray setup: four pixels at a time in f64 lanes with the scalar setup's IEEE
-//!   operations; the rounding and end checks are the scalar code's own
-//!   ([`super::rays::finish`]), so the rays are the scalar rays bit for bit.
+//! - Ray setup: four pixels at a time in f64 lanes, then rounding and end checks in
+//!   eight f32 lanes, all with the scalar setup's IEEE operations, so the rays are the
+//!   scalar rays bit for bit.
 //! - Forward: on each plane that all eight rays visit and whose footprints fit a window
 //!   of 16 floats per volume row (rows b, b + 1 and, where some rays crossed into the next
 //!   row, b + 2), the rows are loaded whole and the samples picked by permutes; other
@@ -12,7 +12,6 @@
 //!   share a voxel) and each row window is added to memory once; other planes go ray by
 //!   ray.
 
-use super::rays::{empty_ray, finish as finish_ray};
 use super::{FrameRays, Ray, LANES, OTHER_AXES};
 use std::arch::x86_64::*;
 
@@ -204,17 +203,22 @@ fn clip(lo: &mut __m256d, hi: &mut __m256d, c0: __m256d, dc: __m256d, upper: f64
     Some(())
 }
 
-/// The rays of pixels (col + lane, row), lane 0..4: their driving axis and rays, or `None`
-/// where the scalar code must do it (mixed driving axes, a ray parallel to a plane of its
-/// driving axis, NaNs in the clipping).
+/// The f64 setup of four rays that share a driving axis, before rounding to f32.
+struct Half {
+    axis: usize,
+    /// Clipped plane range (empty where lo > hi or NaN).
+    lo: __m256d,
+    hi: __m256d,
+    /// The line: a0, da, b0, db.
+    line: [__m256d; 4],
+    weight_mm: __m256d,
+}
+
+/// The f64 setup of pixels (col + lane, row), lane 0..4, with the scalar setup's IEEE
+/// operations, or `None` where the scalar code must do it (mixed driving axes, a ray
+/// parallel to a plane of its driving axis, NaNs in the clipping).
 #[target_feature(enable = "avx2")]
-fn rays4(
-    frame: &FrameRays,
-    n: [usize; 3],
-    voxel_mm: [f64; 3],
-    col: usize,
-    row: usize,
-) -> Option<(usize, [Ray; 4])> {
+fn half(frame: &FrameRays, n: [usize; 3], voxel_mm: [f64; 3], col: usize, row: usize) -> Option<Half> {
     let c = _mm256_add_pd(
         _mm256_set1_pd(col as f64),
         _mm256_setr_pd(0.0, 1.0, 2.0, 3.0),
@@ -280,30 +284,50 @@ fn rays4(
         let d_mm = _mm256_mul_pd(d, _mm256_set1_pd(mm));
         norm2 = _mm256_add_pd(norm2, _mm256_mul_pd(d_mm, d_mm));
     }
-    let weight = _mm256_mul_pd(_mm256_sqrt_pd(norm2), abs(inv));
-    let mut lanes = [[0.0f64; 4]; 7];
-    // SAFETY: unaligned stores into local arrays of four elements.
-    unsafe {
-        for (out, v) in lanes.iter_mut().zip([lo, hi, a0, da, b0, db, weight]) {
-            _mm256_storeu_pd(out.as_mut_ptr(), v);
-        }
-    }
-    let [lo, hi, a0, da, b0, db, weight] = lanes;
-    let mut rays = [Ray::default(); 4];
-    for (lane, ray) in rays.iter_mut().enumerate() {
-        // The scalar code's emptiness test (a NaN bound counts as empty too).
-        *ray = if lo[lane] <= hi[lane] {
-            let line = [a0[lane], da[lane], b0[lane], db[lane]];
-            finish_ray(axis, lo[lane], hi[lane], line, weight[lane], n)
-        } else {
-            empty_ray(axis)
-        };
-    }
-    Some((axis, rays))
+    Some(Half {
+        axis,
+        lo,
+        hi,
+        line: [a0, da, b0, db],
+        weight_mm: _mm256_mul_pd(_mm256_sqrt_pd(norm2), abs(inv)),
+    })
 }
 
-/// The rays of pixels (col + lane, row), lane 0..8, bit for bit as the scalar setup, or
-/// `None` where the scalar code must do it.
+/// All bits set in the lanes whose bit is set in `bits`.
+#[target_feature(enable = "avx2")]
+#[inline]
+fn lanes_of(bits: i32) -> __m256i {
+    let each = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
+    _mm256_cmpeq_epi32(_mm256_and_si256(_mm256_set1_epi32(bits), each), each)
+}
+
+/// Two f64 halves as eight f32 lanes.
+#[target_feature(enable = "avx2")]
+#[inline]
+fn to_f32(lo: __m256d, hi: __m256d) -> __m256 {
+    _mm256_set_m128(_mm256_cvtpd_ps(hi), _mm256_cvtpd_ps(lo))
+}
+
+/// Lanes whose plane `t` has its footprint inside the padded grid, with the loop's f32
+/// arithmetic (`0 <= a` and `a as i32 <= n_a` is `a < n_a + 1` for a >= 0).
+#[target_feature(enable = "avx2")]
+#[inline]
+fn inside(t: __m256i, line: [__m256; 4], a_end: __m256, b_end: __m256) -> __m256i {
+    let [a0, da, b0, db] = line;
+    let tf = _mm256_cvtepi32_ps(t);
+    let a = _mm256_add_ps(a0, _mm256_mul_ps(tf, da));
+    let b = _mm256_add_ps(b0, _mm256_mul_ps(tf, db));
+    let zero = _mm256_setzero_ps();
+    let ok = _mm256_and_ps(
+        _mm256_and_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(a, zero), _mm256_cmp_ps::<_CMP_LT_OQ>(a, a_end)),
+        _mm256_and_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(b, zero), _mm256_cmp_ps::<_CMP_LT_OQ>(b, b_end)),
+    );
+    _mm256_castps_si256(ok)
+}
+
+/// The rays of pixels (col + lane, row), lane 0..8, bit for bit as the scalar setup
+/// (rounding and end checks in f32 lanes with the scalar code's operations), or `None`
+/// where the scalar code must do it.
 ///
 /// # Safety
 /// The CPU must support AVX2.
@@ -315,14 +339,74 @@ pub(super) unsafe fn rays(
     col: usize,
     row: usize,
 ) -> Option<[Ray; LANES]> {
-    let (axis_lo, low) = rays4(frame, n, voxel_mm, col, row)?;
-    let (axis_hi, high) = rays4(frame, n, voxel_mm, col + 4, row)?;
-    if axis_lo != axis_hi {
+    let low = half(frame, n, voxel_mm, col, row)?;
+    let high = half(frame, n, voxel_mm, col + 4, row)?;
+    if low.axis != high.axis {
         return None;
     }
+    let axis = low.axis;
+    let (ia, ib) = OTHER_AXES[axis];
+    // The scalar emptiness test (a NaN bound counts as empty too).
+    let bits = |h: &Half| _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_LE_OQ>(h.lo, h.hi));
+    let nonempty = lanes_of(bits(&low) | bits(&high) << 4);
+    let ints = |f: fn(&Half) -> __m128i| _mm256_set_m128i(f(&high), f(&low));
+    // 1 <= lo <= hi <= n in non-empty lanes, so truncation is floor, and ceil adds one
+    // where the floor is below lo.
+    let floor_lo = ints(|h| _mm256_cvttpd_epi32(h.lo));
+    let below = |h: &Half| {
+        _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(_mm256_cvtepi32_pd(_mm256_cvttpd_epi32(h.lo)), h.lo))
+    };
+    let one = _mm256_set1_epi32(1);
+    let mut t_lo = _mm256_sub_epi32(floor_lo, lanes_of(below(&low) | below(&high) << 4));
+    let mut t_hi = ints(|h| _mm256_cvttpd_epi32(h.hi));
+    // Empty lanes: the scalar code's empty ray (planes 1..=0, all else zero).
+    t_lo = _mm256_blendv_epi8(one, t_lo, nonempty);
+    t_hi = _mm256_and_si256(t_hi, nonempty);
+    let keep = _mm256_castsi256_ps(nonempty);
+    let line: [__m256; 4] =
+        [0, 1, 2, 3].map(|k| _mm256_and_ps(to_f32(low.line[k], high.line[k]), keep));
+    let weight = _mm256_and_ps(to_f32(low.weight_mm, high.weight_mm), keep);
+    // Verify the ends with the loop's own f32 arithmetic, as the scalar code.
+    let a_end = _mm256_set1_ps((n[ia] + 1) as f32);
+    let b_end = _mm256_set1_ps((n[ib] + 1) as f32);
+    let open = |t_lo: __m256i, t_hi: __m256i| _mm256_xor_si256(_mm256_cmpgt_epi32(t_lo, t_hi), _mm256_set1_epi32(-1));
+    loop {
+        let bad = _mm256_andnot_si256(inside(t_lo, line, a_end, b_end), open(t_lo, t_hi));
+        if _mm256_testz_si256(bad, bad) != 0 {
+            break;
+        }
+        t_lo = _mm256_sub_epi32(t_lo, bad);
+    }
+    loop {
+        let bad = _mm256_andnot_si256(inside(t_hi, line, a_end, b_end), open(t_lo, t_hi));
+        if _mm256_testz_si256(bad, bad) != 0 {
+            break;
+        }
+        t_hi = _mm256_add_epi32(t_hi, bad);
+    }
+    let mut floats = [[0.0f32; LANES]; 5];
+    let mut ends = [[0i32; LANES]; 2];
+    // SAFETY: unaligned stores into local arrays of eight elements.
+    unsafe {
+        for (out, v) in floats.iter_mut().zip([line[0], line[1], line[2], line[3], weight]) {
+            _mm256_storeu_ps(out.as_mut_ptr(), v);
+        }
+        _mm256_storeu_si256(ends[0].as_mut_ptr() as *mut __m256i, t_lo);
+        _mm256_storeu_si256(ends[1].as_mut_ptr() as *mut __m256i, t_hi);
+    }
     let mut rays = [Ray::default(); LANES];
-    rays[..4].copy_from_slice(&low);
-    rays[4..].copy_from_slice(&high);
+    for (lane, ray) in rays.iter_mut().enumerate() {
+        *ray = Ray {
+            axis,
+            t_lo: ends[0][lane],
+            t_hi: ends[1][lane],
+            a0: floats[0][lane],
+            da: floats[1][lane],
+            b0: floats[2][lane],
+            db: floats[3][lane],
+            weight_mm: floats[4][lane],
+        };
+    }
     Some(rays)
 }
 

@@ -76,6 +76,23 @@ pub struct JosephProjector {
     back_plan: OnceLock<BackPlan>,
 }
 
+/// How the rays of a projector fall, to see where its time goes.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct RayCensus {
+    /// Rays driven along x (they use the transposed copy), y and z.
+    pub rays_per_axis: [u64; 3],
+    /// Rays that cross the grid.
+    pub rays_hitting: u64,
+    /// Mean planes per ray that crosses the grid.
+    pub mean_planes: f64,
+    /// Groups of eight adjacent rays of a row.
+    pub groups: u64,
+    /// Groups whose rays do not share one driving axis (they run scalar).
+    pub mixed_groups: u64,
+    /// Wall time of one pass of ray setup alone, s.
+    pub setup_s: f64,
+}
+
 /// Extra zero floats after each padded volume, so that a 16- or 32-float window that
 /// starts at a valid voxel never leaves the allocation.
 const WINDOW_SLACK: usize = 32;
@@ -284,6 +301,46 @@ impl JosephProjector {
         2 * (padded + WINDOW_SLACK as u128) * 4 + detector_rows as u128 * plan_row as u128
     }
 
+    /// Counts the rays by driving axis and group, and times one pass of their setup.
+    pub fn ray_census(&self) -> RayCensus {
+        let start = std::time::Instant::now();
+        let rows: Vec<(usize, usize)> = (0..self.frames.len())
+            .flat_map(|f| (0..self.frames[f].rows).map(move |row| (f, row)))
+            .collect();
+        let mut census = rows
+            .par_iter()
+            .map(|&(f, row)| {
+                let frame = &self.frames[f];
+                let mut scratch = [0u64; Kernel::COUNT];
+                let mut c = RayCensus::default();
+                for col in (0..frame.cols).step_by(LANES) {
+                    let count = LANES.min(frame.cols - col);
+                    let rays = self.group_rays(frame, col, row, count, &mut scratch);
+                    c.groups += 1;
+                    c.mixed_groups += !same_axis(&rays[..count]) as u64;
+                    for ray in &rays[..count] {
+                        c.rays_per_axis[ray.axis] += 1;
+                        if ray.t_lo <= ray.t_hi {
+                            c.rays_hitting += 1;
+                            c.mean_planes += (ray.t_hi - ray.t_lo + 1) as f64;
+                        }
+                    }
+                }
+                c
+            })
+            .reduce(RayCensus::default, |a, b| RayCensus {
+                rays_per_axis: [0, 1, 2].map(|i| a.rays_per_axis[i] + b.rays_per_axis[i]),
+                rays_hitting: a.rays_hitting + b.rays_hitting,
+                mean_planes: a.mean_planes + b.mean_planes,
+                groups: a.groups + b.groups,
+                mixed_groups: a.mixed_groups + b.mixed_groups,
+                setup_s: 0.0,
+            });
+        census.mean_planes /= census.rays_hitting.max(1) as f64;
+        census.setup_s = start.elapsed().as_secs_f64();
+        census
+    }
+
     fn padded_len(&self) -> usize {
         self.padded[0] * self.padded[1] * self.padded[2]
     }
@@ -430,15 +487,15 @@ impl JosephProjector {
     }
 
     /// The slabs of a back projection on `threads` threads: a partition of the footprint
-    /// rows along z (0 ..= n_z) into ranges at least three rows thick, about four per
-    /// thread; one slab where the planes are too small for the window stores' reach
+    /// rows along z (0 ..= n_z) into ranges at least three rows thick, two per thread
+    /// (one per thread and phase; more would set up rays crossing them more often); one slab where the planes are too small for the window stores' reach
     /// (under 64 floats) or there is one thread.
     fn slabs(&self, threads: usize) -> Vec<(i32, i32)> {
         let total = self.grid.size[2] + 1;
         let count = if threads <= 1 || self.padded[0] * self.padded[1] < 64 {
             1
         } else {
-            (4 * threads).min(total / 3).max(1)
+            (2 * threads).min(total / 3).max(1)
         };
         (0..count)
             .map(|s| ((s * total / count) as i32, ((s + 1) * total / count) as i32))

@@ -71,8 +71,7 @@ pub(super) fn ray(frame: &FrameRays, n: [usize; 3], voxel_mm: [f64; 3], col: usi
 
 /// The ray from its clipped plane range `lo..=hi` (1 <= lo <= hi <= n along `axis`), its
 /// line `[a0, da, b0, db]` and its step length, all f64: the range rounded inwards, the
-/// rest rounded to f32, and the ends checked with the loop's own f32 arithmetic. The
-/// vector setups end in this very code, so their rays are the scalar rays bit for bit.
+/// rest rounded to f32, and the ends checked with the loop's own f32 arithmetic.
 pub(super) fn finish(axis: usize, lo: f64, hi: f64, line: [f64; 4], weight_mm: f64, n: [usize; 3]) -> Ray {
     let [a0, da, b0, db] = line;
     // 1 <= lo <= hi <= n here, so truncation is floor and ceil costs one compare.
