@@ -5,8 +5,8 @@
 
 use super::SolverOptions;
 use super::{
-    circular_geometries, conjugate_gradient, memory_needed_bytes, JosephProjector,
-    KernelCounts, LinearOperator, RayCensus, SimdPath, SolverKind,
+    circular_geometries, conjugate_gradient, memory_needed_bytes, JosephProjector, KernelCounts,
+    LinearOperator, RayCensus, SimdPath, SolverKind,
 };
 use crate::error::{Error, Result};
 use crate::geometry::{BeamKind, Detector, Pose, ProjectionGeometry, Setup, VolumeGrid};
@@ -157,7 +157,11 @@ impl ProjectorCase {
     /// Runs the case on the current rayon pool, on the holder poses `poses` (one per
     /// frame; the standard circle where `None`), on kernel path `simd` (the projector's
     /// default where `None`).
-    pub fn run_with(&self, poses: Option<&[Pose]>, simd: Option<SimdPath>) -> Result<ProjectorTimings> {
+    pub fn run_with(
+        &self,
+        poses: Option<&[Pose]>,
+        simd: Option<SimdPath>,
+    ) -> Result<ProjectorTimings> {
         let setup = self.setup();
         let n = self.detector_px;
         let geometries = match poses {
@@ -239,22 +243,24 @@ fn cylinder_phantom(grid: &VolumeGrid) -> Vec<f32> {
     let [nx, ny, _] = grid.size;
     let half_width = grid.voxel_mm[0] * nx as f64 / 2.0;
     let mut data = vec![0.0f32; grid.len()];
-    data.par_chunks_mut(nx * ny).enumerate().for_each(|(k, slab)| {
-        for j in 0..ny {
-            for i in 0..nx {
-                let p = grid.voxel_centre_mm(i, j, k);
-                let r = (p.x * p.x + p.y * p.y).sqrt();
-                let rod = ((p.x - 0.3 * half_width).powi(2) + p.y * p.y).sqrt();
-                slab[j * nx + i] = if rod < 0.15 * half_width {
-                    0.05
-                } else if r < 0.8 * half_width {
-                    0.02
-                } else {
-                    0.0
-                };
+    data.par_chunks_mut(nx * ny)
+        .enumerate()
+        .for_each(|(k, slab)| {
+            for j in 0..ny {
+                for i in 0..nx {
+                    let p = grid.voxel_centre_mm(i, j, k);
+                    let r = (p.x * p.x + p.y * p.y).sqrt();
+                    let rod = ((p.x - 0.3 * half_width).powi(2) + p.y * p.y).sqrt();
+                    slab[j * nx + i] = if rod < 0.15 * half_width {
+                        0.05
+                    } else if r < 0.8 * half_width {
+                        0.02
+                    } else {
+                        0.0
+                    };
+                }
             }
-        }
-    });
+        });
     data
 }
 
@@ -326,11 +332,13 @@ pub fn paper_estimate(measured_frames: usize, simd: Option<SimdPath>) -> Result<
     let (f2, fw2, bk2) = passes[1];
     let forward_s_per_frame = ((fw2 - fw1) / (f2 - f1)).max(fw2 / f2 * 0.5);
     let back_s_per_frame = ((bk2 - bk1) / (f2 - f1)).max(bk2 / f2 * 0.5);
-    let fixed_s_per_pass = ((fw2 + bk2) - (forward_s_per_frame + back_s_per_frame) * f2).max(0.0) / 2.0;
+    let fixed_s_per_pass =
+        ((fw2 + bk2) - (forward_s_per_frame + back_s_per_frame) * f2).max(0.0) / 2.0;
     let (volume_axpy_s, _) = timed(&mut || axpy(0.5, &volume, &mut back));
     let pixels = setup.detector.cols * setup.detector.rows;
     let mut a = vec![0.0f32; pixels * measured_frames];
     let b = vec![1.0f32; pixels * measured_frames];
+    axpy(0.5, &b, &mut a); // first touch of the pages: not timed
     let (fraction_axpy_s, _) = timed(&mut || axpy(0.5, &b, &mut a));
     let projection_axpy_s = fraction_axpy_s * FRAMES as f64 / measured_frames as f64;
     let forward_s_per_pass = fixed_s_per_pass + forward_s_per_frame * FRAMES as f64;

@@ -15,7 +15,6 @@
 use super::{FrameRays, Ray, LANES, OTHER_AXES};
 use std::arch::x86_64::*;
 
-
 /// Per-lane constants of eight rays that share a driving axis.
 pub(super) struct Lanes {
     pub a0: __m256,
@@ -218,7 +217,13 @@ struct Half {
 /// operations, or `None` where the scalar code must do it (mixed driving axes, a ray
 /// parallel to a plane of its driving axis, NaNs in the clipping).
 #[target_feature(enable = "avx2")]
-fn half(frame: &FrameRays, n: [usize; 3], voxel_mm: [f64; 3], col: usize, row: usize) -> Option<Half> {
+fn half(
+    frame: &FrameRays,
+    n: [usize; 3],
+    voxel_mm: [f64; 3],
+    col: usize,
+    row: usize,
+) -> Option<Half> {
     let c = _mm256_add_pd(
         _mm256_set1_pd(col as f64),
         _mm256_setr_pd(0.0, 1.0, 2.0, 3.0),
@@ -319,8 +324,14 @@ fn inside(t: __m256i, line: [__m256; 4], a_end: __m256, b_end: __m256) -> __m256
     let b = _mm256_add_ps(b0, _mm256_mul_ps(tf, db));
     let zero = _mm256_setzero_ps();
     let ok = _mm256_and_ps(
-        _mm256_and_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(a, zero), _mm256_cmp_ps::<_CMP_LT_OQ>(a, a_end)),
-        _mm256_and_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(b, zero), _mm256_cmp_ps::<_CMP_LT_OQ>(b, b_end)),
+        _mm256_and_ps(
+            _mm256_cmp_ps::<_CMP_GE_OQ>(a, zero),
+            _mm256_cmp_ps::<_CMP_LT_OQ>(a, a_end),
+        ),
+        _mm256_and_ps(
+            _mm256_cmp_ps::<_CMP_GE_OQ>(b, zero),
+            _mm256_cmp_ps::<_CMP_LT_OQ>(b, b_end),
+        ),
     );
     _mm256_castps_si256(ok)
 }
@@ -354,7 +365,10 @@ pub(super) unsafe fn rays(
     // where the floor is below lo.
     let floor_lo = ints(|h| _mm256_cvttpd_epi32(h.lo));
     let below = |h: &Half| {
-        _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(_mm256_cvtepi32_pd(_mm256_cvttpd_epi32(h.lo)), h.lo))
+        _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(
+            _mm256_cvtepi32_pd(_mm256_cvttpd_epi32(h.lo)),
+            h.lo,
+        ))
     };
     let one = _mm256_set1_epi32(1);
     let mut t_lo = _mm256_sub_epi32(floor_lo, lanes_of(below(&low) | below(&high) << 4));
@@ -369,7 +383,9 @@ pub(super) unsafe fn rays(
     // Verify the ends with the loop's own f32 arithmetic, as the scalar code.
     let a_end = _mm256_set1_ps((n[ia] + 1) as f32);
     let b_end = _mm256_set1_ps((n[ib] + 1) as f32);
-    let open = |t_lo: __m256i, t_hi: __m256i| _mm256_xor_si256(_mm256_cmpgt_epi32(t_lo, t_hi), _mm256_set1_epi32(-1));
+    let open = |t_lo: __m256i, t_hi: __m256i| {
+        _mm256_xor_si256(_mm256_cmpgt_epi32(t_lo, t_hi), _mm256_set1_epi32(-1))
+    };
     loop {
         let bad = _mm256_andnot_si256(inside(t_lo, line, a_end, b_end), open(t_lo, t_hi));
         if _mm256_testz_si256(bad, bad) != 0 {
@@ -388,7 +404,10 @@ pub(super) unsafe fn rays(
     let mut ends = [[0i32; LANES]; 2];
     // SAFETY: unaligned stores into local arrays of eight elements.
     unsafe {
-        for (out, v) in floats.iter_mut().zip([line[0], line[1], line[2], line[3], weight]) {
+        for (out, v) in floats
+            .iter_mut()
+            .zip([line[0], line[1], line[2], line[3], weight])
+        {
             _mm256_storeu_ps(out.as_mut_ptr(), v);
         }
         _mm256_storeu_si256(ends[0].as_mut_ptr() as *mut __m256i, t_lo);
@@ -439,7 +458,10 @@ fn window(ia: __m256i, ib: __m256i, t: i32, sd: usize, sb: usize) -> Option<Wind
     let drow = _mm256_sub_epi32(ib, _mm256_set1_epi32(b_min));
     // Unsigned bounds (a lane below the minimum wraps to a huge value): rel <= 14 and
     // drow <= 1 in every lane.
-    let rel_ok = _mm256_cmpeq_epi32(_mm256_max_epu32(rel, _mm256_set1_epi32(14)), _mm256_set1_epi32(14));
+    let rel_ok = _mm256_cmpeq_epi32(
+        _mm256_max_epu32(rel, _mm256_set1_epi32(14)),
+        _mm256_set1_epi32(14),
+    );
     let one = _mm256_set1_epi32(1);
     let drow_ok = _mm256_cmpeq_epi32(_mm256_max_epu32(drow, one), one);
     if _mm256_movemask_ps(_mm256_castsi256_ps(_mm256_and_si256(rel_ok, drow_ok))) != 0xFF {
@@ -606,7 +628,10 @@ fn placement(rel: __m256i) -> Option<Placement> {
     let rising = _mm256_movemask_ps(_mm256_castsi256_ps(_mm256_cmpgt_epi32(next, rel)));
     let pair = |m: u32| [spread(m), spread(m << 1)];
     if rising & 0x7F == 0x7F {
-        return Some(Placement::Distinct(pair(position_mask(rel, _mm256_set1_epi32(-1)))));
+        return Some(Placement::Distinct(pair(position_mask(
+            rel,
+            _mm256_set1_epi32(-1),
+        ))));
     }
     let falling = _mm256_movemask_ps(_mm256_castsi256_ps(_mm256_cmpgt_epi32(rel, next)));
     let next2 = _mm256_permutevar8x32_epi32(rel, _mm256_setr_epi32(2, 3, 4, 5, 6, 7, 7, 7));
@@ -709,7 +734,11 @@ pub(super) unsafe fn back_rays(
         let up = win.up;
         add_row(
             0,
-            place(&placement, _mm256_andnot_ps(up, w00), _mm256_andnot_ps(up, w10)),
+            place(
+                &placement,
+                _mm256_andnot_ps(up, w00),
+                _mm256_andnot_ps(up, w10),
+            ),
         );
         add_row(
             1,

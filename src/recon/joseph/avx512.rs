@@ -31,13 +31,7 @@ fn abs(x: __m512d) -> __m512d {
 /// scalar `max`/`min` treat NaN differently from the instructions).
 #[target_feature(enable = "avx2,avx512f,avx512vl")]
 #[inline]
-fn clip(
-    lo: &mut __m512d,
-    hi: &mut __m512d,
-    c0: __m512d,
-    dc: __m512d,
-    upper: f64,
-) -> Option<()> {
+fn clip(lo: &mut __m512d, hi: &mut __m512d, c0: __m512d, dc: __m512d, upper: f64) -> Option<()> {
     let zero = _mm512_setzero_pd();
     let upper = _mm512_set1_pd(upper);
     let flat = _mm512_cmp_pd_mask::<_CMP_EQ_OQ>(dc, zero);
@@ -54,8 +48,8 @@ fn clip(
     let new_lo = _mm512_max_pd(*lo, tmin);
     let new_hi = _mm512_min_pd(*hi, tmax);
     // dc == 0: the line keeps c0; empty unless 0 <= c0 <= upper.
-    let within = _mm512_cmp_pd_mask::<_CMP_GE_OQ>(c0, zero)
-        & _mm512_cmp_pd_mask::<_CMP_LE_OQ>(c0, upper);
+    let within =
+        _mm512_cmp_pd_mask::<_CMP_GE_OQ>(c0, zero) & _mm512_cmp_pd_mask::<_CMP_LE_OQ>(c0, upper);
     let out = flat & !within;
     *lo = _mm512_mask_blend_pd(flat, new_lo, *lo);
     *hi = _mm512_mask_blend_pd(flat, new_hi, *hi);

@@ -186,8 +186,7 @@ pub(super) unsafe fn forward_rays(
             );
             // SAFETY: only active lanes load, at their own verified footprints.
             let s = unsafe {
-                let g =
-                    |off: usize| _mm512_mask_i32gather_ps::<4>(zero, active, idx, p.add(off));
+                let g = |off: usize| _mm512_mask_i32gather_ps::<4>(zero, active, idx, p.add(off));
                 bilinear(g(0), g(1), g(sb), g(sb + 1), fa, fb)
             };
             acc = _mm512_mask_add_ps(acc, active, acc, s);
@@ -257,7 +256,7 @@ pub(super) unsafe fn back_rays(
     for ((r, ray), &v) in r.iter_mut().zip(rays).zip(values) {
         *r = v * ray.weight_mm;
     }
-    
+
     let lane_by_lane = |t: i32| {
         for (ray, &r) in rays.iter().zip(&r) {
             if t < ray.t_lo || t > ray.t_hi || r == 0.0 {
@@ -390,14 +389,7 @@ pub(super) unsafe fn back_rays(
 /// Bilinear interpolation of the four corner samples, as the scalar kernel.
 #[target_feature(enable = "avx2,avx512f,avx512vl")]
 #[inline]
-fn bilinear(
-    v00: __m512,
-    v10: __m512,
-    v01: __m512,
-    v11: __m512,
-    fa: __m512,
-    fb: __m512,
-) -> __m512 {
+fn bilinear(v00: __m512, v10: __m512, v01: __m512, v11: __m512, fa: __m512, fb: __m512) -> __m512 {
     let v0 = _mm512_add_ps(v00, _mm512_mul_ps(fa, _mm512_sub_ps(v10, v00)));
     let v1 = _mm512_add_ps(v01, _mm512_mul_ps(fa, _mm512_sub_ps(v11, v01)));
     _mm512_add_ps(v0, _mm512_mul_ps(fb, _mm512_sub_ps(v1, v0)))

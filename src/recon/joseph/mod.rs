@@ -20,8 +20,9 @@
 //!   [`avx512::rays`]). On each plane the rays' footprints are read or written as one
 //!   window per volume row; planes where they spread wider take gathers (forward) or go
 //!   ray by ray (back). [`scalar`] runs everywhere else, and is the reference;
-//! - detector rows are processed row-major over the frames (row 0 of every frame, then
-//!   row 1, …), so in a scan about one axis consecutive rows cross the same slabs;
+//! - detector rows are processed in the order of where they reach along z (for a circle
+//!   about z: row 0 of every frame, then row 1, …), so consecutive rows cross the same
+//!   slabs of the volume, which then stay in cache, whatever the trajectory;
 //! - back projection writes into one shared padded volume (two layouts), cut into slabs
 //!   along z, the slowest axis of both layouts: each task owns one slab and adds the
 //!   planes of every ray whose footprint lies in it. Slabs at least three planes thick,
@@ -71,9 +72,9 @@ pub struct JosephProjector {
     simd: SimdPath,
     /// Rays per kernel since construction (shared by clones).
     tally: Arc<Tally>,
-    /// The detector rows in back-projection order and where they reach along z, made
-    /// on the first back projection.
-    back_plan: OnceLock<BackPlan>,
+    /// The detector rows in processing order and where they reach along z, made on the
+    /// first projection.
+    row_plan: OnceLock<RowPlan>,
 }
 
 /// How the rays of a projector fall, to see where its time goes.
@@ -144,12 +145,16 @@ struct Layout {
     sb: usize,
 }
 
-/// The detector rows of all frames in back-projection order (row-major over the frames)
-/// and the footprint rows along z that each reaches (`(1, 0)` when none).
+/// The detector rows (frame, row) of all frames in processing order, and the footprint
+/// rows along z that each reaches (`(1, 0)` when none). The order is by the middle of
+/// that reach, then frame: rows that cross the same slab of the volume run together,
+/// whatever the trajectory (for a circle about z: row-major over the frames).
 #[derive(Debug, Clone)]
-struct BackPlan {
+struct RowPlan {
     rows: Vec<(usize, usize)>,
     z_extents: Vec<(i32, i32)>,
+    /// Position in `rows` of each detector row, indexed frame-major.
+    rank: Vec<u32>,
     /// Whether some ray is x-driven (and needs the transposed volume).
     x_driven: bool,
 }
@@ -248,10 +253,9 @@ impl JosephProjector {
             padded,
             simd: SimdPath::from_env()?,
             tally: Arc::default(),
-            back_plan: OnceLock::new(),
+            row_plan: OnceLock::new(),
         })
     }
-
 
     /// The same projector on kernel path `simd` (to compare or measure the paths on one
     /// machine); fails when this CPU cannot run it.
@@ -386,7 +390,14 @@ impl JosephProjector {
     /// The rays of pixels `col .. col + count` of `row` (count <= LANES; the rest default),
     /// eight at once in vector lanes where the path allows, bit for bit as the scalar setup.
     #[inline]
-    fn group_rays(&self, frame: &FrameRays, col: usize, row: usize, count: usize, tally: &mut [u64]) -> [Ray; LANES] {
+    fn group_rays(
+        &self,
+        frame: &FrameRays,
+        col: usize,
+        row: usize,
+        count: usize,
+        tally: &mut [u64],
+    ) -> [Ray; LANES] {
         #[cfg(target_arch = "x86_64")]
         if count == LANES && self.simd != SimdPath::Scalar {
             let (n, mm) = (self.grid.size, self.grid.voxel_mm);
@@ -412,7 +423,14 @@ impl JosephProjector {
     }
 
     /// Forward-projects one detector row from the padded copies (native, transposed).
-    fn forward_row(&self, volumes: [&[f32]; 2], frame: &FrameRays, row: usize, out: &mut [f32], tally: &mut [u64]) {
+    fn forward_row(
+        &self,
+        volumes: [&[f32]; 2],
+        frame: &FrameRays,
+        row: usize,
+        out: &mut [f32],
+        tally: &mut [u64],
+    ) {
         let mut col = 0;
         while col < frame.cols {
             let count = LANES.min(frame.cols - col);
@@ -425,8 +443,9 @@ impl JosephProjector {
                     // SAFETY: AVX-512 was checked when the path was chosen; every ray's
                     // planes were verified in bounds by the setup; the copies carry
                     // WINDOW_SLACK (32) floats after the grid.
-                    let values =
-                        unsafe { avx512_wide::forward_rays(volumes[l.transposed as usize], &both, l.sd, l.sb) };
+                    let values = unsafe {
+                        avx512_wide::forward_rays(volumes[l.transposed as usize], &both, l.sd, l.sb)
+                    };
                     out[col..col + avx512_wide::WIDE].copy_from_slice(&values);
                     tally[Kernel::ForwardAvx512 as usize] += avx512_wide::WIDE as u64;
                     col += avx512_wide::WIDE;
@@ -439,7 +458,9 @@ impl JosephProjector {
                 // SAFETY: AVX2 was checked when the path was chosen; every ray's planes
                 // were verified in bounds by the setup; the copies carry WINDOW_SLACK
                 // floats after the grid.
-                let values = unsafe { avx2::forward_rays(volumes[l.transposed as usize], &rays, l.sd, l.sb) };
+                let values = unsafe {
+                    avx2::forward_rays(volumes[l.transposed as usize], &rays, l.sd, l.sb)
+                };
                 out[col..col + LANES].copy_from_slice(&values);
                 tally[Kernel::ForwardAvx2 as usize] += LANES as u64;
                 col += count;
@@ -454,13 +475,11 @@ impl JosephProjector {
         }
     }
 
-    /// The back-projection plan: detector rows row-major over the frames, and the
-    /// footprint rows along z each reaches (from its rays' own setup).
-    fn make_back_plan(&self) -> BackPlan {
-        let mut rows: Vec<(usize, usize)> = (0..self.frames.len())
+    /// The row plan (see [`RowPlan`]), from the rays' own setup.
+    fn make_row_plan(&self) -> RowPlan {
+        let rows: Vec<(usize, usize)> = (0..self.frames.len())
             .flat_map(|f| (0..self.frames[f].rows).map(move |row| (f, row)))
             .collect();
-        rows.sort_by_key(|&(f, row)| (row, f));
         let reach: Vec<((i32, i32), bool)> = rows
             .par_iter()
             .map(|&(f, row)| {
@@ -479,9 +498,16 @@ impl JosephProjector {
                 (if lo <= hi { (lo, hi) } else { (1, 0) }, x_driven)
             })
             .collect();
-        BackPlan {
-            rows,
-            z_extents: reach.iter().map(|r| r.0).collect(),
+        let mut order: Vec<usize> = (0..rows.len()).collect();
+        order.sort_by_key(|&i| (reach[i].0 .0 + reach[i].0 .1, rows[i].0, rows[i].1));
+        let mut rank = vec![0u32; rows.len()];
+        for (position, &i) in order.iter().enumerate() {
+            rank[i] = position as u32;
+        }
+        RowPlan {
+            rows: order.iter().map(|&i| rows[i]).collect(),
+            z_extents: order.iter().map(|&i| reach[i].0).collect(),
+            rank,
             x_driven: reach.iter().any(|r| r.1),
         }
     }
@@ -509,10 +535,21 @@ impl JosephProjector {
     /// The volumes must be padded volumes (with WINDOW_SLACK) of this projector, the
     /// transposed one allocated when the plan has x-driven rays, and no other task may
     /// write within one plane of rows `k0..=k1` meanwhile.
-    unsafe fn back_slab(&self, proj: &[f32], plan: &BackPlan, (k0, k1): (i32, i32), volumes: &SharedVolumes, tally: &mut [u64]) {
+    unsafe fn back_slab(
+        &self,
+        proj: &[f32],
+        plan: &RowPlan,
+        (k0, k1): (i32, i32),
+        volumes: &SharedVolumes,
+        tally: &mut [u64],
+    ) {
         let target = |axis: usize| {
             let l = self.layout(axis);
-            let p = if l.transposed { volumes.transposed } else { volumes.native };
+            let p = if l.transposed {
+                volumes.transposed
+            } else {
+                volumes.native
+            };
             (p, l.sd, l.sb)
         };
         for (&(f, row), &(z0, z1)) in plan.rows.iter().zip(&plan.z_extents) {
@@ -531,7 +568,9 @@ impl JosephProjector {
                     continue;
                 }
                 let mut rays = self.group_rays(frame, col, row, count, tally);
-                rays.iter_mut().take(count).for_each(|r| rays::clip_to_slab(r, k0, k1));
+                rays.iter_mut()
+                    .take(count)
+                    .for_each(|r| rays::clip_to_slab(r, k0, k1));
                 #[cfg(target_arch = "x86_64")]
                 if self.simd == SimdPath::Avx512 && col + avx512_wide::WIDE <= frame.cols {
                     let mut more = self.group_rays(frame, col + LANES, row, LANES, tally);
@@ -601,20 +640,29 @@ impl LinearOperator for JosephProjector {
                 rows.push((f, row, data));
             }
         }
-        // Row-major over the frames: in a scan about one axis, row r of every frame
-        // crosses nearly the same slabs of the volume, which then stay in cache.
-        rows.sort_by_key(|&(f, row, _)| (row, f));
-        rows.into_par_iter().for_each(|(f, row, data)| {
-            let mut tally = [0u64; Kernel::COUNT];
-            self.forward_row([&native, &transposed], &self.frames[f], row, data, &mut tally);
-            self.tally.add(&tally);
-        });
+        // In the plan's order (rows that cross the same slab together, for the caches).
+        let plan = self.row_plan.get_or_init(|| self.make_row_plan());
+        let mut rows: Vec<_> = rows.into_iter().enumerate().collect();
+        rows.sort_by_key(|(i, _)| plan.rank[*i]);
+        rows.into_par_iter()
+            .map(|(_, row)| row)
+            .for_each(|(f, row, data)| {
+                let mut tally = [0u64; Kernel::COUNT];
+                self.forward_row(
+                    [&native, &transposed],
+                    &self.frames[f],
+                    row,
+                    data,
+                    &mut tally,
+                );
+                self.tally.add(&tally);
+            });
     }
 
     fn adjoint(&self, y: &[f32], x: &mut [f32]) {
         assert_eq!(y.len(), self.range_len(), "adjoint: projection length");
         assert_eq!(x.len(), self.domain_len(), "adjoint: volume length");
-        let plan = self.back_plan.get_or_init(|| self.make_back_plan());
+        let plan = self.row_plan.get_or_init(|| self.make_row_plan());
         let mut native = vec![0.0f32; self.padded_len() + WINDOW_SLACK];
         let mut transposed = if plan.x_driven {
             vec![0.0f32; self.padded_len() + WINDOW_SLACK]

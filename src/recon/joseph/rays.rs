@@ -15,7 +15,13 @@ pub(super) fn empty_ray(axis: usize) -> Ray {
 }
 
 /// The ray of pixel (col, row) of `frame`, clipped to a grid of `n` voxels of `voxel_mm`.
-pub(super) fn ray(frame: &FrameRays, n: [usize; 3], voxel_mm: [f64; 3], col: usize, row: usize) -> Ray {
+pub(super) fn ray(
+    frame: &FrameRays,
+    n: [usize; 3],
+    voxel_mm: [f64; 3],
+    col: usize,
+    row: usize,
+) -> Ray {
     let (c, r) = (col as f64, row as f64);
     let pixel = [
         frame.origin[0] + c * frame.u[0] + r * frame.v[0],
@@ -72,7 +78,14 @@ pub(super) fn ray(frame: &FrameRays, n: [usize; 3], voxel_mm: [f64; 3], col: usi
 /// The ray from its clipped plane range `lo..=hi` (1 <= lo <= hi <= n along `axis`), its
 /// line `[a0, da, b0, db]` and its step length, all f64: the range rounded inwards, the
 /// rest rounded to f32, and the ends checked with the loop's own f32 arithmetic.
-pub(super) fn finish(axis: usize, lo: f64, hi: f64, line: [f64; 4], weight_mm: f64, n: [usize; 3]) -> Ray {
+pub(super) fn finish(
+    axis: usize,
+    lo: f64,
+    hi: f64,
+    line: [f64; 4],
+    weight_mm: f64,
+    n: [usize; 3],
+) -> Ray {
     let [a0, da, b0, db] = line;
     // 1 <= lo <= hi <= n here, so truncation is floor and ceil costs one compare.
     let floor_lo = lo as i32;
@@ -193,7 +206,10 @@ pub(super) fn clip_to_slab(ray: &mut Ray, k0: i32, k1: i32) {
     };
     let row = |t: i32| slab_row(ray, t);
     let (t_lo, t_hi) = if ray.db > 0.0 {
-        (first(k0, &|t| row(t) >= k0), first(k1, &|t| row(t) >= k1) - 1)
+        (
+            first(k0, &|t| row(t) >= k0),
+            first(k1, &|t| row(t) >= k1) - 1,
+        )
     } else {
         (first(k1, &|t| row(t) < k1), first(k0, &|t| row(t) < k0) - 1)
     };

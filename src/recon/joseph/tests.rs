@@ -87,7 +87,11 @@ fn assert_vector_kernels_ran(path: SimdPath, counts: KernelCounts, what: &str) {
     let (setup, forward, back) = match path {
         SimdPath::Scalar => return,
         SimdPath::Avx2 => (counts.setup_avx2, counts.forward_avx2, counts.back_avx2),
-        SimdPath::Avx512 => (counts.setup_avx512, counts.forward_avx512, counts.back_avx512),
+        SimdPath::Avx512 => (
+            counts.setup_avx512,
+            counts.forward_avx512,
+            counts.back_avx512,
+        ),
     };
     let scalar = counts.forward_scalar + counts.back_scalar;
     assert!(
@@ -275,11 +279,19 @@ fn assert_kernels_agree(geometries: &[ProjectionGeometry], grid: VolumeGrid, wha
     let mut plain = vec![0.0; projector.range_len()];
     scalar.forward(&x, &mut plain);
     let mut back_plain = vec![0.0; projector.domain_len()];
-    let one_thread = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+    let one_thread = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap();
     one_thread.install(|| scalar.adjoint(&y, &mut back_plain));
     assert!(plain.iter().filter(|&&v| v > 0.0).count() > plain.len() / 10);
     let close = |f: f32, p: f32| (f - p).abs() <= 1e-5 * p.abs().max(1.0);
-    let pools = [1, 3].map(|n| rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap());
+    let pools = [1, 3].map(|n| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build()
+            .unwrap()
+    });
     for (path, fast) in on_each_path(&projector, what) {
         let mut out = vec![0.0; projector.range_len()];
         fast.forward(&x, &mut out);
