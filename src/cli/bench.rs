@@ -142,32 +142,42 @@ fn run_case(args: &BenchArgs) -> anyhow::Result<CaseResult> {
         }
         "B2" | "b2" => projector_case(ProjectorCase::b2(), None, simd),
         "paper" => {
-            let estimate = crate::recon::paper_estimate(args.count.unwrap_or(4), simd)?;
+            let estimate = crate::recon::paper_estimate(count(args, 4, 500)?, simd)?;
             let mut value = serde_json::to_value(estimate)?;
             value["cpu_features"] = crate::recon::cpu_features().into();
             value["peak_memory_gb"] = (estimate.peak_memory_bytes as f64 / 1e9).into();
             Ok(CaseResult::Json(value))
         }
-        "calibrate" => Ok(CaseResult::Json(crate::calib::bench::calibrate(
-            args.count.unwrap_or(12),
-        ))),
-        "ik" => Ok(CaseResult::Json(crate::robot::bench::ik(
-            args.count.unwrap_or(2000),
-        ))),
+        "calibrate" => Ok(CaseResult::Json(crate::calib::bench::calibrate(count(
+            args, 12, 1000,
+        )?))),
+        "ik" => Ok(CaseResult::Json(crate::robot::bench::ik(count(
+            args, 2000, 1_000_000,
+        )?))),
         "collision" => Ok(CaseResult::Json(crate::robot::bench_scene::collision(
-            args.count.unwrap_or(360),
+            count(args, 360, 100_000)?,
         ))),
-        "plan" => Ok(CaseResult::Json(crate::robot::bench_scene::plan(
-            args.count.unwrap_or(1000),
-        ))),
-        "render" => Ok(CaseResult::Json(crate::sim::bench::render(
-            args.count.unwrap_or(8),
-        )?)),
+        "plan" => Ok(CaseResult::Json(crate::robot::bench_scene::plan(count(
+            args, 1000, 100_000,
+        )?))),
+        "render" => Ok(CaseResult::Json(crate::sim::bench::render(count(
+            args, 8, 1000,
+        )?)?)),
         other => bail!(
             "unknown bench case \"{other}\", expected one of: {}",
             CASES.join(", ")
         ),
     }
+}
+
+/// `--count` for the case (its default when absent), refused outside 1..=`max` — a count
+/// of 0 has no statistics and a huge one would exhaust memory before timing anything.
+fn count(args: &BenchArgs, default: usize, max: usize) -> anyhow::Result<usize> {
+    let n = args.count.unwrap_or(default);
+    if !(1..=max).contains(&n) {
+        bail!("--count {n}: bench --case {} takes 1 to {max}", args.case);
+    }
+    Ok(n)
 }
 
 fn projector_case(
