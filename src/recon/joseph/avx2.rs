@@ -614,6 +614,7 @@ fn position_mask(rel: __m256i, lanes: __m256i) -> u32 {
 /// either all at distinct positions (one spread of all lanes, and one of the same lanes
 /// one voxel on), or with neighbours sharing a position but no three (the even lanes and
 /// the odd lanes each spread apart).
+#[allow(clippy::large_enum_variant)] // lives in registers for one plane; boxing would cost
 enum Placement {
     Distinct([Spread; 2]),
     Split([Spread; 2], [Spread; 2]),
