@@ -173,18 +173,18 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
     }
     let setup = &binned_setup;
     let pixels = setup.detector.cols * setup.detector.rows;
-    let needed = recon::memory_needed_bytes(&grid, pixels * frames.len(), threads, solver);
+    let rows = setup.detector.rows * frames.len();
+    let needed = recon::memory_needed_bytes(&grid, pixels * frames.len(), rows, solver);
     if let Some(available) = crate::io::available_memory_bytes() {
         if needed > available {
             bail!(
-                "volume {:?}: the reconstruction needs about {} MB ({} frames of {} × {}, {} threads) \
-                 but only {} MB are available; use fewer voxels, a coarser detector binning or fewer threads",
+                "volume {:?}: the reconstruction needs about {} MB ({} frames of {} × {}) \
+                 but only {} MB are available; use fewer voxels or a coarser detector binning",
                 size,
                 needed >> 20,
                 frames.len(),
                 setup.detector.cols,
                 setup.detector.rows,
-                threads,
                 available >> 20
             );
         }

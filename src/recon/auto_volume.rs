@@ -154,7 +154,12 @@ pub fn plan_volume(
                 voxel_mm,
                 request,
             ),
-            memory_bytes: memory_needed_bytes(&grid, pixels, request.threads, request.solver),
+            memory_bytes: memory_needed_bytes(
+                &grid,
+                pixels,
+                binned.rows * request.frames,
+                request.solver,
+            ),
         })
     };
     let bin_chosen = request.bin.is_none() && request.voxel_mm.is_none();

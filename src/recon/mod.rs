@@ -15,10 +15,10 @@ pub use auto_volume::{
     holder_volume_size, matched_voxel_mm, plan_volume, VolumeChoice, VolumePlan, VolumeRequest,
     TIME_TARGET_S,
 };
-pub use benchmark::{ProjectorCase, ProjectorTimings};
+pub use benchmark::{paper_estimate, PaperEstimate, ProjectorCase, ProjectorTimings};
 pub use circular::{circular_geometries, circular_pose};
 pub use coverage::{coverage, Coverage};
-pub use joseph::{cpu_features, JosephProjector, KernelCounts, SimdPath};
+pub use joseph::{cpu_features, JosephProjector, KernelCounts, RayCensus, SimdPath};
 pub use operator::LinearOperator;
 pub use reconstruct::{
     memory_needed_bytes, reconstruct, reconstruct_with_progress, ReconstructOptions, SolverKind,

@@ -20,8 +20,9 @@
 //!   [`avx512::rays`]). On each plane the rays' footprints are read or written as one
 //!   window per volume row; planes where they spread wider take gathers (forward) or go
 //!   ray by ray (back). [`scalar`] runs everywhere else, and is the reference;
-//! - detector rows are processed row-major over the frames (row 0 of every frame, then
-//!   row 1, …), so in a scan about one axis consecutive rows cross the same slabs;
+//! - detector rows are processed in the order of where they reach along z (for a circle
+//!   about z: row 0 of every frame, then row 1, …), so consecutive rows cross the same
+//!   slabs of the volume, which then stay in cache, whatever the trajectory;
 //! - back projection writes into one shared padded volume (two layouts), cut into slabs
 //!   along z, the slowest axis of both layouts: each task owns one slab and adds the
 //!   planes of every ray whose footprint lies in it. Slabs at least three planes thick,
@@ -71,9 +72,26 @@ pub struct JosephProjector {
     simd: SimdPath,
     /// Rays per kernel since construction (shared by clones).
     tally: Arc<Tally>,
-    /// The detector rows in back-projection order and where they reach along z, made
-    /// on the first back projection.
-    back_plan: OnceLock<BackPlan>,
+    /// The detector rows in processing order and where they reach along z, made on the
+    /// first projection.
+    row_plan: OnceLock<RowPlan>,
+}
+
+/// How the rays of a projector fall, to see where its time goes.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct RayCensus {
+    /// Rays driven along x (they use the transposed copy), y and z.
+    pub rays_per_axis: [u64; 3],
+    /// Rays that cross the grid.
+    pub rays_hitting: u64,
+    /// Mean planes per ray that crosses the grid.
+    pub mean_planes: f64,
+    /// Groups of eight adjacent rays of a row.
+    pub groups: u64,
+    /// Groups whose rays do not share one driving axis (they run scalar).
+    pub mixed_groups: u64,
+    /// Wall time of one pass of ray setup alone, s.
+    pub setup_s: f64,
 }
 
 /// Extra zero floats after each padded volume, so that a 16- or 32-float window that
@@ -127,12 +145,16 @@ struct Layout {
     sb: usize,
 }
 
-/// The detector rows of all frames in back-projection order (row-major over the frames)
-/// and the footprint rows along z that each reaches (`(1, 0)` when none).
+/// The detector rows (frame, row) of all frames in processing order, and the footprint
+/// rows along z that each reaches (`(1, 0)` when none). The order is by the middle of
+/// that reach, then frame: rows that cross the same slab of the volume run together,
+/// whatever the trajectory (for a circle about z: row-major over the frames).
 #[derive(Debug, Clone)]
-struct BackPlan {
+struct RowPlan {
     rows: Vec<(usize, usize)>,
     z_extents: Vec<(i32, i32)>,
+    /// Position in `rows` of each detector row, indexed frame-major.
+    rank: Vec<u32>,
     /// Whether some ray is x-driven (and needs the transposed volume).
     x_driven: bool,
 }
@@ -231,7 +253,7 @@ impl JosephProjector {
             padded,
             simd: SimdPath::from_env()?,
             tally: Arc::default(),
-            back_plan: OnceLock::new(),
+            row_plan: OnceLock::new(),
         })
     }
 
@@ -281,6 +303,46 @@ impl JosephProjector {
         let padded: u128 = grid.size.iter().map(|&n| n as u128 + 2).product::<u128>();
         let plan_row = std::mem::size_of::<(usize, usize)>() + std::mem::size_of::<(i32, i32)>();
         2 * (padded + WINDOW_SLACK as u128) * 4 + detector_rows as u128 * plan_row as u128
+    }
+
+    /// Counts the rays by driving axis and group, and times one pass of their setup.
+    pub fn ray_census(&self) -> RayCensus {
+        let start = std::time::Instant::now();
+        let rows: Vec<(usize, usize)> = (0..self.frames.len())
+            .flat_map(|f| (0..self.frames[f].rows).map(move |row| (f, row)))
+            .collect();
+        let mut census = rows
+            .par_iter()
+            .map(|&(f, row)| {
+                let frame = &self.frames[f];
+                let mut scratch = [0u64; Kernel::COUNT];
+                let mut c = RayCensus::default();
+                for col in (0..frame.cols).step_by(LANES) {
+                    let count = LANES.min(frame.cols - col);
+                    let rays = self.group_rays(frame, col, row, count, &mut scratch);
+                    c.groups += 1;
+                    c.mixed_groups += !same_axis(&rays[..count]) as u64;
+                    for ray in &rays[..count] {
+                        c.rays_per_axis[ray.axis] += 1;
+                        if ray.t_lo <= ray.t_hi {
+                            c.rays_hitting += 1;
+                            c.mean_planes += (ray.t_hi - ray.t_lo + 1) as f64;
+                        }
+                    }
+                }
+                c
+            })
+            .reduce(RayCensus::default, |a, b| RayCensus {
+                rays_per_axis: [0, 1, 2].map(|i| a.rays_per_axis[i] + b.rays_per_axis[i]),
+                rays_hitting: a.rays_hitting + b.rays_hitting,
+                mean_planes: a.mean_planes + b.mean_planes,
+                groups: a.groups + b.groups,
+                mixed_groups: a.mixed_groups + b.mixed_groups,
+                setup_s: 0.0,
+            });
+        census.mean_planes /= census.rays_hitting.max(1) as f64;
+        census.setup_s = start.elapsed().as_secs_f64();
+        census
     }
 
     fn padded_len(&self) -> usize {
@@ -413,13 +475,11 @@ impl JosephProjector {
         }
     }
 
-    /// The back-projection plan: detector rows row-major over the frames, and the
-    /// footprint rows along z each reaches (from its rays' own setup).
-    fn make_back_plan(&self) -> BackPlan {
-        let mut rows: Vec<(usize, usize)> = (0..self.frames.len())
+    /// The row plan (see [`RowPlan`]), from the rays' own setup.
+    fn make_row_plan(&self) -> RowPlan {
+        let rows: Vec<(usize, usize)> = (0..self.frames.len())
             .flat_map(|f| (0..self.frames[f].rows).map(move |row| (f, row)))
             .collect();
-        rows.sort_by_key(|&(f, row)| (row, f));
         let reach: Vec<((i32, i32), bool)> = rows
             .par_iter()
             .map(|&(f, row)| {
@@ -438,23 +498,30 @@ impl JosephProjector {
                 (if lo <= hi { (lo, hi) } else { (1, 0) }, x_driven)
             })
             .collect();
-        BackPlan {
-            rows,
-            z_extents: reach.iter().map(|r| r.0).collect(),
+        let mut order: Vec<usize> = (0..rows.len()).collect();
+        order.sort_by_key(|&i| (reach[i].0 .0 + reach[i].0 .1, rows[i].0, rows[i].1));
+        let mut rank = vec![0u32; rows.len()];
+        for (position, &i) in order.iter().enumerate() {
+            rank[i] = position as u32;
+        }
+        RowPlan {
+            rows: order.iter().map(|&i| rows[i]).collect(),
+            z_extents: order.iter().map(|&i| reach[i].0).collect(),
+            rank,
             x_driven: reach.iter().any(|r| r.1),
         }
     }
 
     /// The slabs of a back projection on `threads` threads: a partition of the footprint
-    /// rows along z (0 ..= n_z) into ranges at least three rows thick, about four per
-    /// thread; one slab where the planes are too small for the window stores' reach
+    /// rows along z (0 ..= n_z) into ranges at least three rows thick, two per thread
+    /// (one per thread and phase; more would set up rays crossing them more often); one slab where the planes are too small for the window stores' reach
     /// (under 64 floats) or there is one thread.
     fn slabs(&self, threads: usize) -> Vec<(i32, i32)> {
         let total = self.grid.size[2] + 1;
         let count = if threads <= 1 || self.padded[0] * self.padded[1] < 64 {
             1
         } else {
-            (4 * threads).min(total / 3).max(1)
+            (2 * threads).min(total / 3).max(1)
         };
         (0..count)
             .map(|s| ((s * total / count) as i32, ((s + 1) * total / count) as i32))
@@ -471,7 +538,7 @@ impl JosephProjector {
     unsafe fn back_slab(
         &self,
         proj: &[f32],
-        plan: &BackPlan,
+        plan: &RowPlan,
         (k0, k1): (i32, i32),
         volumes: &SharedVolumes,
         tally: &mut [u64],
@@ -573,26 +640,29 @@ impl LinearOperator for JosephProjector {
                 rows.push((f, row, data));
             }
         }
-        // Row-major over the frames: in a scan about one axis, row r of every frame
-        // crosses nearly the same slabs of the volume, which then stay in cache.
-        rows.sort_by_key(|&(f, row, _)| (row, f));
-        rows.into_par_iter().for_each(|(f, row, data)| {
-            let mut tally = [0u64; Kernel::COUNT];
-            self.forward_row(
-                [&native, &transposed],
-                &self.frames[f],
-                row,
-                data,
-                &mut tally,
-            );
-            self.tally.add(&tally);
-        });
+        // In the plan's order (rows that cross the same slab together, for the caches).
+        let plan = self.row_plan.get_or_init(|| self.make_row_plan());
+        let mut rows: Vec<_> = rows.into_iter().enumerate().collect();
+        rows.sort_by_key(|(i, _)| plan.rank[*i]);
+        rows.into_par_iter()
+            .map(|(_, row)| row)
+            .for_each(|(f, row, data)| {
+                let mut tally = [0u64; Kernel::COUNT];
+                self.forward_row(
+                    [&native, &transposed],
+                    &self.frames[f],
+                    row,
+                    data,
+                    &mut tally,
+                );
+                self.tally.add(&tally);
+            });
     }
 
     fn adjoint(&self, y: &[f32], x: &mut [f32]) {
         assert_eq!(y.len(), self.range_len(), "adjoint: projection length");
         assert_eq!(x.len(), self.domain_len(), "adjoint: volume length");
-        let plan = self.back_plan.get_or_init(|| self.make_back_plan());
+        let plan = self.row_plan.get_or_init(|| self.make_row_plan());
         let mut native = vec![0.0f32; self.padded_len() + WINDOW_SLACK];
         let mut transposed = if plan.x_driven {
             vec![0.0f32; self.padded_len() + WINDOW_SLACK]

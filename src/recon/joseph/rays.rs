@@ -77,8 +77,7 @@ pub(super) fn ray(
 
 /// The ray from its clipped plane range `lo..=hi` (1 <= lo <= hi <= n along `axis`), its
 /// line `[a0, da, b0, db]` and its step length, all f64: the range rounded inwards, the
-/// rest rounded to f32, and the ends checked with the loop's own f32 arithmetic. The
-/// vector setups end in this very code, so their rays are the scalar rays bit for bit.
+/// rest rounded to f32, and the ends checked with the loop's own f32 arithmetic.
 pub(super) fn finish(
     axis: usize,
     lo: f64,
