@@ -324,7 +324,7 @@ fn demo_table_and_report_agree_with_the_files_it_writes() {
         );
         assert!(report.contains(&line), "report.md lacks {line}");
     }
-    for picture in ["figure_slices.png", "plan.png"] {
+    for picture in ["figure_slices.png", "plan.png", "calibration.png"] {
         assert!(out_dir.join(picture).exists(), "{picture}");
     }
 }

@@ -286,7 +286,11 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
     };
     crate::io::write_json(&args.out, &manifest)?;
     let report = calib::report::report_path(&args.out);
-    let title = format!("{} (scan {})", args.out.display(), manifest.scan);
+    let name = args.out.file_name().map_or_else(
+        || args.out.display().to_string(),
+        |n| n.to_string_lossy().into_owned(),
+    );
+    let title = format!("{name} (scan {})", manifest.scan);
     let figure = calib::report::calibration_report(&manifest, &options.fit, &title);
     crate::io::png::write_rgb_png(&report, &figure)?;
     let poses: Vec<Pose> = manifest
@@ -640,6 +644,9 @@ mod tests {
         let (angle, dist) = Pose::from_json(&cal.manifest.frames[0].pose).distance_to(&good.truth);
         assert!(dist < 0.05 && angle < 1e-3, "{dist} mm");
         assert!(dir.path().join("overlays").join("good.png").exists());
+        // The report figure sits beside calibration.json.
+        let report = image::open(out.with_extension("png")).unwrap();
+        assert!(report.width() >= 1000 && report.height() >= 700);
         assert_eq!(std::fs::read_to_string(&vec).unwrap().lines().count(), 4);
         assert_eq!(
             std::fs::read_to_string(&xml)

@@ -485,6 +485,12 @@ fn write_report(
          phantom. Rows: xy, xz, yz planes through the holder centre (one gray window for all).\n\n\
          ![centre slices](figure_slices.png)\n"
     );
+    let _ = writeln!(
+        r,
+        "## Calibration report\n\nPer frame: RMS reprojection, matched spheres, pose standard deviations \
+         and status; failed frames are shaded and listed with their reasons.\n\n\
+         ![calibration report](calibration.png)\n"
+    );
     if let Some(o) = overlay {
         let _ = writeln!(
             r,

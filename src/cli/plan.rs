@@ -1,7 +1,8 @@
-//! `robct plan`: trajectory.json (+ setup.json) → plan.json (+ a preview PNG).
+//! `robct plan`: trajectory.json (+ setup.json) → plan.json (+ a preview PNG, a glTF view).
 
 use super::Context;
 use crate::geometry::Setup;
+use crate::robot::gltf::plan_glb;
 use crate::robot::planner::{plan_in, PlacedRobot, PlanOptions};
 use crate::robot::preview::plan_preview;
 use crate::robot::scene::Scene;
@@ -28,6 +29,10 @@ pub struct PlanArgs {
     /// Also draw the plan (side and top views) into this PNG.
     #[arg(long)]
     pub preview: Option<PathBuf>,
+    /// Also write an interactive 3-D view (binary glTF, .glb) of the lab and the arm's
+    /// planned motion, for glTF viewers (Blender, three.js / Babylon.js viewers).
+    #[arg(long)]
+    pub gltf: Option<PathBuf>,
     /// Robot–obstacle safety margin in mm.
     #[arg(long, default_value_t = 10.0)]
     pub margin_mm: f64,
@@ -67,9 +72,16 @@ pub fn run(ctx: &Context, args: PlanArgs) -> anyhow::Result<ExitCode> {
         )?),
         None => None,
     };
+    let glb = match &args.gltf {
+        Some(_) => Some(plan_glb(&plan, &robot, &scene, options.holder_cylinder_mm)?),
+        None => None,
+    };
     crate::io::write_json(&args.out, &plan)?;
     if let (Some(path), Some(img)) = (&args.preview, &preview) {
         crate::io::png::write_rgb_png(path, img)?;
+    }
+    if let (Some(path), Some(bytes)) = (&args.gltf, &glb) {
+        crate::io::atomic_write_bytes(path, bytes)?;
     }
     let s = &plan.summary;
     println!(
