@@ -115,7 +115,7 @@ fn check_glb(path: &Path, plan: &serde_json::Value) {
         .iter()
         .position(|n| n["name"].as_str().unwrap().contains("holder"))
         .expect("a holder node");
-    assert_eq!(nodes[holder]["mesh"].is_u64(), true);
+    assert!(nodes[holder]["mesh"].is_u64());
     let expected = &plan["waypoints"][0]["pose"]["t_mm"];
     for k in 0..3 {
         let got = nodes[holder]["translation"][k].as_f64().unwrap();

@@ -4,7 +4,7 @@
 
 use super::camera::Camera;
 use super::detect::Detection;
-use crate::figure::{draw_label, Anchor, Colour, Legend, Marker, BLACK, WHITE};
+use crate::figure::{draw_label, Anchor, Colour, LabelStyle, Legend, Marker, WHITE};
 use crate::geometry::Pose;
 use crate::io::png::{percentile_window, to_gray};
 use crate::io::Image;
@@ -87,25 +87,21 @@ pub fn overlay(
     // spheres sit in the middle of the frame.
     let status_colour = if caption.ok { CALIBRATED } else { DETECTED };
     let bottom = rgb.height() as i32 - 6;
+    let style = LabelStyle::on_dark(text_px, status_colour);
     let status = draw_label(
         &mut rgb,
         caption.status,
         (6, bottom),
         Anchor::BottomLeft,
-        text_px,
-        status_colour,
-        BLACK,
-        0.6,
+        style,
     );
+    let style = LabelStyle::on_dark(text_px + 2.0, WHITE);
     draw_label(
         &mut rgb,
         caption.frame,
         (6, status.y - 2),
         Anchor::BottomLeft,
-        text_px + 2.0,
-        WHITE,
-        BLACK,
-        0.6,
+        style,
     );
     let mut legend = Legend::new(text_px)
         .entry(

@@ -197,89 +197,7 @@ pub fn calibration_report(
         BLACK,
     );
     let x_range = (-0.5, n.max(1) as f64 - 0.5);
-    let mut y = 78;
-    let mut next_axes = |top: f64| {
-        let area = Rect::new(LEFT_PX, y, PLOT_W_PX, PANEL_H_PX);
-        y += PANEL_H_PX as i32 + PANEL_GAP_PX;
-        Axes::new(area, x_range, (0.0, top))
-    };
-    let rms_axes = next_axes(y_top(&rows, |r| r.rms_px, gates.max_rms_px * 1.2));
-    let match_axes = next_axes(y_top(
-        &rows,
-        |r| r.matched.max(r.detected),
-        gates.min_matches as f64,
-    ));
-    let t_axes = next_axes(y_top(
-        &rows,
-        |r| r.std_t_um.iter().fold(0.0, |a, &b| a.max(b)),
-        1.0,
-    ));
-    let r_axes = next_axes(y_top(
-        &rows,
-        |r| r.std_r_deg.iter().fold(0.0, |a, &b| a.max(b)),
-        1e-3,
-    ));
-    for axes in [&rms_axes, &match_axes, &t_axes, &r_axes] {
-        axes.draw_frame(&mut img, None, "", TEXT_PX);
-        for (i, r) in rows.iter().enumerate() {
-            if r.failure.is_some() {
-                axes.shade_index(&mut img, i as f64, [255, 120, 120], 0.35);
-            }
-        }
-    }
-    draw_series(
-        &mut img,
-        &rows,
-        &rms_axes,
-        "RMS reprojection (px)",
-        &[("RMS reprojection", |r| r.rms_px)],
-    );
-    rms_axes.threshold(
-        &mut img,
-        gates.max_rms_px,
-        FAILED,
-        &format!("gate {} px", gates.max_rms_px),
-        TEXT_PX,
-    );
-    draw_series(
-        &mut img,
-        &rows,
-        &match_axes,
-        "spheres",
-        &[
-            ("matched", |r| r.matched),
-            ("detected circles", |r| r.detected),
-        ],
-    );
-    match_axes.threshold(
-        &mut img,
-        gates.min_matches as f64,
-        FAILED,
-        &format!("fewest for ok: {}", gates.min_matches),
-        TEXT_PX,
-    );
-    draw_series(
-        &mut img,
-        &rows,
-        &t_axes,
-        "pose σ position (µm)",
-        &[
-            ("σ x", |r| r.std_t_um[0]),
-            ("σ y", |r| r.std_t_um[1]),
-            ("σ z (depth)", |r| r.std_t_um[2]),
-        ],
-    );
-    draw_series(
-        &mut img,
-        &rows,
-        &r_axes,
-        "pose σ rotation (°)",
-        &[
-            ("σ about x", |r| r.std_r_deg[0]),
-            ("σ about y", |r| r.std_r_deg[1]),
-            ("σ about z", |r| r.std_r_deg[2]),
-        ],
-    );
+    draw_panels(&mut img, &rows, gates, x_range);
     draw_status_strip(&mut img, &rows, x_range, strip_y);
     draw_text(
         &mut img,
@@ -294,6 +212,94 @@ pub fn calibration_report(
         draw_text(&mut img, line, at, Anchor::TopLeft, TEXT_PX - 1.0, BLACK);
     }
     img
+}
+
+/// The four panels against the frame index: RMS reprojection, spheres, pose σ position
+/// and rotation, with the gates as dashed lines and failed frames shaded.
+fn draw_panels(img: &mut RgbImage, rows: &[FrameRow], gates: &FitOptions, x_range: (f64, f64)) {
+    let mut y = 78;
+    let mut next_axes = |top: f64| {
+        let area = Rect::new(LEFT_PX, y, PLOT_W_PX, PANEL_H_PX);
+        y += PANEL_H_PX as i32 + PANEL_GAP_PX;
+        Axes::new(area, x_range, (0.0, top))
+    };
+    let rms_axes = next_axes(y_top(rows, |r| r.rms_px, gates.max_rms_px * 1.2));
+    let match_axes = next_axes(y_top(
+        rows,
+        |r| r.matched.max(r.detected),
+        gates.min_matches as f64,
+    ));
+    let t_axes = next_axes(y_top(
+        rows,
+        |r| r.std_t_um.iter().fold(0.0, |a, &b| a.max(b)),
+        1.0,
+    ));
+    let r_axes = next_axes(y_top(
+        rows,
+        |r| r.std_r_deg.iter().fold(0.0, |a, &b| a.max(b)),
+        1e-3,
+    ));
+    for axes in [&rms_axes, &match_axes, &t_axes, &r_axes] {
+        axes.draw_frame(img, None, "", TEXT_PX);
+        for (i, r) in rows.iter().enumerate() {
+            if r.failure.is_some() {
+                axes.shade_index(img, i as f64, [255, 120, 120], 0.35);
+            }
+        }
+    }
+    draw_series(
+        img,
+        rows,
+        &rms_axes,
+        "RMS reprojection (px)",
+        &[("RMS reprojection", |r| r.rms_px)],
+    );
+    rms_axes.threshold(
+        img,
+        gates.max_rms_px,
+        FAILED,
+        &format!("gate {} px", gates.max_rms_px),
+        TEXT_PX,
+    );
+    draw_series(
+        img,
+        rows,
+        &match_axes,
+        "spheres",
+        &[
+            ("matched", |r| r.matched),
+            ("detected circles", |r| r.detected),
+        ],
+    );
+    match_axes.threshold(
+        img,
+        gates.min_matches as f64,
+        FAILED,
+        &format!("fewest for ok: {}", gates.min_matches),
+        TEXT_PX,
+    );
+    draw_series(
+        img,
+        rows,
+        &t_axes,
+        "pose σ position (µm)",
+        &[
+            ("σ x", |r| r.std_t_um[0]),
+            ("σ y", |r| r.std_t_um[1]),
+            ("σ z (depth)", |r| r.std_t_um[2]),
+        ],
+    );
+    draw_series(
+        img,
+        rows,
+        &r_axes,
+        "pose σ rotation (°)",
+        &[
+            ("σ about x", |r| r.std_r_deg[0]),
+            ("σ about y", |r| r.std_r_deg[1]),
+            ("σ about z", |r| r.std_r_deg[2]),
+        ],
+    );
 }
 
 /// A series getter.

@@ -11,7 +11,7 @@ pub mod slices;
 pub mod text;
 
 pub use annotate::{grey_bar, scale_bar, Legend, Marker};
-pub use text::{draw_label, draw_text, draw_text_vertical, text_size, Anchor};
+pub use text::{draw_label, draw_text, draw_text_vertical, text_size, Anchor, LabelStyle};
 
 use image::{GrayImage, Luma, RgbImage};
 use imageproc::point::Point;

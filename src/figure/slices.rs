@@ -2,7 +2,7 @@
 //! plane's position, a scale bar and the grey-level window, for `reconstruct`'s previews
 //! and the demo's side-by-side figure.
 
-use super::text::{draw_label, draw_text, Anchor};
+use super::text::{draw_label, draw_text, Anchor, LabelStyle};
 use super::{grey_bar, scale_bar, Rect, BLACK, WHITE};
 use crate::geometry::Volume;
 use image::RgbImage;
@@ -87,15 +87,13 @@ pub fn annotate_slice(
     size_px: f32,
 ) {
     let label = format!("{} →, {} ↓", view.axes.0, view.axes.1);
+    let style = LabelStyle::on_dark(size_px, WHITE);
     draw_label(
         img,
         &label,
         (rect.x + 3, rect.y + 3),
         Anchor::TopLeft,
-        size_px,
-        WHITE,
-        BLACK,
-        0.55,
+        style,
     );
     if scale {
         let px_per_mm = zoom as f64 / view.mm_per_px;

@@ -120,18 +120,56 @@ pub fn draw_text_vertical(
     Rect::new(x0, y0, mask.width(), mask.height())
 }
 
-/// Draws `text` on a box of `background` (blended with `opacity`) with a small padding, so
-/// it stays readable over an image; returns the box with its padding.
+/// How a boxed label looks: text size and colour, and the box's colour and opacity.
+#[derive(Debug, Clone, Copy)]
+pub struct LabelStyle {
+    /// Font size (px).
+    pub size_px: f32,
+    /// Text colour.
+    pub colour: Colour,
+    /// Box colour.
+    pub background: Colour,
+    /// Box opacity (0..=1).
+    pub opacity: f32,
+}
+
+impl LabelStyle {
+    /// Light text on a half-transparent black box, for labels over images.
+    pub fn on_dark(size_px: f32, colour: Colour) -> Self {
+        LabelStyle {
+            size_px,
+            colour,
+            background: [0, 0, 0],
+            opacity: 0.6,
+        }
+    }
+
+    /// Black text on a mostly opaque white box, for labels over drawings.
+    pub fn on_light(size_px: f32) -> Self {
+        LabelStyle {
+            size_px,
+            colour: [0, 0, 0],
+            background: [255, 255, 255],
+            opacity: 0.75,
+        }
+    }
+}
+
+/// Draws `text` on a box (see [`LabelStyle`]) with a small padding, so it stays readable
+/// over an image; returns the box with its padding.
 pub fn draw_label(
     img: &mut RgbImage,
     text: &str,
     (x, y): (i32, i32),
     anchor: Anchor,
-    size_px: f32,
-    colour: Colour,
-    background: Colour,
-    opacity: f32,
+    style: LabelStyle,
 ) -> Rect {
+    let LabelStyle {
+        size_px,
+        colour,
+        background,
+        opacity,
+    } = style;
     let mask = text_mask(size_px, text);
     let pad = (size_px / 5.0).ceil() as i32;
     let (bw, bh) = (

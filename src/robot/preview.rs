@@ -10,8 +10,8 @@
 use super::occlusion::{convex_hull_2d, BeamCone};
 use super::scene::{PlacedBody, RobotBody, Scene};
 use crate::figure::{
-    self, draw_label, draw_text, fill_polygon, scale_bar, Anchor, Colour, Legend, Marker, BLACK,
-    SERIES, WHITE,
+    self, draw_label, draw_text, fill_polygon, scale_bar, Anchor, Colour, LabelStyle, Legend,
+    Marker, BLACK, SERIES, WHITE,
 };
 use image::{Rgb, RgbImage};
 use imageproc::drawing::{draw_filled_circle_mut, draw_hollow_polygon_mut};
@@ -268,17 +268,13 @@ fn draw_panel(
     let (x, y) = frame.px(view.project(Vector::ZERO));
     draw_filled_circle_mut(&mut img, (x as i32, y as i32), 4, Rgb(FOCAL_SPOT));
     for (text, (x, y)) in labels {
-        let at = (x as i32, y as i32 - 3);
-        let size = TEXT_PX - 1.0;
+        let style = LabelStyle::on_light(TEXT_PX - 1.0);
         draw_label(
             &mut img,
             &text,
-            at,
+            (x as i32, y as i32 - 3),
             Anchor::BottomCentre,
-            size,
-            BLACK,
-            WHITE,
-            0.75,
+            style,
         );
     }
     let what = if overview {
