@@ -82,25 +82,32 @@ pub fn write_slice_previews(
         ", 0.5–99.5 percentiles of the volume"
     };
     let (lo, hi) = window.unwrap_or_else(|| percentile_window(&volume.data, 0.5, 99.5));
+    let name = out
+        .file_name()
+        .map_or_else(|| "vol".into(), |s| s.to_string_lossy().into_owned());
+    let [nx, ny, nz] = volume.grid.size;
+    let [vx, vy, vz] = volume.grid.voxel_mm;
+    let title = format!("{name}: {nx} × {ny} × {nz} voxels of {vx} × {vy} × {vz} mm");
+    let paths = slice_preview_paths(out);
+    for (view, path) in crate::figure::slices::centre_views(volume)
+        .into_iter()
+        .zip(&paths)
+    {
+        debug_assert!(path.to_string_lossy().ends_with(&format!("_{}.png", view.plane)));
+        let img = crate::figure::slices::slice_figure(&view, &title, (lo, hi), note);
+        write_rgb_png(path, &img)?;
+    }
+    Ok(paths.to_vec())
+}
+
+/// The xy, xz and yz preview paths [`write_slice_previews`] writes for volume `out`.
+pub fn slice_preview_paths(out: &Path) -> [PathBuf; 3] {
     let stem = out
         .file_stem()
         .map(|s| s.to_string_lossy().into_owned())
         .unwrap_or_else(|| "vol".into());
-    let name = out
-        .file_name()
-        .map_or_else(|| stem.clone(), |s| s.to_string_lossy().into_owned());
     let dir = out.parent().unwrap_or(Path::new(""));
-    let [nx, ny, nz] = volume.grid.size;
-    let [vx, vy, vz] = volume.grid.voxel_mm;
-    let title = format!("{name}: {nx} × {ny} × {nz} voxels of {vx} × {vy} × {vz} mm");
-    let mut written = Vec::new();
-    for view in crate::figure::slices::centre_views(volume) {
-        let path = dir.join(format!("{stem}_{}.png", view.plane));
-        let img = crate::figure::slices::slice_figure(&view, &title, (lo, hi), note);
-        write_rgb_png(&path, &img)?;
-        written.push(path);
-    }
-    Ok(written)
+    ["xy", "xz", "yz"].map(|name| dir.join(format!("{stem}_{name}.png")))
 }
 
 #[cfg(test)]

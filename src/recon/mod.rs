@@ -4,6 +4,7 @@
 
 mod benchmark;
 mod circular;
+mod coverage;
 mod joseph;
 mod operator;
 mod reconstruct;
@@ -11,7 +12,8 @@ mod solver;
 
 pub use benchmark::{ProjectorCase, ProjectorTimings};
 pub use circular::{circular_geometries, circular_pose};
-pub use joseph::JosephProjector;
+pub use coverage::{coverage, Coverage};
+pub use joseph::{cpu_features, JosephProjector, KernelCounts, SimdPath};
 pub use operator::LinearOperator;
 pub use reconstruct::{
     memory_needed_bytes, reconstruct, reconstruct_with_progress, ReconstructOptions, SolverKind,
