@@ -52,9 +52,12 @@ pub fn run(ctx: &Context, args: PlanArgs) -> anyhow::Result<ExitCode> {
     inputs.extend(setup.referenced_files());
     let mut outputs = vec![(args.out.as_path(), "--out")];
     outputs.extend(args.preview.as_deref().map(|p| (p, "--preview")));
+    outputs.extend(args.gltf.as_deref().map(|p| (p, "--gltf")));
     crate::io::outputs::check_file_outputs(&outputs, &inputs)?;
-    if args.preview.as_ref() == Some(&args.out) {
-        anyhow::bail!("--out and --preview name the same file {}", args.out.display());
+    for (i, (a, flag_a)) in outputs.iter().enumerate() {
+        if let Some((_, flag_b)) = outputs[i + 1..].iter().find(|(b, _)| b == a) {
+            anyhow::bail!("{flag_a} and {flag_b} name the same file {}", a.display());
+        }
     }
     let options = PlanOptions {
         margin_mm: args.margin_mm,

@@ -93,7 +93,9 @@ pub fn write_slice_previews(
         .into_iter()
         .zip(&paths)
     {
-        debug_assert!(path.to_string_lossy().ends_with(&format!("_{}.png", view.plane)));
+        debug_assert!(path
+            .to_string_lossy()
+            .ends_with(&format!("_{}.png", view.plane)));
         let img = crate::figure::slices::slice_figure(&view, &title, (lo, hi), note);
         write_rgb_png(path, &img)?;
     }
