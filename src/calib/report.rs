@@ -580,13 +580,20 @@ mod tests {
             };
             assert_eq!(img.get_pixel(x, strip_y as u32).0, expected, "frame {i}");
         }
-        // The first panel is shaded red behind frame 6 only (sampled off the data).
-        let y = 80 + 5;
+        // The first panel is shaded red behind frame 6 only: most pixels of the column
+        // beside its centre are reddish (data marks and grid lines aside).
         let shaded = |i: usize| {
-            let p = img.get_pixel(axes.px_x(i as f64).round() as u32 + 3, y);
-            p[0] > p[1] + 30
+            let x = axes.px_x(i as f64).round() as u32 + 3;
+            let red = (80..78 + PANEL_H_PX - 2)
+                .filter(|&y| {
+                    let p = img.get_pixel(x, y);
+                    p[0] as i32 > p[1] as i32 + 30
+                })
+                .count();
+            red > PANEL_H_PX as usize / 2
         };
-        assert!(shaded(6) && !shaded(2) && !shaded(7));
+        assert!(shaded(6), "frame 6 not shaded");
+        assert!(!shaded(2) && !shaded(7), "an ok frame is shaded");
     }
 
     #[test]
