@@ -1,7 +1,8 @@
-//! `robct plan`: trajectory.json (+ setup.json) → plan.json (+ a preview PNG).
+//! `robct plan`: trajectory.json (+ setup.json) → plan.json (+ a preview PNG, a glTF view).
 
 use super::Context;
 use crate::geometry::Setup;
+use crate::robot::gltf::plan_glb;
 use crate::robot::planner::{plan_in, PlacedRobot, PlanOptions};
 use crate::robot::preview::plan_preview;
 use crate::robot::scene::Scene;
@@ -28,6 +29,10 @@ pub struct PlanArgs {
     /// Also draw the plan (side and top views) into this PNG.
     #[arg(long)]
     pub preview: Option<PathBuf>,
+    /// Also write an interactive 3-D view (binary glTF, .glb) of the lab and the arm's
+    /// planned motion, for glTF viewers (Blender, three.js / Babylon.js viewers).
+    #[arg(long)]
+    pub gltf: Option<PathBuf>,
     /// Robot–obstacle safety margin in mm.
     #[arg(long, default_value_t = 10.0)]
     pub margin_mm: f64,
@@ -47,12 +52,12 @@ pub fn run(ctx: &Context, args: PlanArgs) -> anyhow::Result<ExitCode> {
     inputs.extend(setup.referenced_files());
     let mut outputs = vec![(args.out.as_path(), "--out")];
     outputs.extend(args.preview.as_deref().map(|p| (p, "--preview")));
+    outputs.extend(args.gltf.as_deref().map(|p| (p, "--gltf")));
     crate::io::outputs::check_file_outputs(&outputs, &inputs)?;
-    if args.preview.as_ref() == Some(&args.out) {
-        anyhow::bail!(
-            "--out and --preview name the same file {}",
-            args.out.display()
-        );
+    for (i, (a, flag_a)) in outputs.iter().enumerate() {
+        if let Some((_, flag_b)) = outputs[i + 1..].iter().find(|(b, _)| b == a) {
+            anyhow::bail!("{flag_a} and {flag_b} name the same file {}", a.display());
+        }
     }
     let options = PlanOptions {
         margin_mm: args.margin_mm,
@@ -81,9 +86,16 @@ pub fn run(ctx: &Context, args: PlanArgs) -> anyhow::Result<ExitCode> {
         )?),
         None => None,
     };
+    let glb = match &args.gltf {
+        Some(_) => Some(plan_glb(&plan, &robot, &scene, options.holder_cylinder_mm)?),
+        None => None,
+    };
     crate::io::write_json(&args.out, &plan)?;
     if let (Some(path), Some(img)) = (&args.preview, &preview) {
         crate::io::png::write_rgb_png(path, img)?;
+    }
+    if let (Some(path), Some(bytes)) = (&args.gltf, &glb) {
+        crate::io::atomic_write_bytes(path, bytes)?;
     }
     let s = &plan.summary;
     println!(
