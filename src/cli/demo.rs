@@ -185,7 +185,8 @@ pub fn run(ctx: &Context, args: DemoArgs) -> anyhow::Result<ExitCode> {
     ];
     argv.extend(["--preview".into(), s(&dir.join("plan.png"))]);
     if args.trajectory == DemoTrajectory::Sphere {
-        argv.push("--skip-unreachable".into());
+        // The full sphere needs several grasps; plan.png is then the coverage figure.
+        argv.extend(["--grasps".into(), "auto".into()]);
     }
     stage(ctx, &mut times, "plan", &argv)?;
 
@@ -325,6 +326,22 @@ pub fn run(ctx: &Context, args: DemoArgs) -> anyhow::Result<ExitCode> {
             pose_error_p95_um: quantile(&errors_um, 0.95),
         });
     }
+    let mut single_grasp = String::new();
+    if args.trajectory == DemoTrajectory::Sphere {
+        let (row, text) = single_grasp_comparison(
+            ctx,
+            &mut times,
+            &dir,
+            &args,
+            &sizes,
+            &threads,
+            &trajectory,
+            &phantom,
+            &mask,
+        )?;
+        rows.push(row);
+        single_grasp = text;
+    }
     let refs: Vec<&crate::geometry::Volume> = volumes.iter().chain([&phantom]).collect();
     write_side_by_side(&dir.join("figure_slices.png"), &refs, 3)?;
     let total_s = total.elapsed().as_secs_f64();
@@ -347,16 +364,16 @@ pub fn run(ctx: &Context, args: DemoArgs) -> anyhow::Result<ExitCode> {
     )?;
     let table = table_markdown(&rows);
     let timing = timing_markdown(&times);
-    let coverage = if requested as usize > frames {
-        format!(
-            " Of {requested} requested waypoints, {} could not be reached from the one grasp \
-             (collision, or the hand in the beam) and were dropped; plan.json lists each with \
-             its reason.",
+    let mut coverage = pass_coverage(&plan)?;
+    if requested as usize > frames {
+        let _ = write!(
+            coverage,
+            " Of {requested} requested views, {} could not be reached in any grasp \
+             (collision, or the hand in the beam); plan.json lists each with its reason.",
             requested as usize - frames
-        )
-    } else {
-        String::new()
-    };
+        );
+    }
+    coverage.push_str(&single_grasp);
     write_report(
         &dir,
         &args,
@@ -375,6 +392,157 @@ pub fn run(ctx: &Context, args: DemoArgs) -> anyhow::Result<ExitCode> {
         done.join("report.md").display()
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// Per-pass coverage of a multi-grasp plan, for the report ("" for one grasp).
+fn pass_coverage(plan: &Path) -> anyhow::Result<String> {
+    let plan: crate::robot::planner::Plan =
+        serde_json::from_str(&std::fs::read_to_string(plan)?)
+            .with_context(|| format!("{}: not a plan", plan.display()))?;
+    let passes: Vec<String> = plan
+        .passes
+        .iter()
+        .enumerate()
+        .map(|(k, p)| {
+            format!(
+                "pass {} ({} grasp) {} views",
+                k + 1,
+                p.grasp,
+                p.indices.len()
+            )
+        })
+        .collect();
+    Ok(if passes.is_empty() {
+        String::new()
+    } else {
+        format!(
+            " The views were planned over {} grasps with a regrasp stop between passes: {}.",
+            passes.len(),
+            passes.join(", ")
+        )
+    })
+}
+
+/// The sphere demo's comparison: the same trajectory planned from the one stem grasp
+/// (views the hand occludes dropped), scanned with the same seed, calibrated and
+/// reconstructed; returns its table row and a sentence for the report.
+#[allow(clippy::too_many_arguments)]
+fn single_grasp_comparison(
+    ctx: &Context,
+    times: &mut Vec<(String, f64)>,
+    dir: &Path,
+    args: &DemoArgs,
+    sizes: &Sizes,
+    threads: &[String],
+    trajectory: &Path,
+    phantom: &crate::geometry::Volume,
+    mask: &[bool],
+) -> anyhow::Result<(Row, String)> {
+    let single = dir.join("single_grasp");
+    std::fs::create_dir_all(&single)?;
+    let plan = single.join("plan.json");
+    let argv: Vec<String> = vec![
+        "plan".into(),
+        "--trajectory".into(),
+        s(trajectory),
+        "--out".into(),
+        s(&plan),
+        "--skip-unreachable".into(),
+    ];
+    stage(ctx, times, "plan (single grasp)", &argv)?;
+    let scan = single.join("scan");
+    let mut argv: Vec<String> = vec![
+        "scan".into(),
+        "--plan".into(),
+        s(&plan),
+        "--out".into(),
+        s(&scan),
+    ];
+    argv.extend([
+        "--seed".into(),
+        args.seed.to_string(),
+        "--error-mm".into(),
+        sizes.error_mm.to_string(),
+        "--error-deg".into(),
+        sizes.error_deg.to_string(),
+    ]);
+    argv.extend(threads.iter().cloned());
+    stage(ctx, times, "scan (single grasp)", &argv)?;
+    let calibration = single.join("calibration.json");
+    let mut argv: Vec<String> = vec![
+        "calibrate".into(),
+        s(&scan),
+        "--out".into(),
+        s(&calibration),
+    ];
+    argv.extend(threads.iter().cloned());
+    stage(ctx, times, "calibrate (single grasp)", &argv)?;
+    let out = single.join("vol_calibrated.raw");
+    let size = format!(
+        "{},{},{}",
+        sizes.volume[0], sizes.volume[1], sizes.volume[2]
+    );
+    let mut argv: Vec<String> = vec![
+        "reconstruct".into(),
+        "--calibration".into(),
+        s(&calibration),
+        "--out".into(),
+        s(&out),
+    ];
+    argv.extend([
+        "--size".into(),
+        size,
+        "--voxel-mm".into(),
+        sizes.voxel_mm.to_string(),
+    ]);
+    argv.extend([
+        "--iterations".into(),
+        sizes.iterations.to_string(),
+        "--bin".into(),
+        sizes.recon_bin.to_string(),
+    ]);
+    argv.extend(threads.iter().cloned());
+    stage(ctx, times, "reconstruct (single grasp)", &argv)?;
+    let volume = mhd::read_volume(&out)?;
+    let Scores {
+        rmse,
+        psnr_db,
+        ssim,
+    } = compare(&volume, phantom, mask);
+    let loaded = LoadedCalibration::load(&calibration)?;
+    let truth = load_truth(&scan.join("truth.json"))?;
+    let camera = Camera::new(&loaded.manifest.setup);
+    let pose_grid = interior_grid();
+    let errors_um: Vec<f64> = loaded
+        .manifest
+        .frames
+        .iter()
+        .filter_map(|f| {
+            let t = truth.get(&f.file)?;
+            let e = pose_error(
+                &camera,
+                &pose_grid,
+                &Pose::from_json(&f.pose),
+                &Pose::from_json(t),
+            );
+            Some(e.rms_displacement_mm * 1000.0)
+        })
+        .collect();
+    let frames = loaded.manifest.frames.len();
+    let row = Row {
+        name: "single grasp",
+        poses: "calibrated poses, stem grasp only",
+        rmse_per_mm: rmse,
+        psnr_db,
+        ssim,
+        pose_error_median_um: quantile(&errors_um, 0.5),
+        pose_error_p95_um: quantile(&errors_um, 0.95),
+    };
+    let text = format!(
+        " For comparison, the stem grasp alone reaches {frames} of the views \
+         (`single_grasp/`): the row \"single grasp\" is its calibrated reconstruction."
+    );
+    Ok((row, text))
 }
 
 /// Keeps the overlay of the first frame only (the report shows one; a folder of hundreds

@@ -1,7 +1,10 @@
 //! `robct holder`: the helix fitted to the holder's spheres, and its STL mesh.
 
 use crate::cli::Context;
-use crate::holder::{fit_helix, write_holder_stl, GraspedBase, Holder};
+use crate::geometry::Pose;
+use crate::holder::{
+    fit_helix, holder_grasps, write_grip_variant_stl, write_holder_stl, GraspedBase, Holder,
+};
 use crate::progress;
 use anyhow::Context as _;
 use std::path::PathBuf;
@@ -20,6 +23,10 @@ pub struct HolderArgs {
     /// Print the fit as a JSON object.
     #[arg(long)]
     pub json: bool,
+    /// With --stl: write the multi-grasp variant (every grip of the holder's grasps, e.g.
+    /// the built-in side stems) instead of the stem-only holder.
+    #[arg(long, requires = "stl")]
+    pub grasps: bool,
 }
 
 /// Runs `robct holder`.
@@ -68,7 +75,12 @@ pub fn run(ctx: &Context, args: HolderArgs) -> anyhow::Result<ExitCode> {
         );
     }
     if let Some(path) = &args.stl {
-        let mesh = write_holder_stl(path, &holder, &GraspedBase::default())?;
+        let mesh = if args.grasps {
+            let mount = Pose::from_json(&crate::geometry::PAPER_HOLDER_IN_FLANGE);
+            write_grip_variant_stl(path, &holder, &holder_grasps(&holder, &mount))?
+        } else {
+            write_holder_stl(path, &holder, &GraspedBase::default())?
+        };
         progress::info(
             ctx.quiet,
             format!(

@@ -1,7 +1,10 @@
 //! `robct plan`: trajectory.json (+ setup.json) → plan.json (+ a preview PNG).
 
 use super::Context;
-use crate::geometry::Setup;
+use crate::geometry::{Pose, Setup};
+use crate::holder::{holder_grasps, Holder};
+use crate::robot::coverage::{coverage_figure, coverage_legend};
+use crate::robot::multigrasp::{plan_grasps, GraspChoice};
 use crate::robot::planner::{plan_in, PlacedRobot, PlanOptions};
 use crate::robot::preview::plan_preview;
 use crate::robot::scene::Scene;
@@ -31,6 +34,17 @@ pub struct PlanArgs {
     /// Robot–obstacle safety margin in mm.
     #[arg(long, default_value_t = 10.0)]
     pub margin_mm: f64,
+    /// Plan over several grasps of the holder: "auto" (the fewest that reach the most
+    /// views) or a comma-separated list of grasp names (passes in that order). Unreachable
+    /// views are listed, never silently dropped.
+    #[arg(long, value_name = "auto|NAME,NAME")]
+    pub grasps: Option<String>,
+    /// The holder whose `grasps` are used (default: the built-in holder and grasps).
+    #[arg(long, value_name = "holder.json", requires = "grasps")]
+    pub holder: Option<PathBuf>,
+    /// Draw the sphere of viewing directions (reached per grasp, unreachable and why).
+    #[arg(long, value_name = "coverage.png")]
+    pub coverage: Option<PathBuf>,
 }
 
 /// Runs `robct plan`.
@@ -55,10 +69,38 @@ pub fn run(ctx: &Context, args: PlanArgs) -> anyhow::Result<ExitCode> {
             trajectory.kind()
         ),
     );
-    let plan = plan_in(&setup, &robot, &scene, &trajectory, &options)
-        .with_context(|| format!("cannot plan {}", args.trajectory.display()))?;
-    // Render before writing anything, so a failure leaves no plan.json behind.
+    let plan = match &args.grasps {
+        None => plan_in(&setup, &robot, &scene, &trajectory, &options),
+        Some(choice) => {
+            let holder = match &args.holder {
+                Some(path) => Holder::load(path)?,
+                None => Holder::builtin(),
+            };
+            let mount = Pose::from_json(
+                &setup
+                    .robot
+                    .as_ref()
+                    .context("the setup has no robot")?
+                    .holder_in_flange,
+            );
+            let grasps = holder_grasps(&holder, &mount);
+            plan_grasps(
+                &setup,
+                &holder,
+                &grasps,
+                &trajectory,
+                &GraspChoice::parse(choice),
+                &options,
+            )
+        }
+    }
+    .with_context(|| format!("cannot plan {}", args.trajectory.display()))?;
+    // Render before writing anything, so a failure leaves no plan.json behind. A
+    // multi-grasp plan's preview is its coverage figure (the arm differs per pass).
+    let coverage = (args.coverage.is_some() || (args.preview.is_some() && !plan.passes.is_empty()))
+        .then(|| coverage_figure(&plan));
     let preview = match &args.preview {
+        Some(_) if !plan.passes.is_empty() => None,
         Some(_) => Some(plan_preview(
             &plan,
             &robot,
@@ -70,6 +112,15 @@ pub fn run(ctx: &Context, args: PlanArgs) -> anyhow::Result<ExitCode> {
     crate::io::write_json(&args.out, &plan)?;
     if let (Some(path), Some(img)) = (&args.preview, &preview) {
         crate::io::png::write_rgb_png(path, img)?;
+    }
+    if let Some(img) = &coverage {
+        for path in args
+            .coverage
+            .iter()
+            .chain(args.preview.iter().filter(|_| preview.is_none()))
+        {
+            crate::io::png::write_rgb_png(path, img)?;
+        }
     }
     let s = &plan.summary;
     println!(
@@ -93,5 +144,38 @@ pub fn run(ctx: &Context, args: PlanArgs) -> anyhow::Result<ExitCode> {
         "motion time {:.1} s; {} RRT segments, {} reconfigurations",
         s.motion_time_s, s.rrt_segments, s.reconfigurations
     );
+    for (k, pass) in plan.passes.iter().enumerate() {
+        if k > 0 {
+            println!("  regrasp: stop, hand over to grasp {:?}", pass.grasp);
+        }
+        println!(
+            "pass {}: grasp {:?}, {} views, {:.1} s, min clearance {:.1} mm",
+            k + 1,
+            pass.grasp,
+            pass.indices.len(),
+            pass.duration_s,
+            pass.min_clearance_mm
+        );
+    }
+    if !plan.passes.is_empty() {
+        let legend = coverage_legend(&plan);
+        let why: Vec<String> = legend
+            .unreachable
+            .iter()
+            .filter(|(_, n)| *n > 0)
+            .map(|(c, n)| format!("{n} {c}"))
+            .collect();
+        println!(
+            "coverage: {} of {} views over {} grasps; unreachable: {}",
+            s.planned_waypoints,
+            s.trajectory_waypoints,
+            plan.passes.len(),
+            if why.is_empty() {
+                "none".to_string()
+            } else {
+                why.join(", ")
+            }
+        );
+    }
     Ok(ExitCode::SUCCESS)
 }

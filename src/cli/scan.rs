@@ -284,10 +284,23 @@ pub fn run(ctx: &Context, args: ScanArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// The frames of a plan: each waypoint's forward-kinematics pose and joint reading.
+/// The frames of a plan: each waypoint's forward-kinematics pose (in its grasp) and joint
+/// reading. A multi-grasp plan's passes are one scan; at each regrasp step a real executor
+/// stops, and the simulation says so and goes on as if the grasp had been changed.
 fn frames_of_plan(plan: &Plan, path: &Path) -> anyhow::Result<Vec<NominalFrame>> {
     if plan.waypoints.is_empty() {
         bail!("{}: the plan has no waypoints", path.display());
+    }
+    for step in plan
+        .segments
+        .iter()
+        .filter_map(|s| s.regrasp.as_ref().map(|r| (s, r)))
+    {
+        let (segment, regrasp) = step;
+        eprintln!(
+            "regrasp stop after waypoint {} (grasp {} -> {}): simulated as done",
+            segment.from_index, regrasp.from_grasp, regrasp.to_grasp
+        );
     }
     Ok(plan
         .waypoints

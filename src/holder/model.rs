@@ -43,6 +43,10 @@ pub struct Holder {
     pub attenuation_per_mm: HolderAttenuation,
     /// Sphere centres in the holder frame (mm), in helix order.
     pub spheres_mm: Vec<[f64; 3]>,
+    /// Grasp features (robct's extension, `docs/plan.md`): where the hand may hold the
+    /// holder, each with its own mount; empty = the built-in stem and side grasps.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub grasps: Vec<super::Grasp>,
 }
 
 impl Holder {
@@ -84,6 +88,7 @@ impl Holder {
         if self.sphere_diameter_mm.is_nan() || self.sphere_diameter_mm <= 0.0 {
             return Err(Error::file(path, "sphere_diameter_mm must be positive"));
         }
+        super::grasp::validate_grasps(&self.grasps, path)?;
         let c = &self.cylinder;
         if !(c.inner_diameter_mm > 0.0
             && c.outer_diameter_mm > c.inner_diameter_mm

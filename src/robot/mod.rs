@@ -2,9 +2,11 @@
 
 pub mod bench;
 pub mod bench_scene;
+pub mod coverage;
 pub mod ik;
 pub mod kinematics;
 pub mod model;
+pub mod multigrasp;
 pub mod occlusion;
 pub mod path;
 pub mod planner;

@@ -279,6 +279,22 @@ impl RobotModel {
         self.links[holder].origin = parent_in_last.inverse() * holder_in_last;
         self.chain.holder = holder_in_last;
     }
+
+    /// Replaces the holder link's collision shapes by one mesh (holder frame, mm): a holder
+    /// variant with more grip features than the URDF's.
+    pub fn set_holder_mesh(&mut self, vertices_mm: Vec<[f64; 3]>, triangles: Vec<[u32; 3]>) {
+        let holder = self.holder_link;
+        self.shapes.retain(|s| s.link != holder);
+        self.shapes.push(LinkShape {
+            link: holder,
+            name: "holder_mesh".to_string(),
+            origin: Isometry3::identity(),
+            primitive: Primitive::Mesh {
+                vertices_mm,
+                triangles,
+            },
+        });
+    }
 }
 
 /// The product of joint origins from `ancestor` down to `link` (all joints between must be

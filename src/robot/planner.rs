@@ -21,7 +21,7 @@ use super::{
 };
 use crate::error::{Error, Result};
 use crate::geometry::{Pose, PoseJson, Setup};
-use crate::holder::Holder;
+use crate::holder::{Grasp, Holder, TriMesh};
 use nalgebra::Isometry3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -80,6 +80,9 @@ pub struct PlannedWaypoint {
     pub clearance_obstacle: String,
     /// Smallest distance (mm) between checked pairs of the robot's own links.
     pub self_clearance_mm: f64,
+    /// The grasp (`grasps[].name`) the waypoint is taken in; absent in a one-grasp plan.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grasp: Option<String>,
 }
 
 /// One joint-space configuration of a segment with its time.
@@ -110,6 +113,43 @@ pub struct Segment {
     /// joint-space lines between them, stopping at each (a jerk-limited rest-to-rest
     /// profile per line, the same for all joints: see `robot::timing`).
     pub points: Vec<TimedPoint>,
+    /// Only on a `"regrasp"` segment between two passes: where the executor stops and the
+    /// grasp changes.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub regrasp: Option<RegraspStep>,
+}
+
+/// The hand-over between two passes of a multi-grasp plan (`segments[].regrasp`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RegraspStep {
+    /// Always true: an executor must stop here until the grasp has been changed.
+    pub stop: bool,
+    /// The grasp before the stop (`points[..=stop_point]` are joints in this grasp).
+    pub from_grasp: String,
+    /// The grasp after it (`points[stop_point + 1..]`).
+    pub to_grasp: String,
+    /// Index into `points` of the hand-over configuration in `from_grasp`; the next point
+    /// is the same holder pose held in `to_grasp`.
+    pub stop_point: usize,
+    /// The holder pose at the hand-over (source frame).
+    pub hand_over_pose: PoseJson,
+    /// What the operator (or a fixture) does there.
+    pub instruction: String,
+}
+
+/// One pass of a multi-grasp plan (`plan.json` `passes[]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Pass {
+    /// The grasp (`grasps[].name`).
+    pub grasp: String,
+    /// Trajectory indices of the pass's waypoints, in acquisition order.
+    pub indices: Vec<usize>,
+    /// Start time of its first waypoint (s since the start of the plan).
+    pub start_s: f64,
+    /// Motion time from its first to its last waypoint (s).
+    pub duration_s: f64,
+    /// Smallest robot–obstacle clearance over its waypoints (mm).
+    pub min_clearance_mm: f64,
 }
 
 /// A waypoint left out of the plan and why (`plan.json` `dropped[]`).
@@ -159,9 +199,16 @@ pub struct Plan {
     pub waypoints: Vec<PlannedWaypoint>,
     /// Motions between consecutive waypoints.
     pub segments: Vec<Segment>,
-    /// Waypoints left out with `--skip-unreachable`.
+    /// Waypoints left out with `--skip-unreachable` (in a multi-grasp plan: the views no
+    /// grasp reaches, with each grasp's reason).
     #[serde(default)]
     pub dropped: Vec<Rejection>,
+    /// The grasps of a multi-grasp plan (absent in a one-grasp plan).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub grasps: Vec<Grasp>,
+    /// Its passes, one per grasp, in acquisition order.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub passes: Vec<Pass>,
 }
 
 /// The robot of a setup: model (built-in or the setup's URDF, holder re-mounted per
@@ -181,11 +228,27 @@ impl PlacedRobot {
         let robot = setup.robot.as_ref().ok_or_else(|| {
             Error::invalid("the setup has no `robot` section: planning needs one")
         })?;
+        PlacedRobot::for_grasp(setup, &Pose::from_json(&robot.holder_in_flange), None)
+    }
+
+    /// The robot of a setup holding the holder at `holder_in_flange` (a grasp), its
+    /// holder's collision shape replaced by `holder_mesh` when given (a holder variant).
+    pub fn for_grasp(
+        setup: &Setup,
+        holder_in_flange: &Pose,
+        holder_mesh: Option<&TriMesh>,
+    ) -> Result<PlacedRobot> {
+        let robot = setup.robot.as_ref().ok_or_else(|| {
+            Error::invalid("the setup has no `robot` section: planning needs one")
+        })?;
         let mut model = match &robot.urdf {
             None => RobotModel::builtin_panda(),
             Some(path) => RobotModel::load(Path::new(path), PANDA_FLANGE_LINK, PANDA_HOLDER_LINK)?,
         };
-        model.set_holder_in_flange(&Pose::from_json(&robot.holder_in_flange).iso);
+        model.set_holder_in_flange(&holder_in_flange.iso);
+        if let Some(mesh) = holder_mesh {
+            model.set_holder_mesh(mesh.vertices_mm.clone(), mesh.triangles.clone());
+        }
         let body = RobotBody::from_model(&model)?;
         Ok(PlacedRobot {
             model,
@@ -217,7 +280,7 @@ impl PlacedRobot {
 }
 
 /// What is wrong with one configuration, if anything: collision or beam occlusion.
-fn waypoint_problem(
+pub(crate) fn waypoint_problem(
     robot: &PlacedRobot,
     scene: &Scene,
     cone: &BeamCone,
@@ -347,7 +410,7 @@ fn chain(
 /// Seeds tried for the first waypoint: Franka's ready pose with joints 1 and 7 spread
 /// over their ranges (a full circle needs joint 7 to start near the end of its range
 /// opposite to the turn).
-fn start_seeds() -> Vec<JointVector> {
+pub(crate) fn start_seeds() -> Vec<JointVector> {
     let mut seeds = Vec::new();
     for q7 in [-2.4, 0.0, 2.4] {
         for q1 in [-0.8, 0.0, 0.8] {
@@ -531,6 +594,7 @@ pub fn plan_in(
                 clearance_link,
                 clearance_obstacle,
                 self_clearance_mm: self_pair.map_or(f64::INFINITY, |c| c.distance_mm),
+                grasp: None,
             }
         })
         .collect();
@@ -563,6 +627,7 @@ pub fn plan_in(
             start_s,
             duration_s: t - start_s,
             points,
+            regrasp: None,
         });
     }
     let min_w = waypoints
@@ -588,6 +653,8 @@ pub fn plan_in(
         waypoints,
         segments,
         dropped: rejected,
+        grasps: Vec::new(),
+        passes: Vec::new(),
     })
 }
 
