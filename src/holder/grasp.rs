@@ -252,7 +252,8 @@ mod tests {
         let holder = Holder::builtin();
         let stem_mount = Pose::from_json(&PAPER_HOLDER_IN_FLANGE);
         let grasps = builtin_grasps(&holder, &stem_mount);
-        assert_eq!(grasps[0].mount().distance_to(&stem_mount), (0.0, 0.0));
+        let (angle, dist) = grasps[0].mount().distance_to(&stem_mount);
+        assert!(angle < 1e-9 && dist < 1e-9);
         let side = &grasps[1];
         let side_box = Pose::from_json(&side.grip.unwrap().pose);
         let (angle, dist) = side

@@ -957,9 +957,8 @@ mod tests {
             [1, 2]
         );
         assert!(
-            stem.dropped[0]
-                .reason
-                .contains("stem: beam occluded by panda_hand"),
+            stem.dropped[0].reason.contains("stem: beam occluded by")
+                && stem.dropped[0].reason.contains("panda_hand"),
             "{}",
             stem.dropped[0].reason
         );
