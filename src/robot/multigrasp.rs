@@ -283,7 +283,7 @@ pub fn plan_grasps(
             plan: None,
         })
         .collect();
-    for i in 0..targets.len() {
+    for (i, _) in targets.iter().enumerate() {
         if let Some(p) = passes.iter_mut().find(|p| reaches[p.grasp][i].is_ok()) {
             p.views.push(i);
         }
