@@ -96,17 +96,13 @@ fn nominal_poses(ctx: &Context, scan: &LoadedScan) -> anyhow::Result<Vec<Pose>> 
             if r.urdf.is_some() {
                 None
             } else {
-                Some((
-                    RobotModel::builtin_panda(),
-                    Pose::from_json(&r.base_pose),
-                    Pose::from_json(&r.holder_in_flange),
-                ))
+                Some((RobotModel::for_setup(r)?, Pose::from_json(&r.base_pose)))
             }
         }
         _ => None,
     };
     let fk = |i: usize, q: &[f64]| -> anyhow::Result<Option<Pose>> {
-        let Some((model, base, mount)) = &robot else {
+        let Some((model, base)) = &robot else {
             return Ok(None);
         };
         if q.len() != 7 {
@@ -117,7 +113,7 @@ fn nominal_poses(ctx: &Context, scan: &LoadedScan) -> anyhow::Result<Vec<Pose>> 
             );
         }
         let q = JointVector::from_column_slice(q);
-        Ok(Some(base.compose(&model.flange_pose(&q)).compose(mount)))
+        Ok(Some(base.compose(&model.holder_pose(&q))))
     };
     let mut poses = Vec::with_capacity(scan.manifest.frames.len());
     for (i, f) in scan.manifest.frames.iter().enumerate() {

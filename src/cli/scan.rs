@@ -21,13 +21,12 @@ use crate::io::manifest::{relative_path, HolderRef, ScanFrame, ScanManifest, Val
 use crate::io::tiff::read_tiff;
 use crate::io::write_json;
 use crate::progress;
-use crate::robot::model::{PANDA_FLANGE_LINK, PANDA_HOLDER_LINK};
 use crate::robot::planner::{plan, Plan, PlanOptions};
 use crate::robot::trajectory::Trajectory;
 use crate::robot::{JointVector, RobotModel};
 use crate::sim::{
-    simulate_scan, AnalyticPhantom, Exposure, NominalFrame, PlacementModel, PoseError,
-    RenderOptions, Sample, ScanSpec,
+    simulate_scan, AnalyticPhantom, Exposure, KinematicError, NominalFrame, PlacementModel,
+    PoseError, RenderOptions, Sample, ScanSpec, TrueRobot,
 };
 use anyhow::{bail, Context as _};
 use nalgebra::Vector3;
@@ -108,6 +107,20 @@ pub struct ScanArgs {
     /// Seed of placement errors and noise.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Simulate a robot whose true kinematics differ from the nominal model: joint zero
+    /// offsets, link length and twist errors, base and grasp errors of SCALE × the size
+    /// published for uncalibrated arms (1 = typical; 0 = the nominal robot). Recorded in
+    /// truth.json under "robot_kinematic_error". Every frame needs a joint reading.
+    #[arg(long, default_value_t = 0.0, value_name = "SCALE")]
+    pub kinematic_error: f64,
+    /// Which simulated robot (seed of its kinematic error): keep it to scan the same robot
+    /// again.
+    #[arg(long, default_value_t = 0, value_name = "N")]
+    pub robot_seed: u64,
+    /// With --kinematic-error: the setup whose robot the true robot is drawn around (default:
+    /// the scan's setup). Give the uncalibrated setup here when scanning with a calibrated one.
+    #[arg(long, value_name = "setup.json")]
+    pub true_setup: Option<PathBuf>,
     /// Bin frames B × B (the setup's principal point and pitch change as FORMATS.md says).
     #[arg(long, default_value_t = 1)]
     pub bin: usize,
@@ -246,6 +259,7 @@ pub fn run(ctx: &Context, args: ScanArgs) -> anyhow::Result<ExitCode> {
     if !(args.error_mm >= 0.0 && args.error_deg >= 0.0) {
         bail!("--error-mm and --error-deg must be non-negative");
     }
+    let robot_truth = robot_truth_of(&args, &setup)?;
     let spec = ScanSpec {
         setup,
         holder,
@@ -263,6 +277,7 @@ pub fn run(ctx: &Context, args: ScanArgs) -> anyhow::Result<ExitCode> {
             ..Exposure::default()
         },
         placement,
+        robot_truth,
         seed: args.seed,
     };
     let bar = progress::bar(frames.len() as u64, "scan", ctx.quiet);
@@ -282,6 +297,23 @@ pub fn run(ctx: &Context, args: ScanArgs) -> anyhow::Result<ExitCode> {
         ),
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// The simulated true robot of `--kinematic-error` (none at scale 0).
+fn robot_truth_of(args: &ScanArgs, setup: &Setup) -> anyhow::Result<Option<TrueRobot>> {
+    if args.kinematic_error == 0.0 {
+        return Ok(None);
+    }
+    let truth_setup = match &args.true_setup {
+        Some(p) => Setup::load(p)?,
+        None => setup.clone(),
+    };
+    let robot = truth_setup
+        .robot
+        .as_ref()
+        .context("--kinematic-error: the setup has no \"robot\" to perturb")?;
+    let error = KinematicError::draw(args.kinematic_error, args.robot_seed)?;
+    Ok(Some(error.true_robot(robot)?))
 }
 
 /// The frames of a plan: each waypoint's forward-kinematics pose and joint reading.
@@ -385,11 +417,7 @@ pub fn poses_from_joints(
         .robot
         .as_ref()
         .with_context(|| format!("{what}: the setup has no \"robot\" (base_pose, holder_in_flange) for forward kinematics"))?;
-    let mut model = match &robot.urdf {
-        Some(urdf) => RobotModel::load(Path::new(urdf), PANDA_FLANGE_LINK, PANDA_HOLDER_LINK)?,
-        None => RobotModel::builtin_panda(),
-    };
-    model.set_holder_in_flange(&Pose::from_json(&robot.holder_in_flange).iso);
+    let model = RobotModel::for_setup(robot)?;
     let base = Pose::from_json(&robot.base_pose);
     Ok(joints
         .iter()
@@ -524,6 +552,7 @@ mod tests {
             urdf: None,
             base_pose: identity,
             holder_in_flange: identity,
+            joint_corrections: Vec::new(),
         });
         let pose = poses_from_joints(&setup, &[[0.0; 7]], "test").unwrap()[0];
         assert!((pose.translation_mm() - Vector3::new(88.0, 0.0, 926.0)).norm() < 1e-6);

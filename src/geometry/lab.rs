@@ -46,6 +46,7 @@ impl RobotSetup {
             urdf: None,
             base_pose: PAPER_BASE_POSE,
             holder_in_flange: PAPER_HOLDER_IN_FLANGE,
+            joint_corrections: Vec::new(),
         }
     }
 }

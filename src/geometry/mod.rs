@@ -12,5 +12,5 @@ pub use lab::{PAPER_BASE_POSE, PAPER_HOLDER_IN_FLANGE};
 pub use obstacle::{Obstacle, ObstacleShape};
 pub use pose::{Pose, PoseJson};
 pub use projection::{Beam, BeamKind, ProjectionGeometry};
-pub use setup::{Detector, RobotSetup, Setup};
+pub use setup::{Detector, JointCorrection, RobotSetup, Setup};
 pub use volume::{Volume, VolumeGrid};

@@ -30,6 +30,39 @@ pub struct RobotSetup {
     pub base_pose: PoseJson,
     /// The holder frame in the flange frame: `p_flange = holder_in_flange * p_holder` (mm).
     pub holder_in_flange: PoseJson,
+    /// Kinematic corrections of the chain joints, joint 1 first (`robct robot calibrate`
+    /// writes them; empty = the nominal model). See [`JointCorrection`].
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub joint_corrections: Vec<JointCorrection>,
+}
+
+/// A small rigid correction of one chain joint, applied where the joint's origin places its
+/// child link (at joint value 0), before the joint turns: `origin' = origin * A * E * A⁻¹`
+/// with `E = Trans(x, y, z) · RotX(rx) · RotY(ry) · RotZ(offset)` expressed in the joint's
+/// axis frame (z along the joint axis; A turns z onto the URDF axis, the identity for the
+/// Panda). `offset_rad` is the joint's zero offset (the true angle is the reading plus it);
+/// x, z and rx are the modified-DH length, offset and twist errors; y and ry complete the
+/// rigid motion (Hayati's parameter for near-parallel axes).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct JointCorrection {
+    /// Joint zero offset (rad).
+    #[serde(default)]
+    pub offset_rad: f64,
+    /// Shift of the joint origin along x, y, z of the axis frame (mm).
+    #[serde(default)]
+    pub t_mm: [f64; 3],
+    /// Tilt of the joint axis about x and y of the axis frame (rad).
+    #[serde(default)]
+    pub tilt_rad: [f64; 2],
+}
+
+impl JointCorrection {
+    /// Whether every component is finite.
+    pub fn is_finite(&self) -> bool {
+        self.offset_rad.is_finite()
+            && self.t_mm.iter().all(|v| v.is_finite())
+            && self.tilt_rad.iter().all(|v| v.is_finite())
+    }
 }
 
 /// The lab as `setup.json` describes it.
@@ -166,6 +199,19 @@ impl Setup {
             )));
         }
         self.detector.validate(what)?;
+        if let Some(robot) = &self.robot {
+            if robot.joint_corrections.len() > 7 {
+                return Err(Error::invalid(format!(
+                    "{what}: robot.joint_corrections has {} entries; the arm has 7 joints",
+                    robot.joint_corrections.len()
+                )));
+            }
+            if let Some(i) = robot.joint_corrections.iter().position(|c| !c.is_finite()) {
+                return Err(Error::invalid(format!(
+                    "{what}: robot.joint_corrections[{i}] is not finite"
+                )));
+            }
+        }
         for (i, obstacle) in self.obstacles.iter().enumerate() {
             obstacle.validate(what, i)?;
         }

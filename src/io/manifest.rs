@@ -322,9 +322,20 @@ impl LoadedCalibration {
 /// `truth.json`: the true holder pose of each frame, keyed by file name.
 pub type Truth = BTreeMap<String, PoseJson>;
 
-/// Reads a `truth.json`.
+/// Reads a `truth.json`: every key whose value is a pose (has `rz_ry_rx_deg`) is a frame;
+/// other keys (a simulated robot's kinematic error, other tools' records) are skipped.
 pub fn load_truth(path: &Path) -> Result<Truth> {
-    parse_json(path, "truth file")
+    let all: serde_json::Map<String, serde_json::Value> = parse_json(path, "truth file")?;
+    let mut truth = Truth::new();
+    for (key, value) in all {
+        if value.get("rz_ry_rx_deg").is_none() {
+            continue;
+        }
+        let pose: PoseJson = serde_json::from_value(value)
+            .map_err(|e| Error::file(path, format!("\"{key}\" is not a valid pose: {e}")))?;
+        truth.insert(key, pose);
+    }
+    Ok(truth)
 }
 
 /// A path to `target` written relative to folder `from_dir` when both are relative or share

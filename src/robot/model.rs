@@ -12,6 +12,7 @@
 
 use super::shapes::{LinkShape, Primitive};
 use crate::error::{Error, Result};
+use crate::geometry::{JointCorrection, Pose, RobotSetup};
 use nalgebra::{Isometry3, Point3, SVector, Translation3, Unit, UnitQuaternion, Vector3};
 use std::path::{Path, PathBuf};
 
@@ -278,6 +279,79 @@ impl RobotModel {
         let holder_in_last = self.chain.flange * holder_in_flange;
         self.links[holder].origin = parent_in_last.inverse() * holder_in_last;
         self.chain.holder = holder_in_last;
+    }
+}
+
+impl RobotModel {
+    /// The robot a setup describes: its URDF (or the built-in Panda), the holder mounted at
+    /// `holder_in_flange` and the `joint_corrections` applied. Poses stay in the base frame;
+    /// compose with `base_pose` for the source frame.
+    pub fn for_setup(robot: &RobotSetup) -> Result<RobotModel> {
+        let mut model = match &robot.urdf {
+            None => RobotModel::builtin_panda(),
+            Some(path) => RobotModel::load(Path::new(path), PANDA_FLANGE_LINK, PANDA_HOLDER_LINK)?,
+        };
+        model.set_holder_in_flange(&Pose::from_json(&robot.holder_in_flange).iso);
+        model.apply_joint_corrections(&robot.joint_corrections);
+        Ok(model)
+    }
+
+    /// Moves each chain joint's origin by its [`JointCorrection`] (joint 1 first; missing
+    /// entries are no correction). The link tree and the chain move together, so collision
+    /// shapes follow the corrected kinematics.
+    pub fn apply_joint_corrections(&mut self, corrections: &[JointCorrection]) {
+        for (j, c) in corrections.iter().enumerate().take(DOF) {
+            let e = joint_correction_transform(&self.joints[j].axis, c);
+            let link = self.joints[j].link;
+            self.links[link].origin *= e;
+            self.chain.offsets[j] *= e;
+        }
+    }
+}
+
+/// The rigid motion of a [`JointCorrection`] in the joint's child frame for a joint turning
+/// about `axis`: `A · Trans(t) · RotX(rx) · RotY(ry) · RotZ(offset) · A⁻¹`, A taking z to
+/// the axis.
+pub fn joint_correction_transform(
+    axis: &Unit<Vector3<f64>>,
+    c: &JointCorrection,
+) -> Isometry3<f64> {
+    let to_axis = UnitQuaternion::rotation_between(&Vector3::z(), axis).unwrap_or_else(|| {
+        // z and the axis are opposite: any half turn about a perpendicular axis.
+        UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI)
+    });
+    let local = Isometry3::from_parts(
+        Translation3::new(c.t_mm[0], c.t_mm[1], c.t_mm[2]),
+        UnitQuaternion::from_axis_angle(&Vector3::x_axis(), c.tilt_rad[0])
+            * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), c.tilt_rad[1])
+            * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), c.offset_rad),
+    );
+    let a = Isometry3::from_parts(Translation3::identity(), to_axis);
+    a * local * a.inverse()
+}
+
+/// The [`JointCorrection`] whose [`joint_correction_transform`] is `e` (the inverse map:
+/// X-Y-Z Euler angles of the rotation in the axis frame).
+pub fn joint_correction_of(axis: &Unit<Vector3<f64>>, e: &Isometry3<f64>) -> JointCorrection {
+    let a = Isometry3::from_parts(
+        Translation3::identity(),
+        UnitQuaternion::rotation_between(&Vector3::z(), axis).unwrap_or_else(|| {
+            UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI)
+        }),
+    );
+    let local = a.inverse() * e * a;
+    let r = local.rotation.to_rotation_matrix();
+    let m = r.matrix();
+    // R = Rx(a) Ry(b) Rz(c): m02 = sin b, m12 = −sin a cos b, m22 = cos a cos b,
+    // m01 = −cos b sin c, m00 = cos b cos c.
+    let rx = (-m[(1, 2)]).atan2(m[(2, 2)]);
+    let ry = m[(0, 2)].clamp(-1.0, 1.0).asin();
+    let rz = (-m[(0, 1)]).atan2(m[(0, 0)]);
+    let t = local.translation.vector;
+    JointCorrection {
+        offset_rad: rz,
+        t_mm: [t.x, t.y, t.z],
+        tilt_rad: [rx, ry],
     }
 }
 

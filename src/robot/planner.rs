@@ -15,7 +15,6 @@ use super::scene::{Clearance, PlacedBody, RobotBody, Scene};
 use super::timing::{time_path, TimingLimits};
 use super::trajectory::Trajectory;
 use super::{
-    model::{PANDA_FLANGE_LINK, PANDA_HOLDER_LINK},
     neutral_q, rrt_connect, IkFailure, IkOptions, IkSolver, JointVector, RobotModel, RrtOptions,
     SegmentChecker, Tip, DOF,
 };
@@ -25,7 +24,6 @@ use crate::holder::Holder;
 use nalgebra::Isometry3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use std::path::Path;
 
 /// Settings of [`plan`].
 #[derive(Debug, Clone, PartialEq)]
@@ -181,11 +179,7 @@ impl PlacedRobot {
         let robot = setup.robot.as_ref().ok_or_else(|| {
             Error::invalid("the setup has no `robot` section: planning needs one")
         })?;
-        let mut model = match &robot.urdf {
-            None => RobotModel::builtin_panda(),
-            Some(path) => RobotModel::load(Path::new(path), PANDA_FLANGE_LINK, PANDA_HOLDER_LINK)?,
-        };
-        model.set_holder_in_flange(&Pose::from_json(&robot.holder_in_flange).iso);
+        let model = RobotModel::for_setup(robot)?;
         let body = RobotBody::from_model(&model)?;
         Ok(PlacedRobot {
             model,
@@ -594,6 +588,7 @@ pub fn plan_in(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::path::Path;
     use crate::geometry::ObstacleShape;
     use nalgebra::{Point3, Vector3};
 

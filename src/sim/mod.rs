@@ -8,6 +8,7 @@
 pub mod bench;
 pub mod chord;
 mod detector;
+pub mod kinematic_error;
 mod noise;
 mod phantom;
 mod placement;
@@ -17,6 +18,7 @@ mod scan;
 pub use detector::{binned, blurred};
 pub use noise::{poisson, Exposure, NoiseStream};
 pub use phantom::{AnalyticPhantom, Ellipsoid, Sample};
+pub use kinematic_error::{KinematicError, TrueRobot};
 pub use placement::{PlacementModel, PoseError};
 pub use render::{RenderOptions, Renderer};
 pub use scan::{frame_file_name, simulate_scan, NominalFrame, ScanOutput, ScanSpec};

@@ -6,13 +6,14 @@
 //! way never leaves a manifest that lists frames missing from the disk.
 
 use super::noise::{Exposure, NoiseStream};
+use super::kinematic_error::{TrueRobot, TRUTH_KINEMATIC_ERROR_KEY};
 use super::placement::PlacementModel;
 use super::render::{RenderOptions, Renderer};
 use super::Sample;
 use crate::error::{Error, Result};
 use crate::geometry::{Pose, Setup};
 use crate::holder::Holder;
-use crate::io::manifest::{HolderRef, ScanFrame, ScanManifest, Truth};
+use crate::io::manifest::{HolderRef, ScanFrame, ScanManifest};
 use crate::io::tiff::write_tiff_u16;
 use crate::io::{write_json, Image};
 use indicatif::ProgressBar;
@@ -35,8 +36,11 @@ pub struct ScanSpec {
     pub render: RenderOptions,
     /// Dose, dark offset, flat averaging.
     pub exposure: Exposure,
-    /// The robot's placement error.
+    /// The robot's placement error (repeatability, and any systematic error).
     pub placement: PlacementModel,
+    /// The simulated true robot when its kinematics differ from the nominal model (then
+    /// every frame needs a joint reading); `None` = the nominal poses are the robot's.
+    pub robot_truth: Option<TrueRobot>,
     /// Seeds placement errors and photon noise.
     pub seed: u64,
 }
@@ -86,7 +90,7 @@ pub fn simulate_scan(
     spec.setup.validate("setup")?;
     let renderer = Renderer::new(Some(&spec.holder), spec.sample.clone(), spec.render)?;
     let nominal: Vec<Pose> = frames.iter().map(|f| f.pose).collect();
-    let true_poses = spec.placement.true_poses(&nominal, spec.seed);
+    let true_poses = true_poses_of(spec, frames)?;
     for (i, (nom, tru)) in nominal.iter().zip(&true_poses).enumerate() {
         renderer
             .check_pose(&spec.setup, nom)
@@ -144,11 +148,18 @@ pub fn simulate_scan(
         &as_image(spec.exposure.dark(detector.cols, detector.rows)),
     )?;
 
-    let truth: Truth = true_poses
+    let mut truth: serde_json::Map<String, serde_json::Value> = true_poses
         .iter()
         .enumerate()
-        .map(|(i, p)| (frame_file_name(i), p.to_json()))
+        .map(|(i, p)| (frame_file_name(i), serde_json::json!(p.to_json())))
         .collect();
+    if let Some(robot) = &spec.robot_truth {
+        truth.insert(
+            TRUTH_KINEMATIC_ERROR_KEY.to_string(),
+            serde_json::to_value(&robot.record)
+                .map_err(|e| Error::invalid(format!("kinematic error record: {e}")))?,
+        );
+    }
     write_json(&out.join("truth.json"), &truth)?;
 
     let manifest = ScanManifest {
@@ -178,6 +189,29 @@ pub fn simulate_scan(
     })
 }
 
+/// The true pose of every frame: the true robot's forward kinematics of the joint reading
+/// (or the nominal pose when the robot has no kinematic error), then the placement error.
+fn true_poses_of(spec: &ScanSpec, frames: &[NominalFrame]) -> Result<Vec<Pose>> {
+    frames
+        .iter()
+        .enumerate()
+        .map(|(i, f)| {
+            let commanded = match (&spec.robot_truth, &f.joints_rad) {
+                (None, _) => f.pose,
+                (Some(robot), Some(q)) if q.len() == crate::robot::DOF => {
+                    robot.holder_pose(&crate::robot::JointVector::from_column_slice(q))
+                }
+                (Some(_), _) => {
+                    return Err(Error::invalid(format!(
+                        "frame {i}: a robot with a kinematic error needs the frame's 7 joint readings (plan the trajectory, or give joints_rad)"
+                    )))
+                }
+            };
+            Ok(spec.placement.true_pose(&commanded, spec.seed, i))
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -204,6 +238,7 @@ mod tests {
             render: RenderOptions::default(),
             exposure: Exposure::default(),
             placement: PlacementModel::default(),
+            robot_truth: None,
             seed: 5,
         }
     }
