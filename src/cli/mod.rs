@@ -10,6 +10,7 @@ pub mod demo;
 pub mod holder;
 pub mod plan;
 pub mod reconstruct;
+pub mod robot;
 pub mod scan;
 
 use clap::{Parser, Subcommand};
@@ -49,6 +50,8 @@ pub enum Command {
     Demo(demo::DemoArgs),
     /// Fit the holder's sphere helix; write the holder mesh as STL.
     Holder(holder::HolderArgs),
+    /// The X-ray calibrates the robot: base, grasp and joint corrections -> setup.json.
+    Robot(robot::RobotArgs),
     /// Speed figures of a named case (B1, B2, ik, collision, plan, render, calibrate).
     Bench(bench::BenchArgs),
 }
@@ -62,6 +65,7 @@ pub fn run_command(ctx: &Context, command: Command) -> anyhow::Result<ExitCode> 
         Command::Reconstruct(args) => reconstruct::run(ctx, args),
         Command::Demo(args) => demo::run(ctx, args),
         Command::Holder(args) => holder::run(ctx, args),
+        Command::Robot(args) => robot::run(ctx, args),
         Command::Bench(args) => bench::run(ctx, args),
     }
 }

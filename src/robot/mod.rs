@@ -2,6 +2,7 @@
 
 pub mod bench;
 pub mod bench_scene;
+pub mod calibration;
 pub mod ik;
 pub mod kinematics;
 pub mod model;

@@ -830,6 +830,33 @@ mod tests {
     use super::*;
 
     #[test]
+    fn joint_correction_round_trips_through_its_transform() {
+        let axes = [Vector3::z_axis(), Unit::new_normalize(Vector3::new(0.3, -0.5, 0.8))];
+        for axis in axes {
+            let c = JointCorrection {
+                offset_rad: 0.003,
+                t_mm: [0.2, -0.4, 0.7],
+                tilt_rad: [-0.002, 0.0015],
+            };
+            let back = joint_correction_of(&axis, &joint_correction_transform(&axis, &c));
+            assert!((back.offset_rad - c.offset_rad).abs() < 1e-12);
+            for a in 0..3 {
+                assert!((back.t_mm[a] - c.t_mm[a]).abs() < 1e-12);
+            }
+            for a in 0..2 {
+                assert!((back.tilt_rad[a] - c.tilt_rad[a]).abs() < 1e-12);
+            }
+            // The offset turns about the joint axis itself.
+            let pure = JointCorrection {
+                offset_rad: 0.01,
+                ..JointCorrection::default()
+            };
+            let e = joint_correction_transform(&axis, &pure);
+            assert!((e.rotation.axis().unwrap().into_inner() - axis.into_inner()).norm() < 1e-9);
+        }
+    }
+
+    #[test]
     fn builtin_panda_has_the_chain_limits_and_capsules() {
         let m = RobotModel::builtin_panda();
         assert_eq!(m.joints().len(), DOF);

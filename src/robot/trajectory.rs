@@ -18,6 +18,13 @@
 //!   in azimuth (a boustrophedon), so consecutive views are neighbours and the holder's
 //!   turn about w goes back and forth instead of winding up.
 //!
+//! * `calibration` — `count` views for calibrating the robot itself (`robct robot
+//!   calibrate`): the upright holder turned about the vertical through a full turn while it
+//!   also tilts by up to `tilt_deg` (default 20) about axes within ±45° of the beam and shifts by
+//!   up to `shift_mm` (default 5) along each source axis, from a low-discrepancy (Halton)
+//!   sequence; the views stay in the field of view and drive every joint through clearly
+//!   different angles, which a circle about one axis does not.
+//!
 //! All kinds but `orientations` take `isocentre_mm` (default [0, 0, 400]).
 
 use crate::error::{Error, Result};
@@ -47,6 +54,12 @@ fn default_range() -> f64 {
 }
 fn default_grasp() -> [f64; 3] {
     [0.0, -1.0, 0.0]
+}
+fn default_tilt() -> f64 {
+    20.0
+}
+fn default_shift() -> f64 {
+    5.0
 }
 
 /// A `trajectory.json` as written (tagged by `kind`).
@@ -92,6 +105,16 @@ pub enum Trajectory {
         #[serde(default = "default_isocentre")]
         isocentre_mm: [f64; 3],
     },
+    /// Views that make the robot's kinematic parameters identifiable.
+    Calibration {
+        count: usize,
+        #[serde(default = "default_tilt")]
+        tilt_deg: f64,
+        #[serde(default = "default_shift")]
+        shift_mm: f64,
+        #[serde(default = "default_isocentre")]
+        isocentre_mm: [f64; 3],
+    },
 }
 
 impl Trajectory {
@@ -131,6 +154,7 @@ impl Trajectory {
             Trajectory::Helix { .. } => "helix",
             Trajectory::Orientations { .. } => "orientations",
             Trajectory::Sphere { .. } => "sphere",
+            Trajectory::Calibration { .. } => "calibration",
         }
     }
 
@@ -223,6 +247,21 @@ impl Trajectory {
                 vec_ok("grasp_direction", grasp_direction, true)?;
                 vec_ok("isocentre_mm", isocentre_mm, false)
             }
+            Trajectory::Calibration {
+                count,
+                tilt_deg,
+                shift_mm,
+                isocentre_mm,
+            } => {
+                count_ok(*count, 2)?;
+                if !(tilt_deg.is_finite() && (0.0..=60.0).contains(tilt_deg)) {
+                    return Err(format!("tilt_deg must be within [0, 60] (got {tilt_deg})"));
+                }
+                if !(shift_mm.is_finite() && (0.0..=50.0).contains(shift_mm)) {
+                    return Err(format!("shift_mm must be within [0, 50] mm (got {shift_mm})"));
+                }
+                vec_ok("isocentre_mm", isocentre_mm, false)
+            }
         }
     }
 
@@ -232,7 +271,8 @@ impl Trajectory {
         match self {
             Trajectory::Circle { isocentre_mm, .. }
             | Trajectory::Helix { isocentre_mm, .. }
-            | Trajectory::Sphere { isocentre_mm, .. } => Vector3::from(*isocentre_mm),
+            | Trajectory::Sphere { isocentre_mm, .. }
+            | Trajectory::Calibration { isocentre_mm, .. } => Vector3::from(*isocentre_mm),
             Trajectory::Orientations { .. } => Vector3::from(DEFAULT_ISOCENTRE_MM),
         }
     }
@@ -290,8 +330,54 @@ impl Trajectory {
                     )
                 })
                 .collect(),
+            Trajectory::Calibration {
+                count,
+                tilt_deg,
+                shift_mm,
+                isocentre_mm,
+            } => calibration_views(*count, *tilt_deg, *shift_mm, &Vector3::from(*isocentre_mm)),
         }
     }
+}
+
+/// The k-th element of the van der Corput sequence in `base` (in [0, 1)).
+fn halton(mut k: usize, base: usize) -> f64 {
+    let (mut value, mut scale) = (0.0, 1.0 / base as f64);
+    while k > 0 {
+        value += (k % base) as f64 * scale;
+        k /= base;
+        scale /= base as f64;
+    }
+    value
+}
+
+/// The views of [`Trajectory::Calibration`]: spin about the vertical in acquisition order
+/// (a full turn, so consecutive views are neighbours), tilt and shift from Halton
+/// sequences in bases 2, 3 (tilt) and 5, 7, 11 (shift).
+fn calibration_views(count: usize, tilt_deg: f64, shift_mm: f64, isocentre_mm: &Vector3<f64>) -> Vec<Pose> {
+    let upright = upright_pose(isocentre_mm);
+    let up = Vector3::new(0.0, -1.0, 0.0);
+    (0..count)
+        .map(|k| {
+            // From the paper circle's start, where a full turn stays on one IK branch.
+            let spin = (PAPER_CIRCLE_START_DEG + 360.0 * (k as f64 + 0.5) / count as f64).to_radians();
+            // Tilts mostly in the image plane (about axes within ±45° of the beam): leaning
+            // the top towards or away from the source would bring the hand above the holder
+            // into the beam.
+            let tilt = tilt_deg.to_radians() * (2.0 * halton(k + 1, 2) - 1.0);
+            let heading = PI / 4.0 * (2.0 * halton(k + 1, 3) - 1.0);
+            let tilt_axis = Unit::new_normalize(Vector3::new(heading.sin(), 0.0, heading.cos()));
+            let rotation = UnitQuaternion::from_axis_angle(&tilt_axis, tilt)
+                * UnitQuaternion::from_axis_angle(&Unit::new_normalize(up), spin)
+                * upright.rotation();
+            let shift = Vector3::new(
+                2.0 * halton(k + 1, 5) - 1.0,
+                2.0 * halton(k + 1, 7) - 1.0,
+                2.0 * halton(k + 1, 11) - 1.0,
+            ) * shift_mm;
+            Pose::new(rotation, isocentre_mm + shift)
+        })
+        .collect()
 }
 
 /// The holder upright at `isocentre`: FORMATS.md's Rx(90°), w → −y.

@@ -5,7 +5,7 @@
 //! really stands and how the hand really grips the holder. This module draws all of them,
 //! seeded, with the sizes published for uncalibrated industrial arms and cobots (joint
 //! offsets and twists of a few hundredths of a degree, link lengths of a few tenths of a
-//! mm; the base placed by hand to about half a mm, the grasp to a few tenths):
+//! mm; the base placed by hand to under a mm, the grasp to a few tenths):
 //!
 //! * per joint, modified-DH perturbations (δa, δα of the link before it, δd, δθ of the
 //!   joint): `RotX(α+δα) TransX(a+δa) RotZ(θ+δθ) TransZ(d+δd)` in Craig's convention;
@@ -37,10 +37,10 @@ const SIGMA_THETA_RAD: f64 = 0.03 * std::f64::consts::PI / 180.0;
 const SIGMA_ALPHA_RAD: f64 = 0.02 * std::f64::consts::PI / 180.0;
 const SIGMA_LENGTH_MM: f64 = 0.15;
 /// σ of the base placement error at scale 1 (mm, rad per axis).
-const SIGMA_BASE_MM: f64 = 0.5;
+const SIGMA_BASE_MM: f64 = 0.7;
 const SIGMA_BASE_RAD: f64 = 0.05 * std::f64::consts::PI / 180.0;
 /// σ of the grasp error at scale 1 (mm, rad per axis).
-const SIGMA_GRASP_MM: f64 = 0.2;
+const SIGMA_GRASP_MM: f64 = 0.3;
 const SIGMA_GRASP_RAD: f64 = 0.1 * std::f64::consts::PI / 180.0;
 
 /// Modified-DH perturbation of one joint (Craig's convention).
@@ -245,5 +245,95 @@ pub fn load_kinematic_truth(path: &std::path::Path) -> Result<Option<KinematicEr
                 format!("field \"{TRUTH_KINEMATIC_ERROR_KEY}\" is not valid: {e}"),
             )
         }),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Matrix4;
+    use std::f64::consts::FRAC_PI_2;
+
+    /// Franka's modified-DH table (a, d, α in m and rad), row 8 the flange.
+    const DH: [(f64, f64, f64); 8] = [
+        (0.0, 0.333, 0.0),
+        (0.0, 0.0, -FRAC_PI_2),
+        (0.0, 0.316, FRAC_PI_2),
+        (0.0825, 0.0, FRAC_PI_2),
+        (-0.0825, 0.384, -FRAC_PI_2),
+        (0.0, 0.0, FRAC_PI_2),
+        (0.088, 0.0, FRAC_PI_2),
+        (0.0, 0.107, 0.0),
+    ];
+
+    /// Craig's `RotX(α) TransX(a) RotZ(θ) TransZ(d)` (mm).
+    fn craig(a: f64, d: f64, alpha: f64, theta: f64) -> Matrix4<f64> {
+        let (sa, ca) = alpha.sin_cos();
+        let (st, ct) = theta.sin_cos();
+        #[rustfmt::skip]
+        let m = Matrix4::new(
+            ct, -st, 0.0, a,
+            st * ca, ct * ca, -sa, -d * sa,
+            st * sa, ct * sa, ca, d * ca,
+            0.0, 0.0, 0.0, 1.0,
+        );
+        m
+    }
+
+    /// The flange of the perturbed DH chain, independently of the URDF chain.
+    fn perturbed_dh_flange(errors: &[DhError; DOF], q: &JointVector) -> Matrix4<f64> {
+        let mut t = Matrix4::identity();
+        for (i, &(a, d, alpha)) in DH.iter().enumerate() {
+            let (a, d, alpha, theta) = match errors.get(i) {
+                Some(e) => (a * 1000.0 + e.a_mm, d * 1000.0 + e.d_mm, alpha + e.alpha_rad, q[i] + e.theta_rad),
+                None => (a * 1000.0, d * 1000.0, alpha, 0.0),
+            };
+            t *= craig(a, d, alpha, theta);
+        }
+        t
+    }
+
+    #[test]
+    fn true_robot_is_the_perturbed_modified_dh_chain() {
+        let identity = Pose::identity().to_json();
+        let robot = RobotSetup {
+            urdf: None,
+            base_pose: identity,
+            holder_in_flange: identity,
+            joint_corrections: Vec::new(),
+        };
+        // Large errors so that a wrong convention could not hide in the tolerance.
+        let error = KinematicError::draw(20.0, 9).unwrap();
+        let truth = error.true_robot(&robot).unwrap();
+        let via_setup = RobotModel::for_setup(&truth.record.true_robot).unwrap();
+        let base = Pose::from_json(&truth.record.true_robot.base_pose);
+        let model = RobotModel::builtin_panda();
+        let (lo, hi) = (model.lower_rad(), model.upper_rad());
+        for k in 0..50 {
+            let q = JointVector::from_fn(|i, _| lo[i] + (hi[i] - lo[i]) * ((k * 7 + i * 3) % 11) as f64 / 10.0);
+            let expected = error.base.as_pose().iso.to_homogeneous()
+                * perturbed_dh_flange(&error.joints, &q)
+                * error.grasp.as_pose().iso.to_homogeneous();
+            let got = truth.holder_pose(&q).iso.to_homogeneous();
+            assert!((got - expected).abs().max() < 1e-9, "q {q}: {}", (got - expected).abs().max());
+            // setup.json's terms give the same robot.
+            let again = base.compose(&via_setup.holder_pose(&q)).iso.to_homogeneous();
+            assert!((again - expected).abs().max() < 1e-9);
+        }
+        // And the nominal model is not it: the error is real.
+        let q = crate::robot::neutral_q();
+        let nominal = model.flange_pose(&q);
+        let (_, dist) = nominal.distance_to(&truth.holder_pose(&q));
+        assert!(dist > 1.0, "{dist} mm");
+    }
+
+    #[test]
+    fn the_same_seed_draws_the_same_robot_and_scale_zero_none() {
+        let a = KinematicError::draw(1.0, 3).unwrap();
+        assert_eq!(a, KinematicError::draw(1.0, 3).unwrap());
+        assert_ne!(a, KinematicError::draw(1.0, 4).unwrap());
+        let zero = KinematicError::draw(0.0, 3).unwrap();
+        assert!(zero.joints.iter().all(|j| *j == DhError::default()));
+        assert!(KinematicError::draw(-1.0, 3).is_err());
     }
 }
