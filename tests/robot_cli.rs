@@ -53,9 +53,11 @@ fn plan_and_scan(dir: &Path, name: &str, trajectory: &str, setup: Option<&Path>,
     let seed = name.len().to_string();
     let mut args = vec![
         "scan", "--plan", s(&plan), "--out", s(&scan), "--phantom", "none",
-        "--kinematic-error", "1", "--robot-seed", "2", "--true-setup", s(&lab),
-        "--error-mm", "0.04", "--error-deg", "0.01", "--seed", &seed,
+        "--kinematic-error", "1", "--robot-seed", "2", "--true-setup", s(&lab), "--seed", &seed,
     ];
+    if !extra.contains(&"--error-mm") {
+        args.extend(["--error-mm", "0.04", "--error-deg", "0.01"]);
+    }
     args.extend(extra);
     run(&args);
 }
