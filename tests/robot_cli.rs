@@ -43,7 +43,14 @@ fn plan_and_scan(dir: &Path, name: &str, trajectory: &str, setup: Option<&Path>,
     let t = dir.join(format!("{name}_trajectory.json"));
     std::fs::write(&t, trajectory).unwrap();
     let plan = dir.join(format!("{name}_plan.json"));
-    let mut args = vec!["plan", "--trajectory", s(&t), "--out", s(&plan), "--skip-unreachable"];
+    let mut args = vec![
+        "plan",
+        "--trajectory",
+        s(&t),
+        "--out",
+        s(&plan),
+        "--skip-unreachable",
+    ];
     if let Some(setup) = setup {
         args.extend(["--setup", s(setup)]);
     }
@@ -52,8 +59,21 @@ fn plan_and_scan(dir: &Path, name: &str, trajectory: &str, setup: Option<&Path>,
     let scan = dir.join(name);
     let seed = name.len().to_string();
     let mut args = vec![
-        "scan", "--plan", s(&plan), "--out", s(&scan), "--phantom", "none",
-        "--kinematic-error", "1", "--robot-seed", "2", "--true-setup", s(&lab), "--seed", &seed,
+        "scan",
+        "--plan",
+        s(&plan),
+        "--out",
+        s(&scan),
+        "--phantom",
+        "none",
+        "--kinematic-error",
+        "1",
+        "--robot-seed",
+        "2",
+        "--true-setup",
+        s(&lab),
+        "--seed",
+        &seed,
     ];
     if !extra.contains(&"--error-mm") {
         args.extend(["--error-mm", "0.04", "--error-deg", "0.01"]);
@@ -71,7 +91,10 @@ fn calibrated(scan: &Path, calibration: &Path) -> (f64, usize, f64) {
     for f in cal.manifest.frames.iter().filter(|f| f.is_ok()) {
         let pose = Pose::from_json(&f.pose);
         errors.push(pose.distance_to(&Pose::from_json(&truth[&f.file])).1);
-        searched.push(pose.distance_to(&Pose::from_json(f.nominal.as_ref().unwrap())).1);
+        searched.push(
+            pose.distance_to(&Pose::from_json(f.nominal.as_ref().unwrap()))
+                .1,
+        );
     }
     let median = |v: &mut Vec<f64>| {
         v.sort_by(f64::total_cmp);
@@ -85,7 +108,13 @@ fn calibrated(scan: &Path, calibration: &Path) -> (f64, usize, f64) {
 fn the_x_ray_calibrates_the_robot_and_the_next_plan_lands_where_it_says() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    plan_and_scan(d, "calib", r#"{"kind": "calibration", "count": 24}"#, None, &[]);
+    plan_and_scan(
+        d,
+        "calib",
+        r#"{"kind": "calibration", "count": 24}"#,
+        None,
+        &[],
+    );
     let truth_text = std::fs::read_to_string(d.join("calib/truth.json")).unwrap();
     assert!(truth_text.contains("\"robot_kinematic_error\""));
     assert_eq!(load_truth(&d.join("calib/truth.json")).unwrap().len(), 24);
@@ -95,34 +124,73 @@ fn the_x_ray_calibrates_the_robot_and_the_next_plan_lands_where_it_says() {
     run(&["calibrate", s(&d.join("calib")), "--out", s(&cal)]);
     let corrected = d.join("setup_calibrated.json");
     let report = d.join("report.json");
-    let out = run(&["robot", "calibrate", s(&cal), "--out", s(&corrected), "--report", s(&report)]);
+    let out = run(&[
+        "robot",
+        "calibrate",
+        s(&cal),
+        "--out",
+        s(&corrected),
+        "--report",
+        s(&report),
+    ]);
     let stdout = String::from_utf8_lossy(&out.stdout);
     eprintln!("{stdout}");
-    assert!(stdout.contains("joint 1 zero offset") && stdout.contains("before") && stdout.contains("after"));
-    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    assert!(
+        stdout.contains("joint 1 zero offset")
+            && stdout.contains("before")
+            && stdout.contains("after")
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
     assert_eq!(report["parameters"].as_array().unwrap().len(), 54);
-    let setup: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&corrected).unwrap()).unwrap();
-    assert_eq!(setup["robot"]["joint_corrections"].as_array().unwrap().len(), 7);
+    let setup: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&corrected).unwrap()).unwrap();
+    assert_eq!(
+        setup["robot"]["joint_corrections"]
+            .as_array()
+            .unwrap()
+            .len(),
+        7
+    );
 
     // A new trajectory, planned with the corrected setup: the nominal poses are right.
     let circle = r#"{"kind": "circle", "count": 12, "start_deg": 240}"#;
-    plan_and_scan(d, "circle_corrected", circle, Some(&corrected), &["--bin", "4"]);
+    plan_and_scan(
+        d,
+        "circle_corrected",
+        circle,
+        Some(&corrected),
+        &["--bin", "4"],
+    );
     plan_and_scan(d, "circle_nominal", circle, None, &["--bin", "4"]);
     let before = nominal_error_mm(&d.join("circle_nominal"));
     let after = nominal_error_mm(&d.join("circle_corrected"));
     eprintln!("nominal pose error: calibration scan {uncorrected_mm:.3} mm; new circle {before:.3} mm uncorrected, {after:.3} mm corrected");
-    assert!(before >= 0.8 && uncorrected_mm >= 0.8, "{before} {uncorrected_mm}");
+    assert!(
+        before >= 0.8 && uncorrected_mm >= 0.8,
+        "{before} {uncorrected_mm}"
+    );
     assert!(after <= 0.15, "{after}");
 
     // The hard case (dose 3000, 2 mm / 2° placement errors on top): calibrate has less to
     // bridge with the corrected setup and calibrates at least as well.
     let hard = ["--dose", "3000", "--error-mm", "2", "--error-deg", "2"];
     let mut results = Vec::new();
-    for (name, setup) in [("hard_nominal", None), ("hard_corrected", Some(corrected.as_path()))] {
+    for (name, setup) in [
+        ("hard_nominal", None),
+        ("hard_corrected", Some(corrected.as_path())),
+    ] {
         plan_and_scan(d, name, circle, setup, &hard);
         let cal = d.join(format!("{name}.json"));
-        let out = robct().args(["calibrate", s(&d.join(name)), "--out", s(&cal)]).output().unwrap();
-        assert!(out.status.code().is_some_and(|c| c <= 1), "{}", String::from_utf8_lossy(&out.stderr));
+        let out = robct()
+            .args(["calibrate", s(&d.join(name)), "--out", s(&cal)])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.code().is_some_and(|c| c <= 1),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         results.push(calibrated(&d.join(name), &cal));
     }
     let [(e_nom, ok_nom, bridged_nom), (e_cor, ok_cor, bridged_cor)] = [results[0], results[1]];
@@ -135,11 +203,23 @@ fn the_x_ray_calibrates_the_robot_and_the_next_plan_lands_where_it_says() {
     assert!(e_cor <= (1.5 * e_nom).max(0.02), "{e_cor} vs {e_nom}");
 
     // Bad input: never overwrite an input; a missing file is named.
-    let refused = robct().args(["robot", "calibrate", s(&cal), "--out", s(&cal)]).output().unwrap();
+    let refused = robct()
+        .args(["robot", "calibrate", s(&cal), "--out", s(&cal)])
+        .output()
+        .unwrap();
     assert!(!refused.status.success());
     assert!(String::from_utf8_lossy(&refused.stderr).contains("overwrite"));
     let missing = d.join("missing.json");
-    let out = robct().args(["robot", "calibrate", s(&missing), "--out", s(&d.join("x.json"))]).output().unwrap();
+    let out = robct()
+        .args([
+            "robot",
+            "calibrate",
+            s(&missing),
+            "--out",
+            s(&d.join("x.json")),
+        ])
+        .output()
+        .unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("missing.json"));
     assert!(!d.join("x.json").exists());

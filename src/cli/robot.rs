@@ -71,7 +71,11 @@ fn run_calibrate(ctx: &Context, args: RobotCalibrateArgs) -> anyhow::Result<Exit
         .chain(args.setup.iter())
         .collect();
     if let Some(p) = inputs.iter().find(|p| same_file(p, &args.out)) {
-        bail!("--out {} would overwrite the input {}", args.out.display(), p.display());
+        bail!(
+            "--out {} would overwrite the input {}",
+            args.out.display(),
+            p.display()
+        );
     }
     let mut observations: Vec<Observation> = Vec::new();
     let mut lab: Option<Setup> = None;
@@ -133,7 +137,10 @@ fn run_calibrate(ctx: &Context, args: RobotCalibrateArgs) -> anyhow::Result<Exit
     for path in &args.check {
         let set = observations_from(path)?;
         if set.observations.is_empty() {
-            bail!("{}: no ok frames with joint readings to check", path.display());
+            bail!(
+                "{}: no ok frames with joint readings to check",
+                path.display()
+            );
         }
         print_stats(
             &format!("{} before", path.display()),

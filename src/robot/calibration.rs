@@ -25,7 +25,9 @@ use super::JointVector;
 use crate::error::{Error, Result};
 use crate::geometry::{JointCorrection, Pose, RobotSetup};
 use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
-use nalgebra::{DMatrix, DVector, Dyn, Isometry3, Owned, Translation3, Unit, UnitQuaternion, Vector3};
+use nalgebra::{
+    DMatrix, DVector, Dyn, Isometry3, Owned, Translation3, Unit, UnitQuaternion, Vector3,
+};
 use rand::rngs::SmallRng;
 use rand::{RngExt, SeedableRng};
 use serde::Serialize;
@@ -93,7 +95,10 @@ impl Kind {
     fn is_angle(self) -> bool {
         matches!(
             self,
-            Kind::BaseRotation(_) | Kind::GraspRotation(_) | Kind::JointOffset(_) | Kind::JointTilt(..)
+            Kind::BaseRotation(_)
+                | Kind::GraspRotation(_)
+                | Kind::JointOffset(_)
+                | Kind::JointTilt(..)
         )
     }
 
@@ -284,7 +289,11 @@ impl Chain {
             urdf: robot.urdf.clone(),
             base_pose: Pose { iso: self.base(p) }.to_json(),
             holder_in_flange: Pose { iso: self.grasp(p) }.to_json(),
-            joint_corrections: if all_zero { Vec::new() } else { corrections.to_vec() },
+            joint_corrections: if all_zero {
+                Vec::new()
+            } else {
+                corrections.to_vec()
+            },
         }
     }
 }
@@ -305,7 +314,8 @@ fn residuals(model: &[Isometry3<f64>], measured: &[Pose], weights: &[f64; 2]) ->
         let dt = m.translation.vector - o.iso.translation.vector;
         let dr = (o.iso.rotation.inverse() * m.rotation).scaled_axis() * ROTATION_LEVER_MM;
         r.fixed_rows_mut::<3>(6 * i).copy_from(&(dt * weights[0]));
-        r.fixed_rows_mut::<3>(6 * i + 3).copy_from(&(dr * weights[1]));
+        r.fixed_rows_mut::<3>(6 * i + 3)
+            .copy_from(&(dr * weights[1]));
     }
     r
 }
@@ -471,7 +481,10 @@ fn stats(model: &[Isometry3<f64>], observations: &[Observation]) -> PoseErrorSta
 /// Fits the robot's kinematic corrections to calibrated frames (see the module docs).
 /// Needs at least 3 frames; `robot` is where the fit starts (its corrections are kept and
 /// refined).
-pub fn calibrate_robot(robot: &RobotSetup, observations: &[Observation]) -> Result<RobotCalibration> {
+pub fn calibrate_robot(
+    robot: &RobotSetup,
+    observations: &[Observation],
+) -> Result<RobotCalibration> {
     if observations.len() < 3 {
         return Err(Error::invalid(format!(
             "robot calibration needs at least 3 calibrated frames with joint readings (got {})",
@@ -533,7 +546,11 @@ pub fn calibrate_robot(robot: &RobotSetup, observations: &[Observation]) -> Resu
     let mut parameters = Vec::with_capacity(PARAMETER_COUNT);
     for k in 0..PARAMETER_COUNT {
         let kind = Kind::of(k);
-        let to_unit = if kind.is_angle() { 180.0 / std::f64::consts::PI } else { 1.0 };
+        let to_unit = if kind.is_angle() {
+            180.0 / std::f64::consts::PI
+        } else {
+            1.0
+        };
         let unit = if kind.is_angle() { "deg" } else { "mm" };
         let estimate = match chosen.iter().position(|&c| c == k) {
             Some(i) => ParameterEstimate {
@@ -580,7 +597,11 @@ fn structural_redundancy(chain: &Chain) -> Vec<usize> {
         .map(|_| JointVector::from_fn(|i, _| rng.random_range(lo[i]..hi[i])))
         .collect();
     let zero = vec![0.0; PARAMETER_COUNT];
-    let reference: Vec<Pose> = chain.poses(&zero, &qs).into_iter().map(|iso| Pose { iso }).collect();
+    let reference: Vec<Pose> = chain
+        .poses(&zero, &qs)
+        .into_iter()
+        .map(|iso| Pose { iso })
+        .collect();
     let all: Vec<usize> = (0..PARAMETER_COUNT).collect();
     // Noise-free: a tiny scatter, so that only dependence leaves a parameter out.
     let jac = jacobian(chain, &zero, &qs, &reference, &all, &[1e9, 1e9]);
@@ -592,15 +613,22 @@ fn structural_redundancy(chain: &Chain) -> Vec<usize> {
 fn joint_ranges_deg(qs: &[JointVector]) -> [f64; DOF] {
     let mut out = [0.0; DOF];
     for (j, r) in out.iter_mut().enumerate() {
-        let (lo, hi) = qs.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), q| {
-            (lo.min(q[j]), hi.max(q[j]))
-        });
+        let (lo, hi) = qs
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), q| {
+                (lo.min(q[j]), hi.max(q[j]))
+            });
         *r = (hi - lo).to_degrees();
     }
     out
 }
 
-fn omission_note(kind: Kind, omission: Option<Omission>, structural: bool, ranges: &[f64; DOF]) -> String {
+fn omission_note(
+    kind: Kind,
+    omission: Option<Omission>,
+    structural: bool,
+    ranges: &[f64; DOF],
+) -> String {
     if structural {
         return match kind.joint() {
             Some(0) => "redundant with the base pose (no trajectory separates them)".to_string(),
@@ -643,7 +671,10 @@ fn suggestions(
     if missing.is_empty() {
         return Vec::new();
     }
-    let mut joints: Vec<usize> = missing.iter().filter_map(|&k| Kind::of(k).joint()).collect();
+    let mut joints: Vec<usize> = missing
+        .iter()
+        .filter_map(|&k| Kind::of(k).joint())
+        .collect();
     joints.sort_unstable();
     joints.dedup();
     let mut out = Vec::new();
@@ -662,7 +693,7 @@ fn suggestions(
         ));
     }
     out.push(
-        "A calibration trajectory does that: robct plan --trajectory t.json with {\"kind\": \"calibration\", \"count\": 36} (diverse holder orientations and positions in view, every view collision- and beam-checked), then scan, calibrate and robct robot calibrate again with both calibrations."
+        "A calibration trajectory does that: robct plan --trajectory t.json --skip-unreachable with {\"kind\": \"calibration\", \"count\": 40} (diverse holder orientations and positions in view, every view collision- and beam-checked), then scan, calibrate and robct robot calibrate again with both calibrations."
             .to_string(),
     );
     out
@@ -726,230 +757,5 @@ pub fn observations_from(calibration: &std::path::Path) -> Result<ObservationSet
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::geometry::Setup;
-    use crate::robot::planner::{plan, PlacedRobot, PlanOptions};
-    use crate::robot::scene::Scene;
-    use crate::robot::trajectory::Trajectory;
-    use crate::sim::{KinematicError, PlacementModel, TrueRobot};
-
-    /// The Panda's repeatability as per-frame placement noise (σ per holder axis).
-    fn repeatability() -> PlacementModel {
-        PlacementModel::isotropic(0.04, 0.01)
-    }
-
-    fn planned(setup: &Setup, trajectory: &Trajectory) -> Vec<JointVector> {
-        let options = PlanOptions {
-            skip_unreachable: true,
-            ..PlanOptions::default()
-        };
-        plan(setup, trajectory, &options)
-            .unwrap()
-            .waypoints
-            .iter()
-            .map(|w| JointVector::from(w.joints_rad))
-            .collect()
-    }
-
-    fn calibration_views(count: usize) -> Trajectory {
-        Trajectory::from_json_str(
-            &format!(r#"{{"kind": "calibration", "count": {count}}}"#),
-            std::path::Path::new("t.json"),
-        )
-        .unwrap()
-    }
-
-    /// What the X-ray measures: the true robot's pose plus repeatability noise.
-    fn observe(truth: &TrueRobot, qs: &[JointVector], seed: u64) -> Vec<Observation> {
-        qs.iter()
-            .enumerate()
-            .map(|(i, q)| Observation {
-                q: *q,
-                pose: repeatability().true_pose(&truth.holder_pose(q), seed, i),
-            })
-            .collect()
-    }
-
-    fn with_robot(setup: &Setup, robot: &RobotSetup) -> Setup {
-        Setup {
-            robot: Some(robot.clone()),
-            ..setup.clone()
-        }
-    }
-
-    #[test]
-    fn realistic_robot_calibrated_from_36_views_is_accurate_on_a_new_trajectory() {
-        let setup = Setup::paper();
-        let nominal = setup.robot.clone().unwrap();
-        let calibration_q = planned(&setup, &calibration_views(36));
-        assert!(calibration_q.len() >= 32, "{} views planned", calibration_q.len());
-        let circle = Trajectory::paper_circle(36);
-        let uncorrected_q = planned(&setup, &circle);
-        let mut before_sum = 0.0;
-        for seed in [1, 2, 3] {
-            let truth = KinematicError::draw(1.0, seed).unwrap().true_robot(&nominal).unwrap();
-            let result = calibrate_robot(&nominal, &observe(&truth, &calibration_q, seed)).unwrap();
-            // The new scan: the circle planned with each setup, seen by the true robot.
-            let corrected = with_robot(&setup, &result.robot);
-            let corrected_q = planned(&corrected, &circle);
-            let before = pose_errors(&nominal, &observe(&truth, &uncorrected_q, 100 + seed)).unwrap();
-            let after =
-                pose_errors(&result.robot, &observe(&truth, &corrected_q, 100 + seed)).unwrap();
-            eprintln!(
-                "seed {seed}: fit {:.3} -> {:.3} mm; new circle: median {:.3} mm (p95 {:.3}) before, {:.3} mm (p95 {:.3}) after; {} identified",
-                result.before.median_mm,
-                result.after.median_mm,
-                before.median_mm,
-                before.p95_mm,
-                after.median_mm,
-                after.p95_mm,
-                result.parameters.iter().filter(|p| p.identified).count()
-            );
-            assert!(before.median_mm >= 0.6, "uncorrected error {:.3} mm", before.median_mm);
-            assert!(after.median_mm <= 0.15, "corrected error {:.3} mm", after.median_mm);
-            before_sum += before.median_mm;
-        }
-        // A draw may be milder or worse; typically the uncorrected arm is ~1 mm off.
-        assert!(before_sum / 3.0 >= 0.9, "mean uncorrected error {:.3} mm", before_sum / 3.0);
-    }
-
-    #[test]
-    fn identified_parameters_recover_the_truth_within_their_std() {
-        let setup = Setup::paper();
-        let nominal = setup.robot.clone().unwrap();
-        let qs = planned(&setup, &calibration_views(36));
-        let chain = Chain::new(&nominal).unwrap();
-        let nominal_model = RobotModel::for_setup(&nominal).unwrap();
-        let (mut within1, mut within2, mut total) = (0, 0, 0);
-        for seed in 1..=6u64 {
-            // A true robot that differs from nominal only in parameters these views identify,
-            // drawn at their typical sizes, its poses by the model's own forward kinematics.
-            let probe = calibrate_robot(
-                &nominal,
-                &qs.iter()
-                    .enumerate()
-                    .map(|(i, q)| Observation {
-                        q: *q,
-                        pose: repeatability().true_pose(
-                            &Pose::from_json(&nominal.base_pose).compose(&nominal_model.holder_pose(q)),
-                            seed,
-                            i,
-                        ),
-                    })
-                    .collect::<Vec<_>>(),
-            )
-            .unwrap();
-            let mut rng = SmallRng::seed_from_u64(seed);
-            let truth_p: Vec<f64> = (0..PARAMETER_COUNT)
-                .map(|k| {
-                    let size = Kind::of(k).typical_size();
-                    if probe.parameters[k].identified {
-                        rng.random_range(-size..size)
-                    } else {
-                        0.0
-                    }
-                })
-                .collect();
-            let true_setup = chain.setup(&nominal, &truth_p);
-            let true_model = RobotModel::for_setup(&true_setup).unwrap();
-            let true_base = Pose::from_json(&true_setup.base_pose);
-            let observations: Vec<Observation> = qs
-                .iter()
-                .enumerate()
-                .map(|(i, q)| Observation {
-                    q: *q,
-                    pose: repeatability().true_pose(
-                        &true_base.compose(&true_model.holder_pose(q)),
-                        1000 + seed,
-                        i,
-                    ),
-                })
-                .collect();
-            let result = calibrate_robot(&nominal, &observations).unwrap();
-            for (k, p) in result.parameters.iter().enumerate() {
-                let Some(std) = p.std else { continue };
-                let to_unit = if Kind::of(k).is_angle() { 180.0 / std::f64::consts::PI } else { 1.0 };
-                let error = (p.value - truth_p[k] * to_unit).abs();
-                assert!(error <= 4.0 * std, "seed {seed}: {} off by {error} {} (std {std})", p.name, p.unit);
-                within1 += usize::from(error <= std);
-                within2 += usize::from(error <= 2.0 * std);
-                total += 1;
-            }
-        }
-        let (f1, f2) = (within1 as f64 / total as f64, within2 as f64 / total as f64);
-        eprintln!("{total} estimates: {:.0} % within 1 std, {:.0} % within 2 std", 100.0 * f1, 100.0 * f2);
-        assert!(total > 100);
-        assert!(f1 >= 0.55 && f2 >= 0.88, "{f1} {f2}");
-    }
-
-    #[test]
-    fn a_circle_leaves_joint_parameters_unidentified_and_says_what_would_identify_them() {
-        let setup = Setup::paper();
-        let nominal = setup.robot.clone().unwrap();
-        let qs = planned(&setup, &Trajectory::paper_circle(36));
-        let truth = KinematicError::draw(1.0, 4).unwrap().true_robot(&nominal).unwrap();
-        let result = calibrate_robot(&nominal, &observe(&truth, &qs, 4)).unwrap();
-        let not: Vec<&ParameterEstimate> = result.parameters.iter().filter(|p| !p.identified).collect();
-        for p in &result.parameters {
-            eprintln!("{:<24} {:>10.5} {:?} {}", p.name, p.value, p.std, p.note);
-        }
-        for p in &not {
-            assert_eq!(p.value, 0.0, "{} is not fitted", p.name);
-            assert!(!p.note.is_empty(), "{}", p.name);
-        }
-        let joint1 = &result.parameters[12];
-        assert_eq!(joint1.name, "joint 1 zero offset");
-        assert!(!joint1.identified && joint1.note.contains("redundant with the base"), "{}", joint1.note);
-        let by_views: Vec<&&ParameterEstimate> =
-            not.iter().filter(|p| p.note.contains("wider range")).collect();
-        assert!(!by_views.is_empty(), "{} left to the trajectory", by_views.len());
-        assert!(result.suggestions.iter().any(|s| s.contains("\"calibration\"")));
-        // A richer trajectory identifies more.
-        let rich = calibrate_robot(&nominal, &observe(&truth, &planned(&setup, &calibration_views(36)), 4)).unwrap();
-        let count = |r: &RobotCalibration| r.parameters.iter().filter(|p| p.identified).count();
-        eprintln!("circle identifies {}, calibration views {}", count(&result), count(&rich));
-        assert!(count(&rich) > count(&result));
-        for p in result.parameters.iter().filter(|p| p.identified) {
-            assert!(p.std.is_some_and(f64::is_finite), "{}", p.name);
-        }
-        assert!(result.after.median_mm < result.before.median_mm);
-    }
-
-    #[test]
-    fn plans_with_the_corrected_setup_keep_their_clearance_in_the_true_lab() {
-        let setup = Setup::paper();
-        let nominal = setup.robot.clone().unwrap();
-        let truth = KinematicError::draw(1.0, 5).unwrap().true_robot(&nominal).unwrap();
-        let calibration_q = planned(&setup, &calibration_views(36));
-        let result = calibrate_robot(&nominal, &observe(&truth, &calibration_q, 5)).unwrap();
-        let corrected = with_robot(&setup, &result.robot);
-        let options = PlanOptions::default();
-        let the_plan = plan(&corrected, &Trajectory::paper_circle(36), &options).unwrap();
-        let true_lab = with_robot(&setup, &truth.record.true_robot);
-        let true_robot = PlacedRobot::from_setup(&true_lab).unwrap();
-        let scene = Scene::from_setup(&true_lab, options.margin_mm).unwrap();
-        let mut worst_mm: f64 = 0.0;
-        let mut reached = Vec::new();
-        for w in &the_plan.waypoints {
-            let q = JointVector::from(w.joints_rad);
-            let placed = true_robot.place(&q);
-            let clearance = scene.clearance(&true_robot.body, &placed).obstacle.unwrap();
-            assert!(
-                clearance.distance_mm >= options.margin_mm,
-                "waypoint {}: {} mm in the true lab",
-                w.index,
-                clearance.distance_mm
-            );
-            worst_mm = worst_mm.max((clearance.distance_mm - w.clearance_mm).abs());
-            let (_, reached_mm) = true_robot.holder_pose(&q).distance_to(&Pose::from_json(&w.target));
-            assert!(reached_mm < 0.5, "waypoint {}: true holder {reached_mm} mm from the target", w.index);
-            reached.push(reached_mm);
-        }
-        reached.sort_by(f64::total_cmp);
-        eprintln!("true holder from the target: median {:.3} mm, max {:.3} mm", reached[reached.len() / 2], reached[reached.len() - 1]);
-        assert!(reached[reached.len() / 2] < 0.15);
-        eprintln!("stated vs true clearance: at most {worst_mm:.3} mm apart");
-        assert!(worst_mm < 0.3);
-    }
-}
+#[path = "calibration_tests.rs"]
+mod tests;

@@ -831,7 +831,10 @@ mod tests {
 
     #[test]
     fn joint_correction_round_trips_through_its_transform() {
-        let axes = [Vector3::z_axis(), Unit::new_normalize(Vector3::new(0.3, -0.5, 0.8))];
+        let axes = [
+            Vector3::z_axis(),
+            Unit::new_normalize(Vector3::new(0.3, -0.5, 0.8)),
+        ];
         for axis in axes {
             let c = JointCorrection {
                 offset_rad: 0.003,

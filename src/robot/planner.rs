@@ -588,9 +588,9 @@ pub fn plan_in(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::path::Path;
     use crate::geometry::ObstacleShape;
     use nalgebra::{Point3, Vector3};
+    use std::path::Path;
 
     fn paper() -> (Setup, PlacedRobot, Scene) {
         let setup = Setup::paper();

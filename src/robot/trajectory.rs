@@ -20,7 +20,7 @@
 //!
 //! * `calibration` — `count` views for calibrating the robot itself (`robct robot
 //!   calibrate`): the upright holder turned about the vertical through a full turn while it
-//!   also tilts by up to `tilt_deg` (default 20) about axes within ±45° of the beam and shifts by
+//!   also tilts by up to `tilt_deg` (default 30) about axes within ±45° of the beam and shifts by
 //!   up to `shift_mm` (default 5) along each source axis, from a low-discrepancy (Halton)
 //!   sequence; the views stay in the field of view and drive every joint through clearly
 //!   different angles, which a circle about one axis does not.
@@ -56,7 +56,7 @@ fn default_grasp() -> [f64; 3] {
     [0.0, -1.0, 0.0]
 }
 fn default_tilt() -> f64 {
-    20.0
+    30.0
 }
 fn default_shift() -> f64 {
     5.0
@@ -258,7 +258,9 @@ impl Trajectory {
                     return Err(format!("tilt_deg must be within [0, 60] (got {tilt_deg})"));
                 }
                 if !(shift_mm.is_finite() && (0.0..=50.0).contains(shift_mm)) {
-                    return Err(format!("shift_mm must be within [0, 50] mm (got {shift_mm})"));
+                    return Err(format!(
+                        "shift_mm must be within [0, 50] mm (got {shift_mm})"
+                    ));
                 }
                 vec_ok("isocentre_mm", isocentre_mm, false)
             }
@@ -354,13 +356,19 @@ fn halton(mut k: usize, base: usize) -> f64 {
 /// The views of [`Trajectory::Calibration`]: spin about the vertical in acquisition order
 /// (a full turn, so consecutive views are neighbours), tilt and shift from Halton
 /// sequences in bases 2, 3 (tilt) and 5, 7, 11 (shift).
-fn calibration_views(count: usize, tilt_deg: f64, shift_mm: f64, isocentre_mm: &Vector3<f64>) -> Vec<Pose> {
+fn calibration_views(
+    count: usize,
+    tilt_deg: f64,
+    shift_mm: f64,
+    isocentre_mm: &Vector3<f64>,
+) -> Vec<Pose> {
     let upright = upright_pose(isocentre_mm);
     let up = Vector3::new(0.0, -1.0, 0.0);
     (0..count)
         .map(|k| {
             // From the paper circle's start, where a full turn stays on one IK branch.
-            let spin = (PAPER_CIRCLE_START_DEG + 360.0 * (k as f64 + 0.5) / count as f64).to_radians();
+            let spin =
+                (PAPER_CIRCLE_START_DEG + 360.0 * (k as f64 + 0.5) / count as f64).to_radians();
             // Tilts mostly in the image plane (about axes within ±45° of the beam): leaning
             // the top towards or away from the source would bring the hand above the holder
             // into the beam.

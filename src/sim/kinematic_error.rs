@@ -222,13 +222,23 @@ fn dh_as_correction(
     let shift_in_child = origin.rotation.inverse() * origin.translation.vector;
     let d = shift_in_child.dot(axis);
     let along = |len: f64| Translation3::from(axis.into_inner() * len);
-    let to_axis = UnitQuaternion::rotation_between(&Vector3::z(), axis)
-        .unwrap_or_else(|| UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI));
+    let to_axis = UnitQuaternion::rotation_between(&Vector3::z(), axis).unwrap_or_else(|| {
+        UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI)
+    });
     let x = to_axis * Vector3::x_axis();
     let e = Isometry3::from_parts(along(-d), UnitQuaternion::identity())
-        * Isometry3::from_parts(Translation3::identity(), UnitQuaternion::from_axis_angle(&x, dh.alpha_rad))
-        * Isometry3::from_parts(Translation3::from(x.into_inner() * dh.a_mm), UnitQuaternion::identity())
-        * Isometry3::from_parts(along(d + dh.d_mm), UnitQuaternion::from_axis_angle(axis, dh.theta_rad));
+        * Isometry3::from_parts(
+            Translation3::identity(),
+            UnitQuaternion::from_axis_angle(&x, dh.alpha_rad),
+        )
+        * Isometry3::from_parts(
+            Translation3::from(x.into_inner() * dh.a_mm),
+            UnitQuaternion::identity(),
+        )
+        * Isometry3::from_parts(
+            along(d + dh.d_mm),
+            UnitQuaternion::from_axis_angle(axis, dh.theta_rad),
+        );
     joint_correction_of(axis, &e)
 }
 
@@ -285,7 +295,12 @@ mod tests {
         let mut t = Matrix4::identity();
         for (i, &(a, d, alpha)) in DH.iter().enumerate() {
             let (a, d, alpha, theta) = match errors.get(i) {
-                Some(e) => (a * 1000.0 + e.a_mm, d * 1000.0 + e.d_mm, alpha + e.alpha_rad, q[i] + e.theta_rad),
+                Some(e) => (
+                    a * 1000.0 + e.a_mm,
+                    d * 1000.0 + e.d_mm,
+                    alpha + e.alpha_rad,
+                    q[i] + e.theta_rad,
+                ),
                 None => (a * 1000.0, d * 1000.0, alpha, 0.0),
             };
             t *= craig(a, d, alpha, theta);
@@ -310,14 +325,23 @@ mod tests {
         let model = RobotModel::builtin_panda();
         let (lo, hi) = (model.lower_rad(), model.upper_rad());
         for k in 0..50 {
-            let q = JointVector::from_fn(|i, _| lo[i] + (hi[i] - lo[i]) * ((k * 7 + i * 3) % 11) as f64 / 10.0);
+            let q = JointVector::from_fn(|i, _| {
+                lo[i] + (hi[i] - lo[i]) * ((k * 7 + i * 3) % 11) as f64 / 10.0
+            });
             let expected = error.base.as_pose().iso.to_homogeneous()
                 * perturbed_dh_flange(&error.joints, &q)
                 * error.grasp.as_pose().iso.to_homogeneous();
             let got = truth.holder_pose(&q).iso.to_homogeneous();
-            assert!((got - expected).abs().max() < 1e-9, "q {q}: {}", (got - expected).abs().max());
+            assert!(
+                (got - expected).abs().max() < 1e-9,
+                "q {q}: {}",
+                (got - expected).abs().max()
+            );
             // setup.json's terms give the same robot.
-            let again = base.compose(&via_setup.holder_pose(&q)).iso.to_homogeneous();
+            let again = base
+                .compose(&via_setup.holder_pose(&q))
+                .iso
+                .to_homogeneous();
             assert!((again - expected).abs().max() < 1e-9);
         }
         // And the nominal model is not it: the error is real.

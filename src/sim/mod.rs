@@ -16,9 +16,9 @@ mod render;
 mod scan;
 
 pub use detector::{binned, blurred};
+pub use kinematic_error::{KinematicError, TrueRobot};
 pub use noise::{poisson, Exposure, NoiseStream};
 pub use phantom::{AnalyticPhantom, Ellipsoid, Sample};
-pub use kinematic_error::{KinematicError, TrueRobot};
 pub use placement::{PlacementModel, PoseError};
 pub use render::{RenderOptions, Renderer};
 pub use scan::{frame_file_name, simulate_scan, NominalFrame, ScanOutput, ScanSpec};

@@ -5,8 +5,8 @@
 //! `scan.json` is removed first and written last, atomically, so a scan interrupted half
 //! way never leaves a manifest that lists frames missing from the disk.
 
-use super::noise::{Exposure, NoiseStream};
 use super::kinematic_error::{TrueRobot, TRUTH_KINEMATIC_ERROR_KEY};
+use super::noise::{Exposure, NoiseStream};
 use super::placement::PlacementModel;
 use super::render::{RenderOptions, Renderer};
 use super::Sample;
