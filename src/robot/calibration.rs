@@ -544,7 +544,7 @@ pub fn calibrate_robot(
     let structural = structural_redundancy(&chain);
     let ranges = joint_ranges_deg(&qs);
     let mut parameters = Vec::with_capacity(PARAMETER_COUNT);
-    for k in 0..PARAMETER_COUNT {
+    for (k, &fitted) in p.iter().enumerate() {
         let kind = Kind::of(k);
         let to_unit = if kind.is_angle() {
             180.0 / std::f64::consts::PI
@@ -556,7 +556,7 @@ pub fn calibrate_robot(
             Some(i) => ParameterEstimate {
                 name: kind.name(),
                 unit,
-                value: p[k] * to_unit,
+                value: fitted * to_unit,
                 std: Some(covariance[(i, i)].sqrt() * to_unit),
                 identified: true,
                 note: String::new(),

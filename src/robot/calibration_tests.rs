@@ -71,10 +71,8 @@ fn realistic_robot_calibrated_from_36_views_is_accurate_on_a_new_trajectory() {
         // The new scan: the circle planned with each setup, seen by the true robot.
         let corrected = with_robot(&setup, &result.robot);
         let corrected_q = planned(&corrected, &circle);
-        let before =
-            pose_errors(&nominal, &observe(&truth, &uncorrected_q, 100 + seed)).unwrap();
-        let after =
-            pose_errors(&result.robot, &observe(&truth, &corrected_q, 100 + seed)).unwrap();
+        let before = pose_errors(&nominal, &observe(&truth, &uncorrected_q, 100 + seed)).unwrap();
+        let after = pose_errors(&result.robot, &observe(&truth, &corrected_q, 100 + seed)).unwrap();
         eprintln!(
             "seed {seed}: fit {:.3} -> {:.3} mm; new circle: median {:.3} mm (p95 {:.3}) before, {:.3} mm (p95 {:.3}) after; {} identified",
             result.before.median_mm,
@@ -123,8 +121,7 @@ fn identified_parameters_recover_the_truth_within_their_std() {
                 .map(|(i, q)| Observation {
                     q: *q,
                     pose: repeatability().true_pose(
-                        &Pose::from_json(&nominal.base_pose)
-                            .compose(&nominal_model.holder_pose(q)),
+                        &Pose::from_json(&nominal.base_pose).compose(&nominal_model.holder_pose(q)),
                         seed,
                         i,
                     ),
@@ -198,8 +195,7 @@ fn a_circle_leaves_joint_parameters_unidentified_and_says_what_would_identify_th
         .true_robot(&nominal)
         .unwrap();
     let result = calibrate_robot(&nominal, &observe(&truth, &qs, 4)).unwrap();
-    let not: Vec<&ParameterEstimate> =
-        result.parameters.iter().filter(|p| !p.identified).collect();
+    let not: Vec<&ParameterEstimate> = result.parameters.iter().filter(|p| !p.identified).collect();
     for p in &result.parameters {
         eprintln!("{:<24} {:>10.5} {:?} {}", p.name, p.value, p.std, p.note);
     }
