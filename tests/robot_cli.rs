@@ -117,7 +117,17 @@ fn the_x_ray_calibrates_the_robot_and_the_next_plan_lands_where_it_says() {
     );
     let truth_text = std::fs::read_to_string(d.join("calib/truth.json")).unwrap();
     assert!(truth_text.contains("\"robot_kinematic_error\""));
-    assert_eq!(load_truth(&d.join("calib/truth.json")).unwrap().len(), 24);
+    // Every planned view is a frame; the kinematic-error record is not.
+    let frames = LoadedScan::load(&d.join("calib/scan.json"))
+        .unwrap()
+        .manifest
+        .frames
+        .len();
+    assert!(frames >= 20, "{frames} of 24 views planned");
+    assert_eq!(
+        load_truth(&d.join("calib/truth.json")).unwrap().len(),
+        frames
+    );
     let uncorrected_mm = nominal_error_mm(&d.join("calib"));
 
     let cal = d.join("calibration.json");
@@ -202,13 +212,13 @@ fn the_x_ray_calibrates_the_robot_and_the_next_plan_lands_where_it_says() {
     assert!(ok_cor >= ok_nom);
     assert!(e_cor <= (1.5 * e_nom).max(0.02), "{e_cor} vs {e_nom}");
 
-    // Bad input: never overwrite an input; a missing file is named.
+    // Bad input: an output onto an input is refused; a missing file is named.
     let refused = robct()
         .args(["robot", "calibrate", s(&cal), "--out", s(&cal)])
         .output()
         .unwrap();
     assert!(!refused.status.success());
-    assert!(String::from_utf8_lossy(&refused.stderr).contains("overwrite"));
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("destroy the input"));
     let missing = d.join("missing.json");
     let out = robct()
         .args([

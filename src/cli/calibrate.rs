@@ -2,7 +2,8 @@
 //! [--cost spheres|helix] [--median] [--export rtk geometry.xml] [--export astra vectors.txt]
 //! [--refine sdd[,principal]]`:
 //! detects the holder's spheres in every frame, fits each frame's pose, writes
-//! calibration.json (FORMATS.md), optional overlays and exports. Exits non-zero when any
+//! calibration.json (FORMATS.md), its report figure (calibration.png beside it), optional
+//! overlays and exports. Exits non-zero when any
 //! frame failed, after writing everything.
 
 use super::Context;
@@ -169,6 +170,7 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
     let holder = HolderModel::new(&holder_desc);
     let setup = scan.manifest.setup.clone();
     let camera = Camera::new(&setup);
+    check_outputs(args, &scan)?;
     let nominals = nominal_poses(ctx, &scan)?;
     let reader = FrameReader::new(&scan)?;
     let mut options = FrameOptions {
@@ -190,10 +192,11 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
     // Overlays show the final fits: drawn here while the frame is in memory, unless the
     // joint refinement will refit the frames (then the frames are read again for them).
     let overlays_now = args.overlays.as_deref().filter(|_| args.refine.is_empty());
+    let clamped = crate::io::frames::ClampedTally::default();
     let results: Vec<FrameResult> = (0..n)
         .into_par_iter()
         .map(|i| {
-            let out = match reader.read_frame(&scan, i) {
+            let out = match reader.read_frame_counted(&scan, i, &clamped) {
                 Ok(li) => {
                     let (detections, fit) =
                         calib::calibrate_frame(&li.image, &camera, &holder, &nominals[i], &options);
@@ -216,6 +219,9 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
         })
         .collect::<anyhow::Result<_>>()?;
     bar.finish_and_clear();
+    if let Some(warning) = clamped.warning() {
+        eprintln!("{warning}");
+    }
 
     let (setup, results, refinement) = if args.refine.is_empty() {
         (setup, results, None)
@@ -280,6 +286,10 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
         extra: refinement.into_iter().collect(),
     };
     crate::io::write_json(&args.out, &manifest)?;
+    let report = calib::report::report_path(&args.out);
+    let title = format!("{} (scan {})", args.out.display(), manifest.scan);
+    let figure = calib::report::calibration_report(&manifest, &options.fit, &title);
+    crate::io::png::write_rgb_png(&report, &figure)?;
     let poses: Vec<Pose> = manifest
         .frames
         .iter()
@@ -297,10 +307,11 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
     progress::info(
         ctx.quiet,
         format!(
-            "{n} frames: {} ok, {} failed; wrote {}",
+            "{n} frames: {} ok, {} failed; wrote {} and its report figure {}",
             n - failed.len(),
             failed.len(),
-            args.out.display()
+            args.out.display(),
+            report.display()
         ),
     );
     for f in &failed {
@@ -309,8 +320,38 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
     Ok(if failed.is_empty() {
         ExitCode::SUCCESS
     } else {
-        ExitCode::FAILURE
+        super::frames_failed()
     })
+}
+
+/// Refuses, before any work, outputs that are folders, lie in missing folders, or are one
+/// of the scan's files (`--out scan/scan.json` would replace the manifest).
+fn check_outputs(args: &CalibrateArgs, scan: &LoadedScan) -> anyhow::Result<()> {
+    let mut outputs = vec![(args.out.as_path(), "--out")];
+    outputs.extend(
+        args.export
+            .chunks(2)
+            .map(|pair| (Path::new(&pair[1]), "--export")),
+    );
+    let inputs = scan.input_files();
+    if let Some(dir) = &args.overlays {
+        // Overlay PNGs are named after the frames; they must not land on an input either.
+        let pngs: Vec<PathBuf> = scan
+            .manifest
+            .frames
+            .iter()
+            .filter_map(|f| {
+                Path::new(&f.file)
+                    .with_extension("png")
+                    .file_name()
+                    .map(|n| dir.join(n))
+            })
+            .collect();
+        let pngs: Vec<(&Path, &str)> = pngs.iter().map(|p| (p.as_path(), "--overlays")).collect();
+        crate::io::outputs::check_not_inputs(&pngs, &inputs)?;
+    }
+    crate::io::outputs::check_file_outputs(&outputs, &inputs)?;
+    Ok(())
 }
 
 /// The joint refinement (`--refine`).
@@ -483,6 +524,19 @@ fn write_overlay(
     let radius_px =
         holder.sphere_radius_mm * camera.px_per_mm_at(frame.nominal.translation_mm().z.max(1.0));
     let calibrated = frame.fit.status.is_ok().then_some(&frame.fit.pose);
+    let fit = frame.fit;
+    let status = match calibrated {
+        Some(_) => format!(
+            "ok · {} of {} detections matched · RMS {:.3} px",
+            fit.spheres_matched, fit.circles_detected, fit.rms_reprojection_px
+        ),
+        None => fit.status.as_string(),
+    };
+    let caption = calib::overlay::Caption {
+        frame: &format!("frame {index} · {file}"),
+        status: &status,
+        ok: calibrated.is_some(),
+    };
     let img = calib::overlay::overlay(
         frame.line_integrals,
         camera,
@@ -491,6 +545,7 @@ fn write_overlay(
         frame.nominal,
         calibrated,
         radius_px,
+        &caption,
     );
     let stem = Path::new(file).file_stem().map_or_else(
         || format!("frame_{index:04}"),
@@ -595,7 +650,7 @@ mod tests {
             vec.display().to_string(),
         ];
         let code = run(&Context { quiet: true }, a).unwrap();
-        assert_eq!(code, ExitCode::FAILURE);
+        assert_eq!(code, crate::cli::frames_failed());
         let cal = LoadedCalibration::load(&out).unwrap();
         let status: Vec<&str> = cal
             .manifest

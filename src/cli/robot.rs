@@ -4,6 +4,7 @@
 
 use crate::cli::Context;
 use crate::geometry::Setup;
+use crate::io::outputs::check_file_outputs;
 use crate::io::write_json;
 use crate::progress;
 use crate::robot::calibration::{
@@ -56,27 +57,25 @@ pub fn run(ctx: &Context, args: RobotArgs) -> anyhow::Result<ExitCode> {
     }
 }
 
-fn same_file(a: &Path, b: &Path) -> bool {
-    match (std::fs::canonicalize(a), std::fs::canonicalize(b)) {
-        (Ok(a), Ok(b)) => a == b,
-        _ => false,
-    }
-}
-
 fn run_calibrate(ctx: &Context, args: RobotCalibrateArgs) -> anyhow::Result<ExitCode> {
-    let inputs: Vec<&PathBuf> = args
+    // Every file read: the calibrations, their scans, the setup.
+    let mut inputs: Vec<PathBuf> = args
         .calibrations
         .iter()
         .chain(&args.check)
         .chain(args.setup.iter())
+        .cloned()
         .collect();
-    if let Some(p) = inputs.iter().find(|p| same_file(p, &args.out)) {
-        bail!(
-            "--out {} would overwrite the input {}",
-            args.out.display(),
-            p.display()
-        );
+    for path in args.calibrations.iter().chain(&args.check) {
+        if let Ok(cal) = crate::io::manifest::LoadedCalibration::load(path) {
+            inputs.push(cal.scan_path());
+        }
     }
+    let mut outputs: Vec<(&Path, &str)> = vec![(args.out.as_path(), "--out")];
+    if let Some(report) = &args.report {
+        outputs.push((report.as_path(), "--report"));
+    }
+    check_file_outputs(&outputs, &inputs)?;
     let mut observations: Vec<Observation> = Vec::new();
     let mut lab: Option<Setup> = None;
     for path in &args.calibrations {
