@@ -12,6 +12,7 @@
 
 use super::shapes::{LinkShape, Primitive};
 use crate::error::{Error, Result};
+use crate::geometry::{JointCorrection, Pose, RobotSetup};
 use nalgebra::{Isometry3, Point3, SVector, Translation3, Unit, UnitQuaternion, Vector3};
 use std::path::{Path, PathBuf};
 
@@ -318,6 +319,79 @@ impl RobotModel {
                 triangles,
             },
         });
+    }
+}
+
+impl RobotModel {
+    /// The robot a setup describes: its URDF (or the built-in Panda), the holder mounted at
+    /// `holder_in_flange` and the `joint_corrections` applied. Poses stay in the base frame;
+    /// compose with `base_pose` for the source frame.
+    pub fn for_setup(robot: &RobotSetup) -> Result<RobotModel> {
+        let mut model = match &robot.urdf {
+            None => RobotModel::builtin_panda(),
+            Some(path) => RobotModel::load(Path::new(path), PANDA_FLANGE_LINK, PANDA_HOLDER_LINK)?,
+        };
+        model.set_holder_in_flange(&Pose::from_json(&robot.holder_in_flange).iso);
+        model.apply_joint_corrections(&robot.joint_corrections);
+        Ok(model)
+    }
+
+    /// Moves each chain joint's origin by its [`JointCorrection`] (joint 1 first; missing
+    /// entries are no correction). The link tree and the chain move together, so collision
+    /// shapes follow the corrected kinematics.
+    pub fn apply_joint_corrections(&mut self, corrections: &[JointCorrection]) {
+        for (j, c) in corrections.iter().enumerate().take(DOF) {
+            let e = joint_correction_transform(&self.joints[j].axis, c);
+            let link = self.joints[j].link;
+            self.links[link].origin *= e;
+            self.chain.offsets[j] *= e;
+        }
+    }
+}
+
+/// The rigid motion of a [`JointCorrection`] in the joint's child frame for a joint turning
+/// about `axis`: `A · Trans(t) · RotX(rx) · RotY(ry) · RotZ(offset) · A⁻¹`, A taking z to
+/// the axis.
+pub fn joint_correction_transform(
+    axis: &Unit<Vector3<f64>>,
+    c: &JointCorrection,
+) -> Isometry3<f64> {
+    let to_axis = UnitQuaternion::rotation_between(&Vector3::z(), axis).unwrap_or_else(|| {
+        // z and the axis are opposite: any half turn about a perpendicular axis.
+        UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI)
+    });
+    let local = Isometry3::from_parts(
+        Translation3::new(c.t_mm[0], c.t_mm[1], c.t_mm[2]),
+        UnitQuaternion::from_axis_angle(&Vector3::x_axis(), c.tilt_rad[0])
+            * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), c.tilt_rad[1])
+            * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), c.offset_rad),
+    );
+    let a = Isometry3::from_parts(Translation3::identity(), to_axis);
+    a * local * a.inverse()
+}
+
+/// The [`JointCorrection`] whose [`joint_correction_transform`] is `e` (the inverse map:
+/// X-Y-Z Euler angles of the rotation in the axis frame).
+pub fn joint_correction_of(axis: &Unit<Vector3<f64>>, e: &Isometry3<f64>) -> JointCorrection {
+    let a = Isometry3::from_parts(
+        Translation3::identity(),
+        UnitQuaternion::rotation_between(&Vector3::z(), axis).unwrap_or_else(|| {
+            UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI)
+        }),
+    );
+    let local = a.inverse() * e * a;
+    let r = local.rotation.to_rotation_matrix();
+    let m = r.matrix();
+    // R = Rx(a) Ry(b) Rz(c): m02 = sin b, m12 = −sin a cos b, m22 = cos a cos b,
+    // m01 = −cos b sin c, m00 = cos b cos c.
+    let rx = (-m[(1, 2)]).atan2(m[(2, 2)]);
+    let ry = m[(0, 2)].clamp(-1.0, 1.0).asin();
+    let rz = (-m[(0, 1)]).atan2(m[(0, 0)]);
+    let t = local.translation.vector;
+    JointCorrection {
+        offset_rad: rz,
+        t_mm: [t.x, t.y, t.z],
+        tilt_rad: [rx, ry],
     }
 }
 
@@ -818,6 +892,36 @@ fn adjacent_pairs(links: &[Link], shapes: &[LinkShape]) -> Vec<(usize, usize)> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn joint_correction_round_trips_through_its_transform() {
+        let axes = [
+            Vector3::z_axis(),
+            Unit::new_normalize(Vector3::new(0.3, -0.5, 0.8)),
+        ];
+        for axis in axes {
+            let c = JointCorrection {
+                offset_rad: 0.003,
+                t_mm: [0.2, -0.4, 0.7],
+                tilt_rad: [-0.002, 0.0015],
+            };
+            let back = joint_correction_of(&axis, &joint_correction_transform(&axis, &c));
+            assert!((back.offset_rad - c.offset_rad).abs() < 1e-12);
+            for a in 0..3 {
+                assert!((back.t_mm[a] - c.t_mm[a]).abs() < 1e-12);
+            }
+            for a in 0..2 {
+                assert!((back.tilt_rad[a] - c.tilt_rad[a]).abs() < 1e-12);
+            }
+            // The offset turns about the joint axis itself.
+            let pure = JointCorrection {
+                offset_rad: 0.01,
+                ..JointCorrection::default()
+            };
+            let e = joint_correction_transform(&axis, &pure);
+            assert!((e.rotation.axis().unwrap().into_inner() - axis.into_inner()).norm() < 1e-9);
+        }
+    }
 
     #[test]
     fn builtin_panda_has_the_chain_limits_and_capsules() {

@@ -15,7 +15,6 @@ use super::scene::{Clearance, PlacedBody, RobotBody, Scene};
 use super::timing::{time_path, TimingLimits};
 use super::trajectory::Trajectory;
 use super::{
-    model::{PANDA_FLANGE_LINK, PANDA_HOLDER_LINK},
     neutral_q, rrt_connect, IkFailure, IkOptions, IkSolver, JointVector, RobotModel, RrtOptions,
     SegmentChecker, Tip, DOF,
 };
@@ -25,7 +24,6 @@ use crate::holder::{Grasp, Holder, TriMesh};
 use nalgebra::Isometry3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use std::path::Path;
 
 /// Settings of [`plan`].
 #[derive(Debug, Clone, PartialEq)]
@@ -241,10 +239,7 @@ impl PlacedRobot {
         let robot = setup.robot.as_ref().ok_or_else(|| {
             Error::invalid("the setup has no `robot` section: planning needs one")
         })?;
-        let mut model = match &robot.urdf {
-            None => RobotModel::builtin_panda(),
-            Some(path) => RobotModel::load(Path::new(path), PANDA_FLANGE_LINK, PANDA_HOLDER_LINK)?,
-        };
+        let mut model = RobotModel::for_setup(robot)?;
         model.set_holder_in_flange(&holder_in_flange.iso);
         if let Some(mesh) = holder_mesh {
             model.set_holder_mesh(mesh.vertices_mm.clone(), mesh.triangles.clone());
@@ -663,6 +658,7 @@ mod tests {
     use super::*;
     use crate::geometry::ObstacleShape;
     use nalgebra::{Point3, Vector3};
+    use std::path::Path;
 
     fn paper() -> (Setup, PlacedRobot, Scene) {
         let setup = Setup::paper();

@@ -8,6 +8,7 @@
 pub mod bench;
 pub mod chord;
 mod detector;
+pub mod kinematic_error;
 mod noise;
 mod phantom;
 mod placement;
@@ -15,6 +16,7 @@ mod render;
 mod scan;
 
 pub use detector::{binned, blurred};
+pub use kinematic_error::{KinematicError, TrueRobot};
 pub use noise::{poisson, Exposure, NoiseStream};
 pub use phantom::{AnalyticPhantom, Ellipsoid, Sample};
 pub use placement::{PlacementModel, PoseError};
