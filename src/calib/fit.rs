@@ -259,7 +259,11 @@ pub(crate) fn pose_std(
 }
 
 /// Projected sphere centres at `pose` (px), `None` behind the source.
-fn project_all(camera: &Camera, pose: &Pose, spheres: &[Point3<f64>]) -> Vec<Option<Vector2<f64>>> {
+pub(crate) fn project_all(
+    camera: &Camera,
+    pose: &Pose,
+    spheres: &[Point3<f64>],
+) -> Vec<Option<Vector2<f64>>> {
     spheres
         .iter()
         .map(|p| {
@@ -271,7 +275,7 @@ fn project_all(camera: &Camera, pose: &Pose, spheres: &[Point3<f64>]) -> Vec<Opt
 
 /// The spheres usable at `pose`: fully on the detector and not touching another sphere's
 /// projection (their blobs merge and bias the centre).
-fn usable_spheres(
+pub(crate) fn usable_spheres(
     camera: &Camera,
     projected: &[Option<Vector2<f64>>],
     radius_px: f64,
@@ -293,7 +297,7 @@ fn usable_spheres(
 
 /// One-to-one nearest-neighbour matches within `gate_px`: each usable sphere takes its
 /// nearest free detection; a detection claimed twice goes to the closer sphere.
-fn match_nearest(
+pub(crate) fn match_nearest(
     projected: &[Option<Vector2<f64>>],
     usable: &[bool],
     detections: &[Detection],

@@ -4,6 +4,7 @@
 //! (candidates and a sub-pixel fit of the projected-sphere profile, [`sphere_model`]),
 //! then pose fitting against the holder's sphere centres.
 
+pub mod as_built;
 pub mod bench;
 pub mod camera;
 pub mod detect;
@@ -11,6 +12,7 @@ pub mod export;
 pub mod fit;
 mod frame;
 pub mod helix_cost;
+pub mod holder_refine;
 pub mod overlay;
 pub mod preprocess;
 pub mod refine;

@@ -7,7 +7,7 @@
 
 use super::camera::Camera;
 use crate::geometry::Pose;
-use nalgebra::Point3;
+use nalgebra::{Matrix3, Point3, UnitQuaternion, Vector3};
 
 /// Points on a regular grid (spacing `step_mm`) inside a cylinder of radius `radius_mm`
 /// and height `height_mm` about the holder's w axis, centred on the holder origin.
@@ -64,6 +64,100 @@ pub fn pose_error(
     }
 }
 
+/// The best similarity `x ↦ scale · R x + t` mapping `src` onto `dst` in least squares
+/// (Umeyama); `with_scale` false fixes the scale at 1 (Kabsch). Returns (scale, pose).
+pub fn similarity_fit(src: &[Vector3<f64>], dst: &[Vector3<f64>], with_scale: bool) -> (f64, Pose) {
+    if src.is_empty() || src.len() != dst.len() {
+        return (1.0, Pose::identity());
+    }
+    let n = src.len() as f64;
+    let cs = src.iter().sum::<Vector3<f64>>() / n;
+    let cd = dst.iter().sum::<Vector3<f64>>() / n;
+    let mut h = Matrix3::zeros();
+    let mut spread = 0.0;
+    for (s, d) in src.iter().zip(dst) {
+        h += (d - cd) * (s - cs).transpose();
+        spread += (s - cs).norm_squared();
+    }
+    let svd = h.svd(true, true);
+    let (u, v_t) = (svd.u.expect("u"), svd.v_t.expect("v_t"));
+    let mut fix = Matrix3::identity();
+    if (u * v_t).determinant() < 0.0 {
+        fix[(2, 2)] = -1.0;
+    }
+    let r = u * fix * v_t;
+    let scale = if with_scale && spread > 0.0 {
+        (svd.singular_values.component_mul(&fix.diagonal())).sum() / spread
+    } else {
+        1.0
+    };
+    let rotation = UnitQuaternion::from_matrix(&r);
+    (scale, Pose::new(rotation, cd - r * cs * scale))
+}
+
+/// The one rigid correction G of the holder frame that best maps the true poses onto the
+/// calibrated ones (`calibrated ≈ truth ∘ G`, least squares over `grid` of every frame).
+///
+/// A model error of the holder legitimately moves every pose by the same rigid
+/// correction; the reconstruction moves with it and stays sharp. Because the poses are
+/// rigid, `|cal(g) − truth(G g)| = |truth⁻¹(cal(g)) − G g|`, so G is the Kabsch fit of the
+/// grid onto its calibrated positions expressed in each true holder frame.
+pub fn common_correction(grid: &[Point3<f64>], calibrated: &[Pose], truth: &[Pose]) -> Pose {
+    let mut src = Vec::with_capacity(grid.len() * calibrated.len());
+    let mut dst = Vec::with_capacity(src.capacity());
+    for (c, t) in calibrated.iter().zip(truth) {
+        let back = t.inverse().compose(c);
+        for g in grid {
+            src.push(g.coords);
+            dst.push(back.apply(g).coords);
+        }
+    }
+    similarity_fit(&src, &dst, false).1
+}
+
+/// The true poses expressed in the frame that the CAD model pins (the gauge of a holder
+/// refinement). With the as-built spheres regressed on the CAD ones, `as_built ≈
+/// σ Q cad + d` (noise in the as-built positions only, so σ is unbiased — the same
+/// condition the refinement's gauge imposes), the CAD-frame point x' stands for the
+/// as-built point σ Q x' + d, and the images are unchanged when it is placed by
+/// `T(σ Q x' + d) / σ` — a rigid pose. Its difference from the true pose is what no
+/// calibration can see (the CAD model's own error); the rest is the calibration's.
+pub fn truth_in_cad_gauge(
+    cad: &[Point3<f64>],
+    as_built: &[Point3<f64>],
+    truth: &[Pose],
+) -> Vec<Pose> {
+    let src: Vec<Vector3<f64>> = cad.iter().map(|p| p.coords).collect();
+    let dst: Vec<Vector3<f64>> = as_built.iter().map(|p| p.coords).collect();
+    let (scale, s) = similarity_fit(&src, &dst, true);
+    let (q, d) = (s.rotation(), s.translation_mm());
+    truth
+        .iter()
+        .map(|t| {
+            let rotation = t.rotation() * q;
+            Pose::new(rotation, (t.rotation() * d + t.translation_mm()) / scale)
+        })
+        .collect()
+}
+
+/// Raw and aligned errors (µm, RMS displacement over `grid`) of each frame: raw against
+/// the true pose, aligned against the true pose after the common correction of
+/// [`common_correction`] (fitted over the same frames).
+pub fn raw_and_aligned_um(
+    camera: &Camera,
+    grid: &[Point3<f64>],
+    calibrated: &[Pose],
+    truth: &[Pose],
+) -> (Vec<f64>, Vec<f64>) {
+    let g = common_correction(grid, calibrated, truth);
+    let err = |c: &Pose, t: &Pose| pose_error(camera, grid, c, t).rms_displacement_mm * 1000.0;
+    calibrated
+        .iter()
+        .zip(truth)
+        .map(|(c, t)| (err(c, t), err(c, &t.compose(&g))))
+        .unzip()
+}
+
 /// The value at quantile `q` (0..1) of `values` (nearest rank; NaN for none).
 pub fn quantile(values: &[f64], q: f64) -> f64 {
     if values.is_empty() {
@@ -78,7 +172,60 @@ pub fn quantile(values: &[f64], q: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::{UnitQuaternion, Vector3};
+
+    #[test]
+    fn a_common_rigid_correction_is_removed_and_frame_errors_stay() {
+        let cam = Camera::new(&crate::geometry::Setup::paper());
+        let grid = interior_grid();
+        let g = Pose::from_rz_ry_rx(0.001, -0.0005, 0.002, Vector3::new(0.03, -0.02, 0.01));
+        let truth: Vec<Pose> = (0..6)
+            .map(|k| Pose::from_rz_ry_rx(0.0, k as f64, 1.5, Vector3::new(1.0, 0.0, 400.0)))
+            .collect();
+        let calibrated: Vec<Pose> = truth.iter().map(|t| t.compose(&g)).collect();
+        let found = common_correction(&grid, &calibrated, &truth);
+        let (angle, dist) = found.distance_to(&g);
+        assert!(angle < 1e-9 && dist < 1e-9, "{angle} {dist}");
+        let (raw, aligned) = raw_and_aligned_um(&cam, &grid, &calibrated, &truth);
+        assert!(raw.iter().all(|&e| e > 20.0), "{raw:?}");
+        assert!(aligned.iter().all(|&e| e < 1e-6), "{aligned:?}");
+        // A per-frame error on top of G stays in the aligned score.
+        let mut moved = calibrated.clone();
+        moved[2] = Pose::new(
+            moved[2].rotation(),
+            moved[2].translation_mm() + Vector3::new(0.005, 0.0, 0.0),
+        );
+        let (_, aligned) = raw_and_aligned_um(&cam, &grid, &moved, &truth);
+        assert!(aligned[2] > 3.5 && aligned[2] < 5.5, "{aligned:?}");
+    }
+
+    #[test]
+    fn truth_in_the_cad_gauge_projects_like_the_truth() {
+        let cam = Camera::new(&crate::geometry::Setup::paper());
+        let cad = crate::holder::Holder::builtin().sphere_centres();
+        let built = crate::holder::Holder::builtin()
+            .perturbed(0.06, 1)
+            .unwrap()
+            .sphere_centres();
+        let truth = vec![Pose::from_rz_ry_rx(
+            0.2,
+            0.4,
+            1.4,
+            Vector3::new(2.0, -1.0, 405.0),
+        )];
+        let gauge = truth_in_cad_gauge(&cad, &built, &truth);
+        let src: Vec<Vector3<f64>> = cad.iter().map(|p| p.coords).collect();
+        let dst: Vec<Vector3<f64>> = built.iter().map(|p| p.coords).collect();
+        let (scale, s) = similarity_fit(&src, &dst, true);
+        assert!((scale - 1.0).abs() < 2e-3 && (scale - 1.0).abs() > 0.0);
+        for x in &cad {
+            // The CAD point x' placed in the gauge projects where the truth puts the
+            // as-built point it stands for, σ Q x' + d.
+            let built_point = Point3::from(s.rotation() * x.coords * scale + s.translation_mm());
+            let a = cam.project(&truth[0].apply(&built_point).coords);
+            let b = cam.project(&gauge[0].apply(x).coords);
+            assert!((a - b).norm() < 1e-9, "{a} {b}");
+        }
+    }
 
     #[test]
     fn pure_translation_displaces_every_point_equally() {

@@ -49,6 +49,17 @@ pub struct CalibrateArgs {
     /// replaces the setup's only when it differs by more than 3 standard deviations.
     #[arg(long, value_enum, value_delimiter = ',')]
     pub refine: Vec<RefineArg>,
+    /// The holder to calibrate with, instead of the one scan.json names (e.g. a
+    /// holder_as_built.json an earlier calibration wrote).
+    #[arg(long, value_name = "holder.json")]
+    pub holder: Option<PathBuf>,
+    /// Keep the holder model as it is: no refinement of the sphere positions across the
+    /// frames (by default they are refined when the scan has enough well-spread views).
+    #[arg(long)]
+    pub no_refine_holder: bool,
+    /// Where to write the refined holder (default: holder_as_built.json beside --out).
+    #[arg(long, value_name = "holder.json")]
+    pub holder_out: Option<PathBuf>,
 }
 
 /// `--refine`.
@@ -71,7 +82,7 @@ pub enum CostArg {
 }
 
 /// What the per-frame pass produced for one frame.
-enum FrameResult {
+pub(super) enum FrameResult {
     /// The frame could not be read (the reason).
     Unreadable(String),
     /// Detections and the pose fit.
@@ -169,8 +180,16 @@ pub fn run(ctx: &Context, args: CalibrateArgs) -> anyhow::Result<ExitCode> {
 
 fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
     let scan = LoadedScan::load(&args.scan)?;
-    let holder_desc = scan.holder()?;
-    let holder = HolderModel::new(&holder_desc);
+    let holder_desc = match &args.holder {
+        Some(path) => crate::holder::Holder::load(path)?,
+        None => scan.holder()?,
+    };
+    let input_holder = match (&args.holder, scan.manifest.holder.relocated(&scan.dir)) {
+        (Some(p), _) => Some(p.clone()),
+        (None, HolderRef::Path(p)) => Some(PathBuf::from(p)),
+        (None, HolderRef::Inline(_)) => None,
+    };
+    let mut holder = HolderModel::new(&holder_desc);
     let setup = scan.manifest.setup.clone();
     let camera = Camera::new(&setup);
     let nominals = nominal_poses(ctx, &scan)?;
@@ -190,36 +209,60 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
         bail!("--refine needs the sphere cost (it uses the per-frame sphere matches)");
     }
     let n = scan.manifest.frames.len();
-    let bar = progress::bar(n as u64, "calibrate", ctx.quiet);
-    // Overlays show the final fits: drawn here while the frame is in memory, unless the
-    // joint refinement will refit the frames (then the frames are read again for them).
-    let overlays_now = args.overlays.as_deref().filter(|_| args.refine.is_empty());
-    let results: Vec<FrameResult> = (0..n)
-        .into_par_iter()
-        .map(|i| {
-            let out = match reader.read_frame(&scan, i) {
-                Ok(li) => {
-                    let (detections, fit) =
-                        calib::calibrate_frame(&li.image, &camera, &holder, &nominals[i], &options);
-                    if let Some(dir) = overlays_now {
-                        let file = &scan.manifest.frames[i].file;
-                        let view = OverlayFrame {
-                            line_integrals: &li.image,
-                            nominal: &nominals[i],
-                            detections: &detections,
-                            fit: &fit,
-                        };
-                        write_overlay(dir, file, i, &camera, &holder, &view)?;
-                    }
-                    FrameResult::Fitted(Box::new((detections, fit)))
-                }
-                Err(e) => FrameResult::Unreadable(format!("cannot read the frame ({e})")),
-            };
-            bar.inc(1);
-            Ok(out)
-        })
-        .collect::<anyhow::Result<_>>()?;
-    bar.finish_and_clear();
+    // Overlays show the final fits: drawn while the frame is in memory in the last pass
+    // over the frames, or after a detector refinement (then the frames are read again).
+    let refine_holder = !args.no_refine_holder && options.fit.cost == Cost::Spheres;
+    let mut overlays_drawn = !refine_holder && args.refine.is_empty();
+    let pass = Pass {
+        scan: &scan,
+        reader: &reader,
+        camera: &camera,
+        nominals: &nominals,
+        options: &options,
+    };
+    let first_overlays = args.overlays.as_deref().filter(|_| overlays_drawn);
+    let results = pass.run(ctx, &holder, first_overlays, "calibrate")?;
+    let out_dir = match args.out.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    let mut results = results;
+    let ok_before = count_ok(&results);
+    let mut holder_used = None;
+    let mut extra = serde_json::Map::new();
+    if refine_holder {
+        let out = args
+            .holder_out
+            .clone()
+            .unwrap_or_else(|| out_dir.join("holder_as_built.json"));
+        let (stage, record) = super::calibrate_holder::refine_holder_stage(
+            ctx,
+            &camera,
+            &scan,
+            &holder_desc,
+            input_holder.as_deref(),
+            &holder,
+            &nominals,
+            &results,
+            &options.fit,
+            &out,
+        )?;
+        extra.insert("holder_refinement".to_string(), record);
+        if let Some(stage) = stage {
+            holder = stage.model;
+            holder_used = Some(stage.path);
+            overlays_drawn = args.refine.is_empty();
+            let overlays = args.overlays.as_deref().filter(|_| overlays_drawn);
+            results = pass.run(ctx, &holder, overlays, "calibrate with the holder as built")?;
+            progress::info(
+                ctx.quiet,
+                format!(
+                    "frames ok: {ok_before} with the CAD holder, {} with the holder as built",
+                    count_ok(&results)
+                ),
+            );
+        }
+    }
 
     let (setup, results, refinement) = if args.refine.is_empty() {
         (setup, results, None)
@@ -246,7 +289,7 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
         }
         frames.push(frame);
     }
-    if let (Some(dir), false) = (&args.overlays, args.refine.is_empty()) {
+    if let (Some(dir), false) = (&args.overlays, overlays_drawn) {
         (0..n).into_par_iter().try_for_each(|i| {
             let FrameResult::Fitted(fitted) = &results[i] else {
                 return Ok(());
@@ -268,20 +311,20 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
             )
         })?;
     }
-    let out_dir = match args.out.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
-        _ => PathBuf::from("."),
+    let holder_ref = match (&holder_used, &args.holder) {
+        (Some(p), _) | (None, Some(p)) => HolderRef::Path(relative_path(p, &out_dir)),
+        (None, None) => match scan.manifest.holder.relocated(&scan.dir) {
+            HolderRef::Path(p) => HolderRef::Path(relative_path(Path::new(&p), &out_dir)),
+            inline => inline,
+        },
     };
-    let holder_ref = match scan.manifest.holder.relocated(&scan.dir) {
-        HolderRef::Path(p) => HolderRef::Path(relative_path(Path::new(&p), &out_dir)),
-        inline => inline,
-    };
+    extra.extend(refinement);
     let manifest = CalibrationManifest {
         setup: setup.clone(),
         holder: holder_ref,
         scan: relative_path(&scan.path, &out_dir),
         frames,
-        extra: refinement.into_iter().collect(),
+        extra,
     };
     crate::io::write_json(&args.out, &manifest)?;
     let poses: Vec<Pose> = manifest
@@ -310,11 +353,82 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
     for f in &failed {
         eprintln!("  {f}");
     }
+    super::calibrate_holder::print_truth_score(
+        ctx,
+        &scan,
+        &camera,
+        &manifest.frames,
+        &holder.spheres_mm,
+        &holder_desc,
+    );
     Ok(if failed.is_empty() {
         ExitCode::SUCCESS
     } else {
         ExitCode::FAILURE
     })
+}
+
+/// One pass of detection and pose fitting over every frame of a scan.
+struct Pass<'a> {
+    scan: &'a LoadedScan,
+    reader: &'a FrameReader,
+    camera: &'a Camera,
+    nominals: &'a [Pose],
+    options: &'a FrameOptions,
+}
+
+impl Pass<'_> {
+    /// Calibrates every frame with `holder`, drawing overlays into `overlays` if given.
+    fn run(
+        &self,
+        ctx: &Context,
+        holder: &HolderModel,
+        overlays: Option<&Path>,
+        label: &str,
+    ) -> anyhow::Result<Vec<FrameResult>> {
+        let n = self.scan.manifest.frames.len();
+        let bar = progress::bar(n as u64, label, ctx.quiet);
+        let results = (0..n)
+            .into_par_iter()
+            .map(|i| {
+                let out = match self.reader.read_frame(self.scan, i) {
+                    Ok(li) => {
+                        let nominal = &self.nominals[i];
+                        let (detections, fit) = calib::calibrate_frame(
+                            &li.image,
+                            self.camera,
+                            holder,
+                            nominal,
+                            self.options,
+                        );
+                        if let Some(dir) = overlays {
+                            let file = &self.scan.manifest.frames[i].file;
+                            let view = OverlayFrame {
+                                line_integrals: &li.image,
+                                nominal,
+                                detections: &detections,
+                                fit: &fit,
+                            };
+                            write_overlay(dir, file, i, self.camera, holder, &view)?;
+                        }
+                        FrameResult::Fitted(Box::new((detections, fit)))
+                    }
+                    Err(e) => FrameResult::Unreadable(format!("cannot read the frame ({e})")),
+                };
+                bar.inc(1);
+                Ok(out)
+            })
+            .collect::<anyhow::Result<_>>()?;
+        bar.finish_and_clear();
+        Ok(results)
+    }
+}
+
+fn count_ok(results: &[FrameResult]) -> usize {
+    results
+        .iter()
+        .filter(|r| matches!(r, FrameResult::Fitted(f) if f.1.status.is_ok()))
+        .count()
 }
 
 /// The joint refinement (`--refine`).
@@ -523,6 +637,9 @@ mod tests {
             median: false,
             export: Vec::new(),
             refine: Vec::new(),
+            holder: None,
+            no_refine_holder: false,
+            holder_out: None,
         }
     }
 

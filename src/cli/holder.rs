@@ -1,4 +1,5 @@
-//! `robct holder`: the helix fitted to the holder's spheres, and its STL mesh.
+//! `robct holder`: the helix fitted to the holder's spheres, its STL mesh, and the
+//! sphere-by-sphere comparison of two holders (`--compare cad.json as_built.json`).
 
 use crate::cli::Context;
 use crate::holder::{fit_helix, write_holder_stl, GraspedBase, Holder};
@@ -20,10 +21,73 @@ pub struct HolderArgs {
     /// Print the fit as a JSON object.
     #[arg(long)]
     pub json: bool,
+    /// Compare two holders sphere by sphere (e.g. the CAD model and the holder as built
+    /// that `robct calibrate` wrote): prints each sphere's displacement, with the
+    /// second holder's standard deviation where it has one.
+    #[arg(long, num_args = 2, value_names = ["CAD.json", "AS_BUILT.json"], conflicts_with_all = ["holder", "stl"])]
+    pub compare: Option<Vec<PathBuf>>,
+}
+
+/// `robct holder --compare a.json b.json`.
+fn compare(a_path: &std::path::Path, b_path: &std::path::Path, json: bool) -> anyhow::Result<()> {
+    let a = Holder::load(a_path)?;
+    let b = Holder::load(b_path)?;
+    let d = a
+        .displacements_mm(&b)
+        .with_context(|| format!("comparing {} with {}", a_path.display(), b_path.display()))?;
+    let norm = |v: &[f64; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    let norms: Vec<f64> = d.iter().map(norm).collect();
+    let std: Option<Vec<f64>> = b
+        .spheres_std_mm
+        .as_ref()
+        .map(|s| s.iter().map(norm).collect());
+    let median = crate::calib::score::quantile(&norms, 0.5);
+    let (max_i, max) = norms
+        .iter()
+        .copied()
+        .enumerate()
+        .fold((0, 0.0), |m, (i, v)| if v > m.1 { (i, v) } else { m });
+    if json {
+        let value = serde_json::json!({
+            "spheres": d.iter().enumerate().map(|(i, v)| serde_json::json!({
+                "index": i, "displacement_mm": v, "distance_mm": norms[i],
+                "std_mm": std.as_ref().map(|s| s[i]),
+            })).collect::<Vec<_>>(),
+            "median_mm": median, "max_mm": max, "max_index": max_i,
+        });
+        println!("{}", serde_json::to_string_pretty(&value)?);
+        return Ok(());
+    }
+    println!(
+        "sphere displacements from {} to {} (mm, holder frame):",
+        a_path.display(),
+        b_path.display()
+    );
+    println!("sphere       du        dv        dw   distance   std");
+    for (i, v) in d.iter().enumerate() {
+        let s = std
+            .as_ref()
+            .map_or("-".to_string(), |s| format!("{:.4}", s[i]));
+        println!(
+            "{i:>6} {:>9.4} {:>9.4} {:>9.4} {:>10.4} {s:>7}",
+            v[0], v[1], v[2], norms[i]
+        );
+    }
+    println!(
+        "median {:.1} µm, max {:.1} µm (sphere {max_i}), RMS {:.1} µm",
+        median * 1000.0,
+        max * 1000.0,
+        (norms.iter().map(|x| x * x).sum::<f64>() / norms.len().max(1) as f64).sqrt() * 1000.0
+    );
+    Ok(())
 }
 
 /// Runs `robct holder`.
 pub fn run(ctx: &Context, args: HolderArgs) -> anyhow::Result<ExitCode> {
+    if let Some(pair) = &args.compare {
+        compare(&pair[0], &pair[1], args.json)?;
+        return Ok(ExitCode::SUCCESS);
+    }
     let holder = match &args.holder {
         Some(path) => Holder::load(path)?,
         None => Holder::builtin(),

@@ -6,6 +6,7 @@
 
 pub mod bench;
 pub mod calibrate;
+mod calibrate_holder;
 pub mod demo;
 pub mod holder;
 pub mod plan;

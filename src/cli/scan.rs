@@ -117,6 +117,12 @@ pub struct ScanArgs {
     /// Rays per pixel along each axis for the sample.
     #[arg(long, default_value_t = 1)]
     pub sample_supersample: usize,
+    /// Simulate the holder as built: each sphere is rendered N(0, σ²) per axis (mm) away
+    /// from the position --holder (or the built-in holder) gives, seeded by --seed; scan.json
+    /// still names the CAD holder, truth.json records the rendered spheres under
+    /// "holder_as_built". A 3D-printed holder with hand-pressed spheres: about 0.06.
+    #[arg(long, default_value_t = 0.0, value_name = "SIGMA_MM")]
+    pub holder_error_mm: f64,
     /// Gaussian blur σ (pixels of the unbinned detector) for focal spot and detector.
     #[arg(long, default_value_t = 0.0)]
     pub blur_px: f64,
@@ -250,6 +256,7 @@ pub fn run(ctx: &Context, args: ScanArgs) -> anyhow::Result<ExitCode> {
         setup,
         holder,
         holder_ref,
+        holder_error_mm: args.holder_error_mm,
         sample,
         render: RenderOptions {
             supersample: args.supersample,

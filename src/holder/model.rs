@@ -43,6 +43,16 @@ pub struct Holder {
     pub attenuation_per_mm: HolderAttenuation,
     /// Sphere centres in the holder frame (mm), in helix order.
     pub spheres_mm: Vec<[f64; 3]>,
+    /// A holder refined from a scan ("as built"): each centre's standard deviation per
+    /// axis (mm); zero for a sphere that kept its CAD position.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub spheres_std_mm: Option<Vec<[f64; 3]>>,
+    /// A holder refined from a scan: the scan.json it came from.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub source_scan: Option<String>,
+    /// Other fields of the file (units, design helix, notes), kept when robct rewrites it.
+    #[serde(flatten)]
+    pub extra: serde_json::Map<String, serde_json::Value>,
 }
 
 impl Holder {
@@ -81,6 +91,18 @@ impl Holder {
         {
             return Err(Error::file(path, format!("spheres_mm[{i}] is not finite")));
         }
+        if let Some(std) = &self.spheres_std_mm {
+            if std.len() != self.spheres_mm.len() {
+                return Err(Error::file(
+                    path,
+                    format!(
+                        "spheres_std_mm has {} entries, spheres_mm {}",
+                        std.len(),
+                        self.spheres_mm.len()
+                    ),
+                ));
+            }
+        }
         if self.sphere_diameter_mm.is_nan() || self.sphere_diameter_mm <= 0.0 {
             return Err(Error::file(path, "sphere_diameter_mm must be positive"));
         }
@@ -106,6 +128,63 @@ impl Holder {
     pub fn sphere_radius_mm(&self) -> f64 {
         self.sphere_diameter_mm / 2.0
     }
+
+    /// This holder with its spheres moved to `spheres_mm` as built (with their standard
+    /// deviations), recording the scan they were refined from.
+    pub fn as_built(
+        &self,
+        spheres_mm: &[Point3<f64>],
+        spheres_std_mm: &[[f64; 3]],
+        source_scan: &str,
+    ) -> Holder {
+        let mut h = self.clone();
+        h.spheres_mm = spheres_mm.iter().map(|p| [p.x, p.y, p.z]).collect();
+        h.spheres_std_mm = Some(spheres_std_mm.to_vec());
+        h.source_scan = Some(source_scan.to_string());
+        h.name = Some(format!(
+            "{} (as built)",
+            self.name
+                .as_deref()
+                .unwrap_or("holder")
+                .trim_end_matches(" (as built)")
+        ));
+        h
+    }
+
+    /// A copy with every sphere moved by N(0, σ²) per axis (seeded): a simulated holder
+    /// as built, for a 3D-printed holder with hand-pressed spheres.
+    pub fn perturbed(&self, sigma_mm: f64, seed: u64) -> Result<Holder> {
+        use rand::SeedableRng;
+        use rand_distr::Distribution;
+        let normal = rand_distr::Normal::new(0.0, sigma_mm)
+            .map_err(|_| Error::invalid(format!("holder error {sigma_mm} mm: must be ≥ 0")))?;
+        let mut rng = rand::rngs::StdRng::seed_from_u64(seed ^ 0x401d_e12b_u64);
+        let mut h = self.clone();
+        for s in &mut h.spheres_mm {
+            for x in s.iter_mut() {
+                *x += normal.sample(&mut rng);
+            }
+        }
+        Ok(h)
+    }
+
+    /// Per-sphere displacement (mm) from `other` (same sphere order), or an error when the
+    /// two holders have different numbers of spheres.
+    pub fn displacements_mm(&self, other: &Holder) -> Result<Vec<[f64; 3]>> {
+        if self.spheres_mm.len() != other.spheres_mm.len() {
+            return Err(Error::invalid(format!(
+                "the holders have {} and {} spheres",
+                self.spheres_mm.len(),
+                other.spheres_mm.len()
+            )));
+        }
+        Ok(self
+            .spheres_mm
+            .iter()
+            .zip(&other.spheres_mm)
+            .map(|(a, b)| [b[0] - a[0], b[1] - a[1], b[2] - a[2]])
+            .collect())
+    }
 }
 
 #[cfg(test)]
@@ -117,6 +196,35 @@ mod tests {
         let h = Holder::builtin();
         assert_eq!(h.spheres_mm.len(), 50);
         assert!((h.sphere_radius_mm() - 0.339).abs() < 1e-12);
+    }
+
+    #[test]
+    fn as_built_holder_round_trips_with_its_std_and_keeps_other_fields() {
+        let cad = Holder::builtin();
+        let moved = cad.perturbed(0.06, 3).unwrap();
+        let d = cad.displacements_mm(&moved).unwrap();
+        let rms = (d.iter().flatten().map(|x| x * x).sum::<f64>() / 150.0).sqrt();
+        assert!((rms - 0.06).abs() < 0.015, "{rms}");
+        let built = cad.as_built(
+            &moved.sphere_centres(),
+            &vec![[0.002; 3]; 50],
+            "scan/scan.json",
+        );
+        let text = serde_json::to_string(&built).unwrap();
+        let back = Holder::from_json_str(&text, Path::new("as_built.json")).unwrap();
+        assert_eq!(back, built);
+        assert!(
+            back.extra.contains_key("design_helix"),
+            "{:?}",
+            back.extra.keys()
+        );
+        assert_eq!(back.source_scan.as_deref(), Some("scan/scan.json"));
+        let mut bad = built.clone();
+        bad.spheres_std_mm = Some(vec![[0.0; 3]; 3]);
+        let err = Holder::from_json_str(&serde_json::to_string(&bad).unwrap(), Path::new("b.json"))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("spheres_std_mm"), "{err}");
     }
 
     #[test]

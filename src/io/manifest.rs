@@ -322,9 +322,43 @@ impl LoadedCalibration {
 /// `truth.json`: the true holder pose of each frame, keyed by file name.
 pub type Truth = BTreeMap<String, PoseJson>;
 
-/// Reads a `truth.json`.
+/// The key of truth.json under which a simulated scan records the holder as built (the
+/// sphere centres it rendered). Frames are TIFF files (`….tif`), so no frame's file name
+/// can equal it; readers of the per-frame poses skip it.
+pub const TRUTH_HOLDER_KEY: &str = "holder_as_built";
+
+/// The holder as built that a simulated scan rendered (truth.json's [`TRUTH_HOLDER_KEY`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TruthHolder {
+    /// The sphere centres rendered (holder frame, mm).
+    pub spheres_mm: Vec<[f64; 3]>,
+    /// σ per axis of their error from the CAD model (mm).
+    pub holder_error_mm: f64,
+}
+
+/// Reads the per-frame poses of a `truth.json` (its holder entry, if any, is skipped).
 pub fn load_truth(path: &Path) -> Result<Truth> {
-    parse_json(path, "truth file")
+    let mut all: BTreeMap<String, serde_json::Value> = parse_json(path, "truth file")?;
+    all.remove(TRUTH_HOLDER_KEY);
+    all.into_iter()
+        .map(|(file, v)| {
+            let pose = serde_json::from_value(v)
+                .map_err(|e| Error::file(path, format!("\"{file}\" is not a pose: {e}")))?;
+            Ok((file, pose))
+        })
+        .collect()
+}
+
+/// The holder as built recorded in a `truth.json`, if the scan simulated one.
+pub fn load_truth_holder(path: &Path) -> Result<Option<TruthHolder>> {
+    let mut all: BTreeMap<String, serde_json::Value> = parse_json(path, "truth file")?;
+    all.remove(TRUTH_HOLDER_KEY)
+        .map(|v| {
+            serde_json::from_value(v).map_err(|e| {
+                Error::file(path, format!("\"{TRUTH_HOLDER_KEY}\" is not a holder: {e}"))
+            })
+        })
+        .transpose()
 }
 
 /// A path to `target` written relative to folder `from_dir` when both are relative or share

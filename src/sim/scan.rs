@@ -12,7 +12,7 @@ use super::Sample;
 use crate::error::{Error, Result};
 use crate::geometry::{Pose, Setup};
 use crate::holder::Holder;
-use crate::io::manifest::{HolderRef, ScanFrame, ScanManifest, Truth};
+use crate::io::manifest::{HolderRef, ScanFrame, ScanManifest, TruthHolder, TRUTH_HOLDER_KEY};
 use crate::io::tiff::write_tiff_u16;
 use crate::io::{write_json, Image};
 use indicatif::ProgressBar;
@@ -25,8 +25,11 @@ pub struct ScanSpec {
     /// The lab, with the physical detector (frames are binned by `render.bin`; scan.json
     /// records the binned detector).
     pub setup: Setup,
-    /// The holder to render.
+    /// The holder as drawn (CAD), which scan.json names.
     pub holder: Holder,
+    /// σ per axis (mm) of each sphere's error from the CAD position in the holder that is
+    /// rendered (a 3D-printed holder with hand-pressed spheres: ~0.06); 0 renders CAD.
+    pub holder_error_mm: f64,
     /// How scan.json names the holder (a path relative to the scan directory, or inline).
     pub holder_ref: HolderRef,
     /// What sits in the holder.
@@ -62,6 +65,10 @@ pub struct ScanOutput {
     pub true_poses: Vec<Pose>,
 }
 
+fn to_value<T: serde::Serialize>(v: &T) -> Result<serde_json::Value> {
+    serde_json::to_value(v).map_err(|e| Error::invalid(format!("truth.json: {e}")))
+}
+
 /// The file name of frame `index`.
 pub fn frame_file_name(index: usize) -> String {
     format!("frame_{index:04}.tif")
@@ -84,7 +91,14 @@ pub fn simulate_scan(
     }
     spec.exposure.validate()?;
     spec.setup.validate("setup")?;
-    let renderer = Renderer::new(Some(&spec.holder), spec.sample.clone(), spec.render)?;
+    if !(spec.holder_error_mm >= 0.0 && spec.holder_error_mm.is_finite()) {
+        return Err(Error::invalid(format!(
+            "holder error {} mm must be a finite value ≥ 0",
+            spec.holder_error_mm
+        )));
+    }
+    let as_built = spec.holder.perturbed(spec.holder_error_mm, spec.seed)?;
+    let renderer = Renderer::new(Some(&as_built), spec.sample.clone(), spec.render)?;
     let nominal: Vec<Pose> = frames.iter().map(|f| f.pose).collect();
     let true_poses = spec.placement.true_poses(&nominal, spec.seed);
     for (i, (nom, tru)) in nominal.iter().zip(&true_poses).enumerate() {
@@ -144,11 +158,18 @@ pub fn simulate_scan(
         &as_image(spec.exposure.dark(detector.cols, detector.rows)),
     )?;
 
-    let truth: Truth = true_poses
+    let mut truth: serde_json::Map<String, serde_json::Value> = true_poses
         .iter()
         .enumerate()
-        .map(|(i, p)| (frame_file_name(i), p.to_json()))
-        .collect();
+        .map(|(i, p)| Ok((frame_file_name(i), to_value(&p.to_json())?)))
+        .collect::<Result<_>>()?;
+    if spec.holder_error_mm > 0.0 {
+        let holder = TruthHolder {
+            spheres_mm: as_built.spheres_mm.clone(),
+            holder_error_mm: spec.holder_error_mm,
+        };
+        truth.insert(TRUTH_HOLDER_KEY.to_string(), to_value(&holder)?);
+    }
     write_json(&out.join("truth.json"), &truth)?;
 
     let manifest = ScanManifest {
@@ -200,6 +221,7 @@ mod tests {
             setup,
             holder: Holder::builtin(),
             holder_ref: HolderRef::Inline(Box::new(Holder::builtin())),
+            holder_error_mm: 0.0,
             sample: Sample::Analytic(AnalyticPhantom::walnut()),
             render: RenderOptions::default(),
             exposure: Exposure::default(),
