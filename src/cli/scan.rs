@@ -123,6 +123,10 @@ pub struct ScanArgs {
     /// "holder_as_built". A 3D-printed holder with hand-pressed spheres: about 0.06.
     #[arg(long, default_value_t = 0.0, value_name = "SIGMA_MM")]
     pub holder_error_mm: f64,
+    /// Seed of the holder-as-built error (default: --seed); the same value simulates the
+    /// same physical holder in another scan.
+    #[arg(long)]
+    pub holder_seed: Option<u64>,
     /// Gaussian blur σ (pixels of the unbinned detector) for focal spot and detector.
     #[arg(long, default_value_t = 0.0)]
     pub blur_px: f64,
@@ -257,6 +261,7 @@ pub fn run(ctx: &Context, args: ScanArgs) -> anyhow::Result<ExitCode> {
         holder,
         holder_ref,
         holder_error_mm: args.holder_error_mm,
+        holder_seed: args.holder_seed,
         sample,
         render: RenderOptions {
             supersample: args.supersample,

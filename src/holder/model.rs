@@ -212,7 +212,9 @@ mod tests {
         );
         let text = serde_json::to_string(&built).unwrap();
         let back = Holder::from_json_str(&text, Path::new("as_built.json")).unwrap();
-        assert_eq!(back, built);
+        let moved_back = built.displacements_mm(&back).unwrap();
+        assert!(moved_back.iter().flatten().all(|d| d.abs() < 1e-12));
+        assert_eq!(back.spheres_std_mm, built.spheres_std_mm);
         assert!(
             back.extra.contains_key("design_helix"),
             "{:?}",

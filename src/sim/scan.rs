@@ -30,6 +30,9 @@ pub struct ScanSpec {
     /// σ per axis (mm) of each sphere's error from the CAD position in the holder that is
     /// rendered (a 3D-printed holder with hand-pressed spheres: ~0.06); 0 renders CAD.
     pub holder_error_mm: f64,
+    /// Seeds the holder-as-built error (the same seed is the same physical holder in
+    /// another scan); `None` uses `seed`.
+    pub holder_seed: Option<u64>,
     /// How scan.json names the holder (a path relative to the scan directory, or inline).
     pub holder_ref: HolderRef,
     /// What sits in the holder.
@@ -97,7 +100,9 @@ pub fn simulate_scan(
             spec.holder_error_mm
         )));
     }
-    let as_built = spec.holder.perturbed(spec.holder_error_mm, spec.seed)?;
+    let as_built = spec
+        .holder
+        .perturbed(spec.holder_error_mm, spec.holder_seed.unwrap_or(spec.seed))?;
     let renderer = Renderer::new(Some(&as_built), spec.sample.clone(), spec.render)?;
     let nominal: Vec<Pose> = frames.iter().map(|f| f.pose).collect();
     let true_poses = spec.placement.true_poses(&nominal, spec.seed);
@@ -222,6 +227,7 @@ mod tests {
             holder: Holder::builtin(),
             holder_ref: HolderRef::Inline(Box::new(Holder::builtin())),
             holder_error_mm: 0.0,
+            holder_seed: None,
             sample: Sample::Analytic(AnalyticPhantom::walnut()),
             render: RenderOptions::default(),
             exposure: Exposure::default(),
