@@ -205,9 +205,24 @@ pub fn run(ctx: &Context, args: DemoArgs) -> anyhow::Result<ExitCode> {
         sizes.error_mm.to_string(),
         "--error-deg".into(),
         sizes.error_deg.to_string(),
+        // A lab's holder as built: its spheres sit ~0.1 mm off the CAD model.
+        "--holder-error-mm".into(),
+        HOLDER_ERROR_MM.to_string(),
     ]);
     argv.extend(threads.iter().cloned());
     stage(ctx, &mut times, "scan", &argv)?;
+
+    // 4a. Calibrate with the CAD holder as it is, for comparison.
+    let calibration_cad = dir.join("calibration_cad_holder.json");
+    let mut argv = vec![
+        "calibrate".into(),
+        s(&scan),
+        "--no-refine-holder".into(),
+        "--out".into(),
+        s(&calibration_cad),
+    ];
+    argv.extend(threads.iter().cloned());
+    stage(ctx, &mut times, "calibrate (CAD holder)", &argv)?;
 
     // 4. Calibrate (a failed frame is reported and keeps its nominal pose).
     let calibration = dir.join("calibration.json");
@@ -325,6 +340,16 @@ pub fn run(ctx: &Context, args: DemoArgs) -> anyhow::Result<ExitCode> {
             pose_error_p95_um: quantile(&errors_um, 0.95),
         });
     }
+    let calibration_rows = [
+        ("CAD holder as drawn (--no-refine-holder)", &calibration_cad),
+        (
+            "holder as built, refined across the scan (default)",
+            &calibration,
+        ),
+    ]
+    .iter()
+    .map(|(label, path)| calibration_row(label, path, &truth, &camera, &pose_grid))
+    .collect::<anyhow::Result<Vec<_>>>()?;
     let refs: Vec<&crate::geometry::Volume> = volumes.iter().chain([&phantom]).collect();
     write_side_by_side(&dir.join("figure_slices.png"), &refs, 3)?;
     let total_s = total.elapsed().as_secs_f64();
@@ -342,10 +367,15 @@ pub fn run(ctx: &Context, args: DemoArgs) -> anyhow::Result<ExitCode> {
             "volume_size": sizes.volume, "voxel_mm": sizes.voxel_mm, "iterations": sizes.iterations,
             "reconstruction_bin": sizes.recon_bin, "error_mm": sizes.error_mm, "error_deg": sizes.error_deg,
             "mask": {"radius_mm": mask_radius_mm, "height_mm": holder.cylinder.height_mm},
-            "rows": rows,
+            "rows": rows, "holder_error_mm": HOLDER_ERROR_MM, "calibration": calibration_rows,
         }),
     )?;
-    let table = table_markdown(&rows);
+    let table = format!(
+        "{}\n\nCalibration (holder spheres simulated N(0, {HOLDER_ERROR_MM} mm) per axis off the CAD model; \
+         pose errors over the holder interior, µm; aligned: one common rigid correction removed):\n\n{}",
+        table_markdown(&rows),
+        calibration_markdown(&calibration_rows)
+    );
     let timing = timing_markdown(&times);
     let coverage = if requested as usize > frames {
         format!(
@@ -375,6 +405,75 @@ pub fn run(ctx: &Context, args: DemoArgs) -> anyhow::Result<ExitCode> {
         done.join("report.md").display()
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// σ per axis (mm) of the simulated holder as built (a 3D-printed holder with spheres
+/// pressed in by hand).
+const HOLDER_ERROR_MM: f64 = 0.06;
+
+/// One calibration scored against the truth.
+#[derive(Debug, Clone, serde::Serialize)]
+struct CalibrationRow {
+    holder: String,
+    frames_ok: usize,
+    frames: usize,
+    raw_median_um: f64,
+    raw_p95_um: f64,
+    aligned_median_um: f64,
+    aligned_p95_um: f64,
+}
+
+fn calibration_row(
+    label: &str,
+    path: &Path,
+    truth: &crate::io::manifest::Truth,
+    camera: &Camera,
+    grid: &[nalgebra::Point3<f64>],
+) -> anyhow::Result<CalibrationRow> {
+    let cal = LoadedCalibration::load(path)?;
+    let (calibrated, true_poses): (Vec<Pose>, Vec<Pose>) = cal
+        .manifest
+        .frames
+        .iter()
+        .filter(|f| f.is_ok())
+        .filter_map(|f| {
+            Some((
+                Pose::from_json(&f.pose),
+                Pose::from_json(truth.get(&f.file)?),
+            ))
+        })
+        .unzip();
+    let (raw, aligned) =
+        crate::calib::score::raw_and_aligned_um(camera, grid, &calibrated, &true_poses);
+    Ok(CalibrationRow {
+        holder: label.to_string(),
+        frames_ok: calibrated.len(),
+        frames: cal.manifest.frames.len(),
+        raw_median_um: quantile(&raw, 0.5),
+        raw_p95_um: quantile(&raw, 0.95),
+        aligned_median_um: quantile(&aligned, 0.5),
+        aligned_p95_um: quantile(&aligned, 0.95),
+    })
+}
+
+fn calibration_markdown(rows: &[CalibrationRow]) -> String {
+    let mut out = String::from(
+        "| holder model | frames ok | raw median | raw p95 | aligned median | aligned p95 |\n|---|---|---|---|---|---|\n",
+    );
+    for r in rows {
+        let _ = writeln!(
+            out,
+            "| {} | {} / {} | {:.1} | {:.1} | {:.1} | {:.1} |",
+            r.holder,
+            r.frames_ok,
+            r.frames,
+            r.raw_median_um,
+            r.raw_p95_um,
+            r.aligned_median_um,
+            r.aligned_p95_um
+        );
+    }
+    out
 }
 
 /// Keeps the overlay of the first frame only (the report shows one; a folder of hundreds
