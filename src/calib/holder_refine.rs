@@ -231,6 +231,14 @@ struct Normal {
     weighted_sq: f64,
 }
 
+/// One solved step: pose steps, sphere steps (free spheres, 3 each) and the inverse of
+/// the constrained sphere system.
+struct Solution {
+    poses: Vec<Vector6<f64>>,
+    spheres: DVector<f64>,
+    covariance: DMatrix<f64>,
+}
+
 /// The problem: the camera, the CAD spheres, the free-sphere numbering and the gauge.
 struct Problem<'a> {
     camera: &'a Camera,
@@ -283,11 +291,7 @@ impl Problem<'_> {
 
     /// The damped, gauge-constrained step (pose steps, sphere steps) and, undamped, the
     /// inverse of the constrained sphere system (the sphere covariance up to σ²).
-    fn solve(
-        &self,
-        n: &Normal,
-        mu: f64,
-    ) -> Option<(Vec<Vector6<f64>>, DVector<f64>, DMatrix<f64>)> {
+    fn solve(&self, n: &Normal, mu: f64) -> Option<Solution> {
         let ns = 3 * self.n_free();
         let mut s = DMatrix::<f64>::zeros(ns, ns);
         let mut rhs = DVector::<f64>::zeros(ns);
@@ -345,7 +349,11 @@ impl Problem<'_> {
             })
             .collect();
         let covariance = inverse.view((0, 0), (ns, ns)).into_owned();
-        Some((poses, dp, covariance))
+        Some(Solution {
+            poses,
+            spheres: dp,
+            covariance,
+        })
     }
 
     fn apply(
@@ -463,7 +471,12 @@ pub fn refine_holder(
             let mut accepted = false;
             let mut converged = false;
             for _ in 0..12 {
-                let Some((steps, dp, _)) = problem.solve(&normal, mu) else {
+                let Some(Solution {
+                    poses: steps,
+                    spheres: dp,
+                    ..
+                }) = problem.solve(&normal, mu)
+                else {
                     mu *= 10.0;
                     continue;
                 };
@@ -486,9 +499,10 @@ pub fn refine_holder(
         }
     }
     let normal = problem.normal(&spheres, &poses, k);
-    let (_, _, covariance) = problem
+    let covariance = problem
         .solve(&normal, 0.0)
-        .ok_or_else(|| Error::invalid("the holder refinement's system is singular"))?;
+        .ok_or_else(|| Error::invalid("the holder refinement's system is singular"))?
+        .covariance;
     let dof = (2 * observations)
         .saturating_sub(6 * frames.len() + 3 * n_free - 7)
         .max(1) as f64;
