@@ -16,6 +16,7 @@ pub mod holder_refine;
 pub mod overlay;
 pub mod preprocess;
 pub mod refine;
+pub mod report;
 pub mod score;
 pub mod sphere_model;
 pub mod tube;

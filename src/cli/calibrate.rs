@@ -2,7 +2,8 @@
 //! [--cost spheres|helix] [--median] [--export rtk geometry.xml] [--export astra vectors.txt]
 //! [--refine sdd[,principal]]`:
 //! detects the holder's spheres in every frame, fits each frame's pose, writes
-//! calibration.json (FORMATS.md), optional overlays and exports. Exits non-zero when any
+//! calibration.json (FORMATS.md), its report figure (calibration.png beside it), optional
+//! overlays and exports. Exits non-zero when any
 //! frame failed, after writing everything.
 
 use super::Context;
@@ -192,6 +193,7 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
     let mut holder = HolderModel::new(&holder_desc);
     let setup = scan.manifest.setup.clone();
     let camera = Camera::new(&setup);
+    check_outputs(args, &scan)?;
     let nominals = nominal_poses(ctx, &scan)?;
     let reader = FrameReader::new(&scan)?;
     let mut options = FrameOptions {
@@ -221,7 +223,7 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
         options: &options,
     };
     let first_overlays = args.overlays.as_deref().filter(|_| overlays_drawn);
-    let results = pass.run(ctx, &holder, first_overlays, "calibrate")?;
+    let results = pass.run(ctx, &holder, first_overlays, FIRST_PASS)?;
     let out_dir = match args.out.parent() {
         Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
         _ => PathBuf::from("."),
@@ -327,6 +329,10 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
         extra,
     };
     crate::io::write_json(&args.out, &manifest)?;
+    let report = calib::report::report_path(&args.out);
+    let title = format!("{} (scan {})", args.out.display(), manifest.scan);
+    let figure = calib::report::calibration_report(&manifest, &options.fit, &title);
+    crate::io::png::write_rgb_png(&report, &figure)?;
     let poses: Vec<Pose> = manifest
         .frames
         .iter()
@@ -344,10 +350,11 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
     progress::info(
         ctx.quiet,
         format!(
-            "{n} frames: {} ok, {} failed; wrote {}",
+            "{n} frames: {} ok, {} failed; wrote {} and its report figure {}",
             n - failed.len(),
             failed.len(),
-            args.out.display()
+            args.out.display(),
+            report.display()
         ),
     );
     for f in &failed {
@@ -364,9 +371,12 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
     Ok(if failed.is_empty() {
         ExitCode::SUCCESS
     } else {
-        ExitCode::FAILURE
+        super::frames_failed()
     })
 }
+
+/// The label of the first pass over the frames (which also reports clamped pixels).
+const FIRST_PASS: &str = "calibrate";
 
 /// One pass of detection and pose fitting over every frame of a scan.
 struct Pass<'a> {
@@ -388,10 +398,11 @@ impl Pass<'_> {
     ) -> anyhow::Result<Vec<FrameResult>> {
         let n = self.scan.manifest.frames.len();
         let bar = progress::bar(n as u64, label, ctx.quiet);
+        let clamped = crate::io::frames::ClampedTally::default();
         let results = (0..n)
             .into_par_iter()
             .map(|i| {
-                let out = match self.reader.read_frame(self.scan, i) {
+                let out = match self.reader.read_frame_counted(self.scan, i, &clamped) {
                     Ok(li) => {
                         let nominal = &self.nominals[i];
                         let (detections, fit) = calib::calibrate_frame(
@@ -420,6 +431,9 @@ impl Pass<'_> {
             })
             .collect::<anyhow::Result<_>>()?;
         bar.finish_and_clear();
+        if let (Some(warning), true) = (clamped.warning(), label == FIRST_PASS) {
+            eprintln!("{warning}");
+        }
         Ok(results)
     }
 }
@@ -429,6 +443,36 @@ fn count_ok(results: &[FrameResult]) -> usize {
         .iter()
         .filter(|r| matches!(r, FrameResult::Fitted(f) if f.1.status.is_ok()))
         .count()
+}
+
+/// Refuses, before any work, outputs that are folders, lie in missing folders, or are one
+/// of the scan's files (`--out scan/scan.json` would replace the manifest).
+fn check_outputs(args: &CalibrateArgs, scan: &LoadedScan) -> anyhow::Result<()> {
+    let mut outputs = vec![(args.out.as_path(), "--out")];
+    outputs.extend(
+        args.export
+            .chunks(2)
+            .map(|pair| (Path::new(&pair[1]), "--export")),
+    );
+    let inputs = scan.input_files();
+    if let Some(dir) = &args.overlays {
+        // Overlay PNGs are named after the frames; they must not land on an input either.
+        let pngs: Vec<PathBuf> = scan
+            .manifest
+            .frames
+            .iter()
+            .filter_map(|f| {
+                Path::new(&f.file)
+                    .with_extension("png")
+                    .file_name()
+                    .map(|n| dir.join(n))
+            })
+            .collect();
+        let pngs: Vec<(&Path, &str)> = pngs.iter().map(|p| (p.as_path(), "--overlays")).collect();
+        crate::io::outputs::check_not_inputs(&pngs, &inputs)?;
+    }
+    crate::io::outputs::check_file_outputs(&outputs, &inputs)?;
+    Ok(())
 }
 
 /// The joint refinement (`--refine`).
@@ -601,6 +645,19 @@ fn write_overlay(
     let radius_px =
         holder.sphere_radius_mm * camera.px_per_mm_at(frame.nominal.translation_mm().z.max(1.0));
     let calibrated = frame.fit.status.is_ok().then_some(&frame.fit.pose);
+    let fit = frame.fit;
+    let status = match calibrated {
+        Some(_) => format!(
+            "ok · {} of {} detections matched · RMS {:.3} px",
+            fit.spheres_matched, fit.circles_detected, fit.rms_reprojection_px
+        ),
+        None => fit.status.as_string(),
+    };
+    let caption = calib::overlay::Caption {
+        frame: &format!("frame {index} · {file}"),
+        status: &status,
+        ok: calibrated.is_some(),
+    };
     let img = calib::overlay::overlay(
         frame.line_integrals,
         camera,
@@ -609,6 +666,7 @@ fn write_overlay(
         frame.nominal,
         calibrated,
         radius_px,
+        &caption,
     );
     let stem = Path::new(file).file_stem().map_or_else(
         || format!("frame_{index:04}"),
@@ -716,7 +774,7 @@ mod tests {
             vec.display().to_string(),
         ];
         let code = run(&Context { quiet: true }, a).unwrap();
-        assert_eq!(code, ExitCode::FAILURE);
+        assert_eq!(code, crate::cli::frames_failed());
         let cal = LoadedCalibration::load(&out).unwrap();
         let status: Vec<&str> = cal
             .manifest
