@@ -14,7 +14,7 @@ use super::Sample;
 use crate::error::{Error, Result};
 use crate::geometry::{Pose, Setup};
 use crate::holder::Holder;
-use crate::io::manifest::{HolderRef, ScanFrame, ScanManifest};
+use crate::io::manifest::{HolderRef, ScanFrame, ScanManifest, TruthHolder, TRUTH_HOLDER_KEY};
 use crate::io::staging::StagingDir;
 use crate::io::tiff::write_frame_u16;
 use crate::io::{write_json, Image};
@@ -30,8 +30,14 @@ pub struct ScanSpec {
     /// The lab, with the physical detector (frames are binned by `render.bin`; scan.json
     /// records the binned detector).
     pub setup: Setup,
-    /// The holder to render.
+    /// The holder as drawn (CAD), which scan.json names.
     pub holder: Holder,
+    /// σ per axis (mm) of each sphere's error from the CAD position in the holder that is
+    /// rendered (a 3D-printed holder with hand-pressed spheres: ~0.06); 0 renders CAD.
+    pub holder_error_mm: f64,
+    /// Seeds the holder-as-built error (the same seed is the same physical holder in
+    /// another scan); `None` uses `seed`.
+    pub holder_seed: Option<u64>,
     /// How scan.json names the holder (a path relative to the scan directory, or inline).
     pub holder_ref: HolderRef,
     /// What sits in the holder.
@@ -68,6 +74,10 @@ pub struct ScanOutput {
     pub manifest: ScanManifest,
     /// The true holder pose of each frame (also in `truth.json`).
     pub true_poses: Vec<Pose>,
+}
+
+fn to_value<T: serde::Serialize>(v: &T) -> Result<serde_json::Value> {
+    serde_json::to_value(v).map_err(|e| Error::invalid(format!("truth.json: {e}")))
 }
 
 /// Bytes a simulated frame needs per physical detector pixel while it renders (the f64
@@ -145,7 +155,16 @@ pub fn simulate_scan(
     }
     spec.exposure.validate()?;
     spec.setup.validate("setup")?;
-    let renderer = Renderer::new(Some(&spec.holder), spec.sample.clone(), spec.render)?;
+    if !(spec.holder_error_mm >= 0.0 && spec.holder_error_mm.is_finite()) {
+        return Err(Error::invalid(format!(
+            "holder error {} mm must be a finite value ≥ 0",
+            spec.holder_error_mm
+        )));
+    }
+    let as_built = spec
+        .holder
+        .perturbed(spec.holder_error_mm, spec.holder_seed.unwrap_or(spec.seed))?;
+    let renderer = Renderer::new(Some(&as_built), spec.sample.clone(), spec.render)?;
     let nominal: Vec<Pose> = frames.iter().map(|f| f.pose).collect();
     let true_poses = true_poses_of(spec, frames)?;
     for (i, (nom, tru)) in nominal.iter().zip(&true_poses).enumerate() {
@@ -227,6 +246,13 @@ pub fn simulate_scan(
                 .map_err(|e| Error::invalid(format!("kinematic error record: {e}")))?,
         );
     }
+    if spec.holder_error_mm > 0.0 {
+        let holder = TruthHolder {
+            spheres_mm: as_built.spheres_mm.clone(),
+            holder_error_mm: spec.holder_error_mm,
+        };
+        truth.insert(TRUTH_HOLDER_KEY.to_string(), to_value(&holder)?);
+    }
     write_json(&dir.join("truth.json"), &truth)?;
 
     let manifest = ScanManifest {
@@ -303,6 +329,8 @@ mod tests {
             setup,
             holder: Holder::builtin(),
             holder_ref: HolderRef::Inline(Box::new(Holder::builtin())),
+            holder_error_mm: 0.0,
+            holder_seed: None,
             sample: Sample::Analytic(AnalyticPhantom::walnut()),
             render: RenderOptions::default(),
             exposure: Exposure::default(),
