@@ -303,10 +303,11 @@ fn demo_table_and_report_agree_with_the_files_it_writes() {
         metrics["mask"]["height_mm"].as_f64().unwrap(),
     );
     let rows = metrics["rows"].as_array().unwrap();
-    assert_eq!(rows.len(), 3);
+    // Three pose sets, each by the default and by plain CG.
+    assert_eq!(rows.len(), 6);
     for row in rows {
         let name = row["name"].as_str().unwrap();
-        let volume = mhd::read_volume(&out_dir.join(format!("vol_{name}.raw"))).unwrap();
+        let volume = mhd::read_volume(&out_dir.join(row["volume_file"].as_str().unwrap())).unwrap();
         let scores = robct::eval::compare(&volume, &phantom, &mask);
         let psnr = row["psnr_db"].as_f64().unwrap();
         assert!(
@@ -317,7 +318,8 @@ fn demo_table_and_report_agree_with_the_files_it_writes() {
         assert!((scores.rmse - row["rmse_per_mm"].as_f64().unwrap()).abs() < 1e-12);
         assert!((scores.ssim - row["ssim"].as_f64().unwrap()).abs() < 1e-9);
         let line = format!(
-            "| {name} | {} | {:.5} | {psnr:.2} | {:.4} |",
+            "| {name} | {} | {} | {:.5} | {psnr:.2} | {:.4} |",
+            row["method"].as_str().unwrap(),
             row["poses"].as_str().unwrap(),
             scores.rmse,
             scores.ssim

@@ -164,3 +164,95 @@ fn refuses_bad_input_naming_the_culprit() {
     let calibration = write_scene(dir.path());
     assert_refused(dir.path(), &calibration, "6000", "available");
 }
+
+fn reconstruct_with(calibration: &Path, out: &Path, extra: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_robct"))
+        .args([
+            "reconstruct",
+            "--quiet",
+            "--voxel-mm",
+            "1.0",
+            "--size",
+            "16",
+        ])
+        .arg("--calibration")
+        .arg(calibration)
+        .arg("--out")
+        .arg(out)
+        .args(extra)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn bad_solver_flags_are_refused_naming_the_flag() {
+    let dir = tempfile::tempdir().unwrap();
+    let calibration = write_scene(dir.path());
+    let out = dir.path().join("vol.raw");
+    for (extra, flag) in [
+        (&["--solver", "cg", "--lambda", "-1"][..], "--lambda"),
+        (&["--solver", "cg", "--gamma", "-0.5"][..], "--gamma"),
+        (&["--iterations", "0"][..], "--iterations"),
+        (&["--iterations", "-3"][..], "--iterations"),
+        (&["--tv-weight", "-2"][..], "--tv-weight"),
+        (&["--lambda", "1"][..], "--lambda"),
+        (&["--weights", "counts"][..], "--weights"),
+    ] {
+        let result = reconstruct_with(&calibration, &out, extra);
+        let stderr = String::from_utf8_lossy(&result.stderr);
+        assert!(!result.status.success(), "{extra:?} accepted: {stderr}");
+        assert!(
+            stderr.contains(flag),
+            "{extra:?}: message lacks {flag}: {stderr}"
+        );
+        assert!(!out.exists(), "{extra:?}: partial vol.raw left behind");
+    }
+}
+
+#[test]
+fn counts_scans_are_weighted_by_default_and_the_choice_is_recorded() {
+    // The ball scene as counts: I = 4000 exp(-p) over a dark of 100 (noise-free).
+    let dir = tempfile::tempdir().unwrap();
+    let calibration = write_scene(dir.path());
+    let scan_dir = dir.path().join("scan");
+    for i in 0..FRAMES {
+        let path = scan_dir.join(format!("frame_{i:04}.tif"));
+        let line = robct::io::tiff::read_tiff(&path).unwrap();
+        let mut counts = line.clone();
+        for v in &mut counts.data {
+            *v = (100.0 + 4000.0 * (-*v).exp()).round();
+        }
+        robct::io::tiff::write_tiff_u16(&path, &counts).unwrap();
+    }
+    for (name, value) in [("flat.tif", 4100.0), ("dark.tif", 100.0)] {
+        let image = Image::filled(DETECTOR_PX, DETECTOR_PX, value);
+        robct::io::tiff::write_tiff_u16(&scan_dir.join(name), &image).unwrap();
+    }
+    let scan_path = scan_dir.join("scan.json");
+    let mut scan: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&scan_path).unwrap()).unwrap();
+    scan["values"] = json!("counts");
+    scan["flat"] = json!("flat.tif");
+    scan["dark"] = json!("dark.tif");
+    std::fs::write(&scan_path, scan.to_string()).unwrap();
+    let out = dir.path().join("vol.raw");
+    for (extra, weights) in [(&[][..], "counts"), (&["--weights", "none"][..], "none")] {
+        let result = reconstruct_with(&calibration, &out, extra);
+        let stderr = String::from_utf8_lossy(&result.stderr);
+        assert!(result.status.success(), "{stderr}");
+        let sidecar: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.path().join("vol.json")).unwrap())
+                .unwrap();
+        assert_eq!(sidecar["method"], "tv", "{sidecar}");
+        assert_eq!(sidecar["weights"], weights, "{sidecar}");
+        assert!(
+            sidecar["parameters"]["mu"].as_f64().unwrap() > 0.0,
+            "{sidecar}"
+        );
+        assert!(!sidecar["reasons"].as_array().unwrap().is_empty());
+        let volume = robct::io::mhd::read_volume(&dir.path().join("vol.mhd")).unwrap();
+        let g = volume.grid;
+        let centre = (volume.data[g.index(7, 7, 7)] + volume.data[g.index(8, 8, 8)]) / 2.0;
+        assert!((centre - 0.02).abs() < 0.004, "{weights}: centre {centre}");
+    }
+}

@@ -104,6 +104,8 @@ impl Sizes {
 #[derive(Debug, Clone, serde::Serialize)]
 struct Row {
     name: &'static str,
+    method: &'static str,
+    volume_file: String,
     poses: &'static str,
     rmse_per_mm: f64,
     psnr_db: f64,
@@ -254,31 +256,49 @@ pub fn run(ctx: &Context, args: DemoArgs) -> anyhow::Result<ExitCode> {
         "{},{},{}",
         sizes.volume[0], sizes.volume[1], sizes.volume[2]
     );
+    // Each pose set twice: the default reconstruction (after) and the plain CG the demo
+    // ran before the automatic TV default (before), so the report shows what it gained.
+    let before_iterations = sizes.iterations.to_string();
+    let methods: [(&str, &str, Vec<String>); 2] = [
+        ("", "default (TV, automatic)", Vec::new()),
+        (
+            "_cg",
+            "before: plain CG",
+            vec![
+                "--solver".into(),
+                "cg".into(),
+                "--iterations".into(),
+                before_iterations,
+            ],
+        ),
+    ];
     let mut volumes = Vec::new();
     for (name, _, poses) in &variants {
-        let out = dir.join(format!("vol_{name}.raw"));
-        let mut argv = vec![
-            "reconstruct".into(),
-            "--calibration".into(),
-            s(poses),
-            "--out".into(),
-            s(&out),
-        ];
-        argv.extend([
-            "--size".into(),
-            size.clone(),
-            "--voxel-mm".into(),
-            sizes.voxel_mm.to_string(),
-        ]);
-        argv.extend([
-            "--iterations".into(),
-            sizes.iterations.to_string(),
-            "--bin".into(),
-            sizes.recon_bin.to_string(),
-        ]);
-        argv.extend(threads.iter().cloned());
-        stage(ctx, &mut times, &format!("reconstruct ({name})"), &argv)?;
-        volumes.push(mhd::read_volume(&out)?);
+        for (suffix, _, method_args) in &methods {
+            let out = dir.join(format!("vol_{name}{suffix}.raw"));
+            let mut argv = vec![
+                "reconstruct".into(),
+                "--calibration".into(),
+                s(poses),
+                "--out".into(),
+                s(&out),
+                "--size".into(),
+                size.clone(),
+                "--voxel-mm".into(),
+                sizes.voxel_mm.to_string(),
+                "--bin".into(),
+                sizes.recon_bin.to_string(),
+            ];
+            argv.extend(method_args.iter().cloned());
+            argv.extend(threads.iter().cloned());
+            stage(
+                ctx,
+                &mut times,
+                &format!("reconstruct ({name}{suffix})"),
+                &argv,
+            )?;
+            volumes.push(mhd::read_volume(&out)?);
+        }
     }
 
     // 6. Score against the phantom inside the holder.
@@ -293,7 +313,10 @@ pub fn run(ctx: &Context, args: DemoArgs) -> anyhow::Result<ExitCode> {
     let camera = Camera::new(&loaded.manifest.setup);
     let pose_grid = interior_grid();
     let mut rows = Vec::new();
-    for ((name, label, poses), volume) in variants.iter().zip(&volumes) {
+    let runs = variants
+        .iter()
+        .flat_map(|v| methods.iter().map(move |m| (v, m.0, m.1)));
+    for (((name, label, poses), suffix, method), volume) in runs.zip(&volumes) {
         let Scores {
             rmse,
             psnr_db,
@@ -317,6 +340,8 @@ pub fn run(ctx: &Context, args: DemoArgs) -> anyhow::Result<ExitCode> {
             .collect();
         rows.push(Row {
             name,
+            method,
+            volume_file: format!("vol_{name}{suffix}.raw"),
             poses: label,
             rmse_per_mm: rmse,
             psnr_db,
@@ -325,7 +350,7 @@ pub fn run(ctx: &Context, args: DemoArgs) -> anyhow::Result<ExitCode> {
             pose_error_p95_um: quantile(&errors_um, 0.95),
         });
     }
-    let refs: Vec<&crate::geometry::Volume> = volumes.iter().chain([&phantom]).collect();
+    let refs: Vec<&crate::geometry::Volume> = volumes.iter().step_by(2).chain([&phantom]).collect();
     write_side_by_side(&dir.join("figure_slices.png"), &refs, 3)?;
     let total_s = total.elapsed().as_secs_f64();
     times.push(("total".into(), total_s));
@@ -394,13 +419,14 @@ fn keep_first_overlay(dir: &Path) -> anyhow::Result<()> {
 
 fn table_markdown(rows: &[Row]) -> String {
     let mut t = String::from(
-        "| reconstruction | poses | RMSE (1/mm) | PSNR (dB) | SSIM | pose error median (µm) | p95 (µm) |\n|---|---|---|---|---|---|---|\n",
+        "| reconstruction | method | poses | RMSE (1/mm) | PSNR (dB) | SSIM | pose error median (µm) | p95 (µm) |\n|---|---|---|---|---|---|---|---|\n",
     );
     for r in rows {
         let _ = writeln!(
             t,
-            "| {} | {} | {:.5} | {:.2} | {:.4} | {:.1} | {:.1} |",
+            "| {} | {} | {} | {:.5} | {:.2} | {:.4} | {:.1} | {:.1} |",
             r.name,
+            r.method,
             r.poses,
             r.rmse_per_mm,
             r.psnr_db,
@@ -447,7 +473,9 @@ fn write_report(
         r,
         "{frames} projections of the built-in walnut in the calibration holder, robot placement \
          errors σ {} mm and {}° per axis; reconstructions of {}×{}×{} voxels of {} mm from frames \
-         binned {}×{}, {} CG iterations; scores inside the holder interior (radius 17 mm).{coverage}\n",
+         binned {}×{}, each by the default (TV with its weight scaled to the measured noise) and, \
+         as before this default, by plain CG for {} iterations; scores inside the holder interior \
+         (radius 17 mm).{coverage}\n",
         sizes.error_mm,
         sizes.error_deg,
         sizes.volume[0],
@@ -468,8 +496,8 @@ fn write_report(
     );
     let _ = writeln!(
         r,
-        "## Centre slices\n\nColumns: reference (true poses), uncalibrated (nominal poses), calibrated, \
-         phantom. Rows: xy, xz, yz planes through the holder centre (one gray window for all).\n\n\
+        "## Centre slices\n\nColumns (default reconstructions): reference (true poses), uncalibrated \
+         (nominal poses), calibrated, phantom. Rows: xy, xz, yz planes through the holder centre (one gray window for all).\n\n\
          ![centre slices](figure_slices.png)\n"
     );
     if let Some(o) = overlay {
@@ -502,11 +530,12 @@ fn print_paper_estimate(sizes: &Sizes) {
     // Figures measured with `robct bench` on 2 cores (README "Performance").
     let (render_s, calib_s, forward_rate, back_rate) = (0.035, 0.03, 1.7e9, 1.3e9);
     let recon_s = sizes.iterations as f64 * (updates / forward_rate + updates / back_rate);
-    let total_s = frames * (render_s + calib_s) + 3.0 * recon_s;
+    // Three pose sets, each by the default and by plain CG (about as long).
+    let total_s = frames * (render_s + calib_s) + 6.0 * recon_s;
     let volume_gb = sizes.volume.iter().product::<usize>() as f64 * 4.0 / 1e9;
     eprintln!(
         "paper size: {} frames of 720 × 720, {}³ volume of {} mm ({volume_gb:.1} GB per volume).\n\
-         Estimated time on 2 cores: scan {:.0} min, calibrate {:.0} min, three reconstructions \
+         Estimated time on 2 cores: scan {:.0} min, calibrate {:.0} min, six reconstructions \
          {:.1} h each — about {:.1} h in all.",
         sizes.projections,
         sizes.volume[0],

@@ -5,7 +5,8 @@
 use super::Context;
 use crate::geometry::{BeamKind, Pose, ProjectionGeometry, VolumeGrid};
 use crate::io::frames::FrameReader;
-use crate::io::manifest::{LoadedCalibration, LoadedScan};
+use crate::io::manifest::{LoadedCalibration, LoadedScan, ValuesKind};
+use crate::io::tiff::read_tiff;
 use crate::recon::{self, ReconstructOptions, SolverKind, SolverOptions};
 use anyhow::{bail, Context as _};
 use rayon::prelude::*;
@@ -30,20 +31,31 @@ pub struct ReconstructArgs {
     /// Centre of the volume in the holder frame (mm), x,y,z.
     #[arg(long, value_parser = parse_centre, default_value = "0,0,0")]
     pub center_mm: [f64; 3],
-    /// Solver iterations.
-    #[arg(long, default_value_t = 50)]
-    pub iterations: usize,
-    /// Tikhonov weight λ (mm²).
-    #[arg(long, default_value_t = 0.0)]
-    pub lambda: f64,
+    /// Solver iterations (CG steps for tv; default: 40 for tv, 50 for cg and nonneg).
+    #[arg(long, allow_negative_numbers = true)]
+    pub iterations: Option<i64>,
+    /// Tikhonov weight λ on ‖x‖² (mm²; cg and nonneg).
+    #[arg(long, allow_negative_numbers = true)]
+    pub lambda: Option<f64>,
+    /// Gradient (Laplacian) Tikhonov weight γ on ‖∇x‖² (cg; RTK's gamma).
+    #[arg(long, allow_negative_numbers = true)]
+    pub gamma: Option<f64>,
+    /// TV weight as a multiple of the one scaled to the measured noise (tv; default 1).
+    #[arg(long, allow_negative_numbers = true)]
+    pub tv_weight: Option<f64>,
+    /// Statistical weights: the counts (inverse variances) or none (default: counts when
+    /// the scan's values are counts).
+    #[arg(long, value_enum)]
+    pub weights: Option<WeightsArg>,
     /// Stop early when the gradient norm falls to this fraction of its start.
     #[arg(long, default_value_t = 1e-6)]
     pub tolerance: f64,
     /// Beam model.
     #[arg(long, value_enum, default_value_t = GeometryArg::Cone)]
     pub geometry: GeometryArg,
-    /// Solver: conjugate gradients, or projected gradient with x >= 0.
-    #[arg(long, value_enum, default_value_t = SolverArg::Cg)]
+    /// Solver: TV with x >= 0 and noise-scaled weight (default), CG with λ/γ Tikhonov,
+    /// projected gradient with x >= 0, or FDK (near-circular scans).
+    #[arg(long, value_enum, default_value_t = SolverArg::Tv)]
     pub solver: SolverArg,
     /// Worker threads (default: all cores).
     #[arg(long)]
@@ -66,10 +78,23 @@ pub enum GeometryArg {
 /// `--solver`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum SolverArg {
+    /// Total variation with x >= 0 (ADMM), weight scaled to the noise.
+    Tv,
     /// CGLS (Tikhonov-regularised weighted least squares).
     Cg,
     /// Non-negative projected gradient.
     Nonneg,
+    /// Feldkamp filtered back projection.
+    Fdk,
+}
+
+/// `--weights`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum WeightsArg {
+    /// W = counts above dark, the inverse variance of each line integral.
+    Counts,
+    /// Unweighted least squares.
+    None,
 }
 
 fn parse_size(text: &str) -> Result<[usize; 3], String> {
@@ -147,8 +172,24 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
     }
     let grid = VolumeGrid::centred(args.size, args.voxel_mm, args.center_mm)?;
     let solver = match args.solver {
+        SolverArg::Tv => SolverKind::TotalVariation,
         SolverArg::Cg => SolverKind::ConjugateGradient,
         SolverArg::Nonneg => SolverKind::NonNegative,
+        SolverArg::Fdk => SolverKind::Fdk,
+    };
+    let solver_options = solver_options(args, solver)?;
+    let use_weights = match (args.weights, scan.values) {
+        (Some(WeightsArg::Counts), ValuesKind::Counts) if solver == SolverKind::Fdk => {
+            bail!("--weights counts: FDK takes no weights; use --solver tv or cg")
+        }
+        (Some(WeightsArg::Counts), ValuesKind::Counts) => true,
+        (Some(WeightsArg::Counts), other) => bail!(
+            "--weights counts: {} holds {} values, not counts; use --weights none",
+            scan.path.display(),
+            other.as_str()
+        ),
+        (None, ValuesKind::Counts) => solver != SolverKind::Fdk,
+        (_, _) => false,
     };
     let mut binned_setup = setup.clone();
     if args.bin > 1 {
@@ -191,19 +232,31 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
         .collect();
 
     let reader = FrameReader::new(&scan)?;
+    let dark = match (&scan.manifest.dark, use_weights) {
+        (Some(name), true) => Some(read_tiff(&scan.dir.join(name))?),
+        _ => None,
+    };
     let reading = crate::progress::bar(frames.len() as u64, "reading", ctx.quiet);
     let mut projections = vec![0.0f32; pixels * frames.len()];
-    let clamped: Vec<usize> = projections
+    let read: Vec<(usize, Vec<f32>)> = projections
         .par_chunks_mut(pixels)
         .zip(frames.par_iter())
         .map(|(out, frame)| {
-            let line = reader.read(&scan.dir.join(&frame.file))?;
+            let path = scan.dir.join(&frame.file);
+            let line = reader.read(&path)?;
             let image = crate::sim::binned(&line.image, args.bin)?;
             out.copy_from_slice(&image.data);
+            let weights = if use_weights {
+                recon::counts_weights(&read_tiff(&path)?, dark.as_ref(), args.bin)?
+            } else {
+                Vec::new()
+            };
             reading.inc(1);
-            Ok(line.clamped)
+            Ok((line.clamped, weights))
         })
         .collect::<crate::Result<_>>()?;
+    let clamped: Vec<usize> = read.iter().map(|(c, _)| *c).collect();
+    let weights: Vec<f32> = read.into_iter().flat_map(|(_, w)| w).collect();
     reading.finish_and_clear();
     let clamped_total: usize = clamped.iter().sum();
     if clamped_total > 0 {
@@ -215,15 +268,14 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
 
     let options = ReconstructOptions {
         solver,
-        solver_options: SolverOptions {
-            iterations: args.iterations,
-            tolerance: args.tolerance,
-            lambda: args.lambda,
-        },
-        weights: None,
+        solver_options,
+        tv_weight: args.tv_weight.unwrap_or(1.0),
+        weights: use_weights.then_some(weights),
+        ..ReconstructOptions::default()
     };
-    let bar = crate::progress::bar(args.iterations as u64, "reconstruct", ctx.quiet);
-    let (volume, history) = recon::reconstruct_with_progress(
+    let bar = crate::progress::bar(solver_options.iterations as u64, "reconstruct", ctx.quiet);
+    let started = std::time::Instant::now();
+    let result = recon::reconstruct_with_progress(
         &geometries,
         grid,
         &projections,
@@ -234,21 +286,129 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
         },
     )?;
     bar.finish_and_clear();
+    let seconds = started.elapsed().as_secs_f64();
     drop(projections);
-    crate::io::mhd::write_volume(&args.out, &volume)?;
-    let previews = crate::io::png::write_slice_previews(&args.out, &volume, None)?;
-    if let Some(last) = history.last() {
-        crate::progress::info(
-            ctx.quiet,
-            format!(
-                "reconstructed {} frames in {} iterations: relative residual {:.4e}; wrote {} and {} previews",
-                frames.len(),
-                last.iteration,
-                last.relative_residual,
-                args.out.display(),
-                previews.len()
-            ),
-        );
+    for reason in &result.choice.reasons {
+        if let Some(warning) = reason.strip_prefix("warning: ") {
+            eprintln!("warning: {warning}");
+        }
     }
+    let sidecar = write_choice(&args.out, &result.choice, use_weights, seconds)?;
+    crate::io::mhd::write_volume(&args.out, &result.volume)?;
+    let previews = crate::io::png::write_slice_previews(&args.out, &result.volume, None)?;
+    let iterations = result.history.last().map_or(0, |last| last.iteration);
+    let residual = result.history.last().map_or(String::new(), |last| {
+        format!(": relative residual {:.4e}", last.relative_residual)
+    });
+    let mut summary = format!(
+        "reconstructed {} frames in {iterations} iterations, {seconds:.1} s{residual}; method {}",
+        frames.len(),
+        result.choice.summary()
+    );
+    for reason in &result.choice.reasons {
+        summary.push_str(&format!("\n  {reason}"));
+    }
+    summary.push_str(&format!(
+        "\nwrote {}, {} and {} previews",
+        args.out.display(),
+        sidecar.display(),
+        previews.len()
+    ));
+    crate::progress::info(ctx.quiet, summary);
     Ok(ExitCode::SUCCESS)
+}
+
+/// The solver options from the flags, refusing values outside their domain and flags
+/// the chosen solver does not use, each naming the flag.
+fn solver_options(args: &ReconstructArgs, solver: SolverKind) -> anyhow::Result<SolverOptions> {
+    let iterations = match args.iterations {
+        Some(n) if n < 1 => bail!("--iterations must be at least 1 (got {n})"),
+        Some(n) => usize::try_from(n)?,
+        None => solver.default_iterations(),
+    };
+    for (flag, value) in [
+        ("--lambda", args.lambda),
+        ("--gamma", args.gamma),
+        ("--tv-weight", args.tv_weight),
+    ] {
+        if let Some(v) = value {
+            if !(v >= 0.0 && v.is_finite()) {
+                bail!("{flag} must be a finite number >= 0 (got {v})");
+            }
+        }
+    }
+    if matches!(args.tv_weight, Some(v) if v == 0.0) {
+        bail!("--tv-weight must be > 0 (for no regularisation use --solver cg)");
+    }
+    let name = |s: SolverKind| match s {
+        SolverKind::TotalVariation => "tv",
+        SolverKind::ConjugateGradient => "cg",
+        SolverKind::NonNegative => "nonneg",
+        SolverKind::Fdk => "fdk",
+    };
+    let allowed: &[SolverKind] = &[SolverKind::ConjugateGradient, SolverKind::NonNegative];
+    let misplaced = [
+        ("--lambda", args.lambda.is_some(), allowed),
+        (
+            "--gamma",
+            args.gamma.is_some(),
+            &[SolverKind::ConjugateGradient][..],
+        ),
+        (
+            "--tv-weight",
+            args.tv_weight.is_some(),
+            &[SolverKind::TotalVariation][..],
+        ),
+        (
+            "--iterations",
+            args.iterations.is_some(),
+            &[
+                SolverKind::TotalVariation,
+                SolverKind::ConjugateGradient,
+                SolverKind::NonNegative,
+            ][..],
+        ),
+    ];
+    for (flag, given, solvers) in misplaced {
+        if given && !solvers.contains(&solver) {
+            let names: Vec<&str> = solvers.iter().map(|&s| name(s)).collect();
+            bail!(
+                "{flag} applies to --solver {}, not --solver {}",
+                names.join(" or "),
+                name(solver)
+            );
+        }
+    }
+    Ok(SolverOptions {
+        iterations,
+        tolerance: args.tolerance,
+        lambda: args.lambda.unwrap_or(0.0),
+        gamma: args.gamma.unwrap_or(0.0),
+        volume_shape: None,
+    })
+}
+
+/// Writes `vol.json` beside the volume: the method, its parameters and why they were
+/// chosen, and the time taken.
+fn write_choice(
+    out: &std::path::Path,
+    choice: &recon::Choice,
+    weighted: bool,
+    seconds: f64,
+) -> anyhow::Result<PathBuf> {
+    let path = out.with_extension("json");
+    let parameters: serde_json::Map<String, serde_json::Value> = choice
+        .parameters
+        .iter()
+        .map(|(k, v)| (k.clone(), serde_json::json!(v)))
+        .collect();
+    let json = serde_json::json!({
+        "method": choice.method,
+        "parameters": parameters,
+        "weights": if weighted { "counts" } else { "none" },
+        "reasons": choice.reasons,
+        "seconds": seconds,
+    });
+    crate::io::write_json(&path, &json)?;
+    Ok(path)
 }

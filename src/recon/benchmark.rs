@@ -150,7 +150,7 @@ impl ProjectorCase {
         let options = SolverOptions {
             iterations: self.cg_iterations,
             tolerance: 0.0,
-            lambda: 0.0,
+            ..SolverOptions::default()
         };
         let mut started = None;
         let mut finished = None;

@@ -1,6 +1,16 @@
-//! One call from frames to volume: build the projector, run the chosen solver, wrap the
-//! result on its grid. The CLI's `reconstruct` and the demo both use it.
+//! One call from frames to volume: build the projector, choose the parameters the data
+//! call for, run the chosen solver, wrap the result on its grid. The CLI's `reconstruct`
+//! and the demo both use it.
+//!
+//! The default is TV-regularised non-negative weighted least squares ([`super::tv`]) whose
+//! weight μ is scaled to the noise: σ of the line integrals (estimated from the data, or
+//! 1 when the weights are the counts' inverse variances) times the square root of the
+//! data term's curvature per voxel, `h = voxel · mean(AᵀW1)` over the well-seen voxels.
+//! That is the scale at which a voxel-sized noise bump costs as much in TV as it saves in
+//! misfit, so the same factor fits any dose, voxel size, detector and frame count.
 
+use super::fdk::{fdk, CircleFit};
+use super::tv::{total_variation, TvOptions};
 use super::{conjugate_gradient, projected_gradient, IterationReport, JosephProjector};
 use super::{LinearOperator, SolverOptions};
 use crate::error::{Error, Result};
@@ -9,22 +19,111 @@ use crate::geometry::{ProjectionGeometry, Volume, VolumeGrid};
 /// Which solver [`reconstruct`] runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum SolverKind {
-    /// CGLS on the Tikhonov-regularised weighted least-squares problem.
+    /// TV-regularised non-negative least squares by ADMM, parameters from the noise.
     #[default]
+    TotalVariation,
+    /// CGLS on the Tikhonov (λ, γ) regularised weighted least-squares problem.
     ConjugateGradient,
-    /// Projected gradient on the same problem with `x >= 0`.
+    /// Projected gradient on the λ problem with `x >= 0`.
     NonNegative,
+    /// Feldkamp filtered back projection (near-circular cone-beam scans only).
+    Fdk,
 }
 
+impl SolverKind {
+    /// The iterations this solver runs by default: 50 CG iterations (the paper's), or
+    /// the TV solver's budget of CG steps that, with its set-up, takes about as long.
+    pub fn default_iterations(self) -> usize {
+        match self {
+            SolverKind::TotalVariation => TV_STEPS,
+            _ => 50,
+        }
+    }
+}
+
+/// The TV solver's default budget of CG steps, its steps per ADMM update, the factor on
+/// the noise-scaled weight μ and the penalty ρ as a multiple of the curvature h. Tuned on
+/// analytic ellipsoid phantoms (near-circular and full-sphere scans, 60-180 frames).
+const TV_STEPS: usize = 40;
+const TV_INNER_STEPS: usize = 4;
+const TV_MU_FACTOR: f64 = 3.0;
+const TV_RHO_FACTOR: f64 = 1.0;
+
 /// Options of [`reconstruct`].
-#[derive(Debug, Clone, PartialEq, Default)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct ReconstructOptions {
     /// The solver.
     pub solver: SolverKind,
-    /// Iterations, tolerance and λ.
+    /// Iterations, tolerance, λ and γ (the volume shape is filled in from the grid).
     pub solver_options: SolverOptions,
-    /// Optional per-ray weights W (one per projection value, >= 0).
+    /// The TV weight as a multiple of the noise-scaled one (1 = the automatic choice).
+    pub tv_weight: f64,
+    /// Whether the TV solver starts from an FDK volume when the scan is near-circular.
+    pub fdk_start: bool,
+    /// Optional per-ray weights W (one per projection value, >= 0): the inverse variances
+    /// (the counts) for the statistically weighted problem.
     pub weights: Option<Vec<f32>>,
+}
+
+impl Default for ReconstructOptions {
+    fn default() -> Self {
+        ReconstructOptions {
+            solver: SolverKind::default(),
+            solver_options: SolverOptions {
+                iterations: TV_STEPS,
+                ..SolverOptions::default()
+            },
+            tv_weight: 1.0,
+            fdk_start: true,
+            weights: None,
+        }
+    }
+}
+
+/// What was chosen, and why, for the summary and the volume's sidecar.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Choice {
+    /// The method ("tv", "cg", "nonneg", "fdk").
+    pub method: String,
+    /// Named parameters (λ, γ, μ, ρ, iterations, σ, ...).
+    pub parameters: Vec<(String, f64)>,
+    /// Sentences saying where each choice came from.
+    pub reasons: Vec<String>,
+}
+
+impl Choice {
+    fn new(method: &str) -> Choice {
+        Choice {
+            method: method.into(),
+            parameters: Vec::new(),
+            reasons: Vec::new(),
+        }
+    }
+
+    fn set(&mut self, name: &str, value: f64) {
+        self.parameters.push((name.into(), value));
+    }
+
+    /// One line: the method and its parameters.
+    pub fn summary(&self) -> String {
+        let params: Vec<String> = self
+            .parameters
+            .iter()
+            .map(|(k, v)| format!("{k} {v:.4e}"))
+            .collect();
+        format!("{} ({})", self.method, params.join(", "))
+    }
+}
+
+/// A reconstruction: the volume, the per-iteration history and what was chosen.
+#[derive(Debug, Clone)]
+pub struct Reconstruction {
+    /// The volume (attenuation per mm).
+    pub volume: Volume,
+    /// One report per iteration (empty for FDK).
+    pub history: Vec<IterationReport>,
+    /// The method and parameters used, with their reasons.
+    pub choice: Choice,
 }
 
 /// Reconstructs attenuation per mm on `grid` from line integrals `projections` (f32,
@@ -35,17 +134,101 @@ pub fn reconstruct(
     projections: &[f32],
     options: &ReconstructOptions,
 ) -> Result<Volume> {
-    Ok(reconstruct_with_progress(geometries, grid, projections, options, &mut |_| {})?.0)
+    Ok(reconstruct_with_progress(geometries, grid, projections, options, &mut |_| {})?.volume)
 }
 
-/// [`reconstruct`] with a callback per iteration; also returns the residual history.
+/// The curvature scale `h = voxel · mean(AᵀW1)` over voxels seen at least half as much
+/// as the best-seen one.
+fn curvature_per_voxel(projector: &JosephProjector, weights: Option<&[f32]>, voxel_mm: f64) -> f64 {
+    let ones;
+    let w = match weights {
+        Some(w) => w,
+        None => {
+            ones = vec![1.0f32; projector.range_len()];
+            &ones
+        }
+    };
+    let mut seen = vec![0.0f32; projector.domain_len()];
+    projector.adjoint(w, &mut seen);
+    let best = seen.iter().copied().fold(0.0f32, f32::max);
+    let (sum, count) = seen
+        .iter()
+        .filter(|&&v| v >= 0.5 * best)
+        .fold((0.0f64, 0usize), |(s, c), &v| (s + v as f64, c + 1));
+    if count == 0 {
+        0.0
+    } else {
+        voxel_mm * sum / count as f64
+    }
+}
+
+/// The noise scale of the weighted data term: 1 when weights (inverse variances) are
+/// given, else σ estimated from the line integrals.
+fn noise_scale(
+    geometries: &[ProjectionGeometry],
+    projections: &[f32],
+    weights: Option<&[f32]>,
+    choice: &mut Choice,
+) -> Result<f64> {
+    if weights.is_some() {
+        choice.reasons.push(
+            "noise: the weights are the counts, the inverse variances of the line integrals \
+             (Poisson), so the weighted residual is in units of its standard deviation"
+                .into(),
+        );
+        return Ok(1.0);
+    }
+    let g = &geometries[0];
+    let sigma = super::noise::line_integral_sigma(projections, g.cols, g.rows);
+    let largest = projections.iter().fold(0.0f32, |m, &v| m.max(v.abs())) as f64;
+    let floor = NOISE_FLOOR * largest;
+    if !(sigma >= floor) {
+        if !(floor > 0.0) {
+            return Err(Error::invalid(
+                "reconstruct: the projections are all zero; there is nothing to reconstruct",
+            ));
+        }
+        choice.set("sigma", floor);
+        choice.reasons.push(format!(
+            "noise: none measurable (σ estimate {sigma:.3e}); the TV weight is scaled to a \
+             floor of {NOISE_FLOOR:e} × the largest line integral, {floor:.3e}"
+        ));
+        return Ok(floor);
+    }
+    choice.set("sigma", sigma);
+    choice.reasons.push(format!(
+        "noise: σ = {sigma:.3e} per line integral, from the median absolute second \
+         difference of the projections"
+    ));
+    Ok(sigma)
+}
+
+/// The smallest noise level the TV weight is scaled to, relative to the largest line
+/// integral (noise-free simulations still get a light TV weight).
+const NOISE_FLOOR: f64 = 1e-4;
+
+/// [`reconstruct`] with a callback per iteration; also returns the history and the
+/// choice of parameters.
 pub fn reconstruct_with_progress(
     geometries: &[ProjectionGeometry],
     grid: VolumeGrid,
     projections: &[f32],
     options: &ReconstructOptions,
     on_iteration: &mut dyn FnMut(&IterationReport),
-) -> Result<(Volume, Vec<IterationReport>)> {
+) -> Result<Reconstruction> {
+    if geometries.is_empty() {
+        return Err(Error::invalid("reconstruct: no frames"));
+    }
+    if options.solver == SolverKind::Fdk {
+        let (volume, circle) = fdk(geometries, grid, projections)?;
+        let mut choice = Choice::new("fdk");
+        describe_circle(&circle, &mut choice)?;
+        return Ok(Reconstruction {
+            volume,
+            history: Vec::new(),
+            choice,
+        });
+    }
     let projector = JosephProjector::new(geometries, grid)?;
     if projections.len() != projector.range_len() {
         return Err(Error::invalid(format!(
@@ -56,35 +239,146 @@ pub fn reconstruct_with_progress(
         )));
     }
     let weights = options.weights.as_deref();
-    let solution = match options.solver {
-        SolverKind::ConjugateGradient => conjugate_gradient(
-            &projector,
-            projections,
-            weights,
-            &options.solver_options,
-            on_iteration,
-        )?,
-        SolverKind::NonNegative => projected_gradient(
-            &projector,
-            projections,
-            weights,
-            &options.solver_options,
-            on_iteration,
-        )?,
+    let solver_options = SolverOptions {
+        volume_shape: Some(grid.size),
+        ..options.solver_options
     };
-    Ok((
-        Volume {
+    super::solver::check_options(&projector, &solver_options)?;
+    let (solution, choice) = match options.solver {
+        SolverKind::ConjugateGradient | SolverKind::NonNegative => {
+            let cg = options.solver == SolverKind::ConjugateGradient;
+            let mut choice = Choice::new(if cg { "cg" } else { "nonneg" });
+            choice.set("iterations", solver_options.iterations as f64);
+            choice.set("lambda", solver_options.lambda);
+            choice.set("gamma", solver_options.gamma);
+            choice
+                .reasons
+                .push("parameters: as given (the paper's Tikhonov least squares)".into());
+            let solve = if cg {
+                conjugate_gradient
+            } else {
+                projected_gradient
+            };
+            let solution = solve(
+                &projector,
+                projections,
+                weights,
+                &solver_options,
+                on_iteration,
+            )?;
+            (solution, choice)
+        }
+        SolverKind::TotalVariation => tv_solve(
+            geometries,
+            grid,
+            &projector,
+            projections,
+            options,
+            on_iteration,
+        )?,
+        SolverKind::Fdk => unreachable!("handled above"),
+    };
+    Ok(Reconstruction {
+        volume: Volume {
             grid,
             data: solution.x,
         },
-        solution.history,
-    ))
+        history: solution.history,
+        choice,
+    })
 }
 
-/// Bytes a reconstruction holds at its peak: the solver's volume-sized vectors (3), the
+fn describe_circle(circle: &CircleFit, choice: &mut Choice) -> Result<()> {
+    choice.set("circle_radius_mm", circle.radius_mm);
+    choice.set("circle_plane_rms_mm", circle.plane_rms_mm);
+    choice.set("circle_radius_rms_mm", circle.radius_rms_mm);
+    match circle.check()? {
+        Some(warning) => choice.reasons.push(format!("warning: {warning}")),
+        None => choice.reasons.push(format!(
+            "FDK: the sources lie on a circle of radius {:.1} mm within {:.2} mm RMS",
+            circle.radius_mm,
+            circle.plane_rms_mm.max(circle.radius_rms_mm)
+        )),
+    }
+    Ok(())
+}
+
+/// The TV solve with its automatic parameters and optional FDK start.
+fn tv_solve(
+    geometries: &[ProjectionGeometry],
+    grid: VolumeGrid,
+    projector: &JosephProjector,
+    projections: &[f32],
+    options: &ReconstructOptions,
+    on_iteration: &mut dyn FnMut(&IterationReport),
+) -> Result<(super::Solution, Choice)> {
+    if !(options.tv_weight > 0.0 && options.tv_weight.is_finite()) {
+        return Err(Error::invalid(format!(
+            "reconstruct: the TV weight must be a finite number > 0 (got {})",
+            options.tv_weight
+        )));
+    }
+    let weights = options.weights.as_deref();
+    let mut choice = Choice::new("tv");
+    let noise = noise_scale(geometries, projections, weights, &mut choice)?;
+    let voxel_mm = grid.voxel_mm.iter().product::<f64>().cbrt();
+    let curvature = curvature_per_voxel(projector, weights, voxel_mm);
+    let tv = TvOptions {
+        iterations: options.solver_options.iterations,
+        inner_iterations: TV_INNER_STEPS,
+        mu: options.tv_weight * TV_MU_FACTOR * noise * curvature.sqrt(),
+        rho: TV_RHO_FACTOR * curvature,
+    };
+    choice.set("mu", tv.mu);
+    choice.set("rho", tv.rho);
+    choice.set("tv_weight", options.tv_weight);
+    choice.set("iterations", tv.iterations as f64);
+    choice.reasons.push(format!(
+        "TV weight: μ = {} × {TV_MU_FACTOR} × noise {noise:.3e} × √h, h = {curvature:.3e} the data \
+         term's curvature per voxel; ρ = {TV_RHO_FACTOR} h; {} CG steps, {TV_INNER_STEPS} per ADMM update",
+        options.tv_weight, tv.iterations
+    ));
+    let start = if options.fdk_start {
+        match fdk(geometries, grid, projections) {
+            Ok((volume, circle)) => {
+                describe_circle(&circle, &mut choice)?;
+                choice
+                    .reasons
+                    .push("start: FDK volume (the scan is near-circular)".into());
+                Some(volume.data)
+            }
+            Err(why) => {
+                choice
+                    .reasons
+                    .push(format!("start: zero volume (no FDK start: {why})"));
+                None
+            }
+        }
+    } else {
+        None
+    };
+    let solution = total_variation(
+        projector,
+        projections,
+        weights,
+        grid.size,
+        start,
+        &tv,
+        on_iteration,
+    )?;
+    if let Some(last) = solution.history.last() {
+        // The discrepancy ratio: the misfit per ray in units of the noise (≈ 1 when the
+        // data are fitted to the noise level).
+        let ratio = last.residual_norm / noise / (projections.len() as f64).sqrt();
+        choice.set("misfit_per_noise", ratio);
+    }
+    Ok((solution, choice))
+}
+
+/// Bytes a reconstruction holds at its peak: the solver's volume-sized vectors, the
 /// projector's scratch (two padded layouts per thread during a back projection, which
 /// is more than the two copies of a forward pass), and the projection-sized vectors (the
-/// data plus the solver's 2, or 3 for the non-negative solver).
+/// data plus the solver's own).
 pub fn memory_needed_bytes(
     grid: &VolumeGrid,
     projection_values: usize,
@@ -93,11 +387,15 @@ pub fn memory_needed_bytes(
 ) -> u128 {
     let padded: u128 = grid.size.iter().map(|&n| n as u128 + 2).product::<u128>() * 4;
     let projection = projection_values as u128 * 4;
-    let range_vectors = match solver {
-        SolverKind::ConjugateGradient => 3,
-        SolverKind::NonNegative => 4,
+    // Volume-sized vectors: CG 3 (+2 for γ), projected gradient 3, TV 12 (x, its CG
+    // vectors and splits) + 9 (the three-component z, u and Dx), FDK 1.
+    let (volume_vectors, range_vectors) = match solver {
+        SolverKind::ConjugateGradient => (5, 3),
+        SolverKind::NonNegative => (3, 4),
+        SolverKind::TotalVariation => (21, 5),
+        SolverKind::Fdk => (1, 2),
     };
-    grid.bytes() * 3 + padded * 2 * threads.max(1) as u128 + projection * range_vectors
+    grid.bytes() * volume_vectors + padded * 2 * threads.max(1) as u128 + projection * range_vectors
 }
 
 #[cfg(test)]
@@ -221,16 +519,18 @@ mod tests {
             }
         }
         let options = ReconstructOptions {
+            solver: SolverKind::ConjugateGradient,
             solver_options: SolverOptions {
                 iterations: 30,
                 tolerance: 0.0,
-                lambda: 0.0,
+                ..SolverOptions::default()
             },
             ..ReconstructOptions::default()
         };
-        let (volume, history) =
-            reconstruct_with_progress(&geometries, grid, &projections, &options, &mut |_| {})
-                .unwrap();
+        let Reconstruction {
+            volume, history, ..
+        } = reconstruct_with_progress(&geometries, grid, &projections, &options, &mut |_| {})
+            .unwrap();
         let truth = voxelised(&grid, &phantom);
         let error = rmse(&volume.data, &truth);
         let scale = rmse(&truth, &vec![0.0; truth.len()]);

@@ -1,8 +1,10 @@
-//! Iterative solvers for `min ‖W^½ (A x − b)‖² + λ ‖x‖²` over any [`LinearOperator`].
+//! Iterative solvers for `min ‖W^½ (A x − b)‖² + λ ‖x‖² + γ ‖∇x‖²` over any
+//! [`LinearOperator`].
 //!
 //! - [`conjugate_gradient`]: CGLS, conjugate gradients on the normal equations
-//!   `(Aᵀ W A + λ I) x = Aᵀ W b` without forming them. The objective (and so the reported
-//!   residual norm) decreases monotonically.
+//!   `(Aᵀ W A + λ I + γ DᵀD) x = Aᵀ W b` without forming them (D: the forward differences
+//!   of [`super::gradient`], so DᵀD is the Laplacian RTK's `gamma` weights). The objective
+//!   (and so the reported residual norm) decreases monotonically.
 //! - [`projected_gradient`]: the same objective under `x >= 0`, by projected steepest
 //!   descent with an exact line search. A separate solver on purpose: clamping inside CG
 //!   would silently destroy its conjugacy.
@@ -25,6 +27,11 @@ pub struct SolverOptions {
     pub tolerance: f64,
     /// Tikhonov weight λ ≥ 0 (in the units of ‖A x‖² / ‖x‖², i.e. mm²).
     pub lambda: f64,
+    /// Gradient (Laplacian) Tikhonov weight γ ≥ 0 on ‖∇x‖², differences per voxel step
+    /// (mm²); needs `volume_shape`.
+    pub gamma: f64,
+    /// The voxel counts `[nx, ny, nz]` of the operator's domain (x fastest), for γ.
+    pub volume_shape: Option<[usize; 3]>,
 }
 
 impl Default for SolverOptions {
@@ -34,6 +41,8 @@ impl Default for SolverOptions {
             iterations: 50,
             tolerance: 1e-6,
             lambda: 0.0,
+            gamma: 0.0,
+            volume_shape: None,
         }
     }
 }
@@ -63,9 +72,9 @@ pub struct Solution {
 }
 
 /// Chunk length of the deterministic reductions.
-const CHUNK: usize = 1 << 15;
+pub(super) const CHUNK: usize = 1 << 15;
 
-fn dot(a: &[f32], b: &[f32]) -> f64 {
+pub(super) fn dot(a: &[f32], b: &[f32]) -> f64 {
     let partials: Vec<f64> = a
         .par_chunks(CHUNK)
         .zip(b.par_chunks(CHUNK))
@@ -94,12 +103,12 @@ fn chunk_dot(x: &[f32], y: &[f32]) -> f64 {
     ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7])) + tail
 }
 
-fn norm2(a: &[f32]) -> f64 {
+pub(super) fn norm2(a: &[f32]) -> f64 {
     dot(a, a)
 }
 
 /// `y += alpha * x`.
-fn axpy(alpha: f64, x: &[f32], y: &mut [f32]) {
+pub(super) fn axpy(alpha: f64, x: &[f32], y: &mut [f32]) {
     let alpha = alpha as f32;
     y.par_chunks_mut(CHUNK)
         .zip(x.par_chunks(CHUNK))
@@ -107,7 +116,7 @@ fn axpy(alpha: f64, x: &[f32], y: &mut [f32]) {
 }
 
 /// `y = x + beta * y`.
-fn xpby(x: &[f32], beta: f64, y: &mut [f32]) {
+pub(super) fn xpby(x: &[f32], beta: f64, y: &mut [f32]) {
     let beta = beta as f32;
     y.par_chunks_mut(CHUNK)
         .zip(x.par_chunks(CHUNK))
@@ -115,7 +124,7 @@ fn xpby(x: &[f32], beta: f64, y: &mut [f32]) {
 }
 
 /// `v *= w` element-wise, when there are weights.
-fn scale(v: &mut [f32], w: Option<&[f32]>) {
+pub(super) fn scale(v: &mut [f32], w: Option<&[f32]>) {
     if let Some(w) = w {
         v.par_chunks_mut(CHUNK)
             .zip(w.par_chunks(CHUNK))
@@ -123,8 +132,45 @@ fn scale(v: &mut [f32], w: Option<&[f32]>) {
     }
 }
 
+/// Checks the options against the operator: λ, γ, the iteration count and the volume
+/// shape γ needs.
+pub(crate) fn check_options<A: LinearOperator>(op: &A, options: &SolverOptions) -> Result<()> {
+    if !(options.lambda >= 0.0 && options.lambda.is_finite()) {
+        return Err(Error::invalid(format!(
+            "solver: lambda must be a finite number >= 0 (got {})",
+            options.lambda
+        )));
+    }
+    if !(options.gamma >= 0.0 && options.gamma.is_finite()) {
+        return Err(Error::invalid(format!(
+            "solver: gamma must be a finite number >= 0 (got {})",
+            options.gamma
+        )));
+    }
+    if options.iterations == 0 {
+        return Err(Error::invalid("solver: iterations must be at least 1"));
+    }
+    if options.gamma > 0.0 {
+        match options.volume_shape {
+            Some(shape) if shape.iter().product::<usize>() == op.domain_len() => {}
+            Some(shape) => {
+                return Err(Error::invalid(format!(
+                    "solver: volume shape {shape:?} does not hold the operator's {} unknowns",
+                    op.domain_len()
+                )))
+            }
+            None => {
+                return Err(Error::invalid(
+                    "solver: gamma > 0 needs the volume shape for the gradient",
+                ))
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Checks lengths and weights and returns the square roots of the weights.
-fn prepare<A: LinearOperator>(
+pub(super) fn prepare<A: LinearOperator>(
     op: &A,
     b: &[f32],
     weights: Option<&[f32]>,
@@ -137,12 +183,7 @@ fn prepare<A: LinearOperator>(
             op.range_len()
         )));
     }
-    if !(options.lambda >= 0.0 && options.lambda.is_finite()) {
-        return Err(Error::invalid(format!(
-            "solver: lambda must be a finite number >= 0 (got {})",
-            options.lambda
-        )));
-    }
+    check_options(op, options)?;
     let Some(w) = weights else {
         return Ok(None);
     };
@@ -162,10 +203,10 @@ fn prepare<A: LinearOperator>(
     Ok(Some(w.iter().map(|&x| x.sqrt()).collect()))
 }
 
-/// CGLS for `min ‖W^½ (A x − b)‖² + λ ‖x‖²` from x = 0.
+/// CGLS for `min ‖W^½ (A x − b)‖² + λ ‖x‖² + γ ‖∇x‖²` from x = 0.
 ///
 /// `weights` are the per-ray W (not their roots); `on_iteration` sees every report
-/// (iteration 0 first). Fails on mismatched lengths, negative weights or λ < 0.
+/// (iteration 0 first). Fails on mismatched lengths, negative weights, λ < 0 or γ < 0.
 pub fn conjugate_gradient<A: LinearOperator>(
     op: &A,
     b: &[f32],
@@ -176,6 +217,11 @@ pub fn conjugate_gradient<A: LinearOperator>(
     let root_w = prepare(op, b, weights, options)?;
     let root_w = root_w.as_deref();
     let lambda = options.lambda;
+    let gamma_d = options.gamma;
+    // DᵀD p and DᵀD x, kept only when the gradient term is on.
+    let shape = options.volume_shape.filter(|_| gamma_d > 0.0);
+    let mut lap_p = vec![0.0f32; if shape.is_some() { op.domain_len() } else { 0 }];
+    let mut lap_x = lap_p.clone();
     let mut x = vec![0.0f32; op.domain_len()];
     // r = W^½ (b − A x), the weighted data residual.
     let mut r = b.to_vec();
@@ -210,12 +256,16 @@ pub fn conjugate_gradient<A: LinearOperator>(
         }
         op.forward(&p, &mut q);
         scale(&mut q, root_w);
-        let delta = norm2(&q)
+        let mut delta = norm2(&q)
             + if lambda > 0.0 {
                 lambda * norm2(&p)
             } else {
                 0.0
             };
+        if let Some(shape) = shape {
+            super::gradient::laplacian(shape, &p, &mut lap_p);
+            delta += gamma_d * dot(&p, &lap_p);
+        }
         if delta <= 0.0 {
             converged = true;
             break;
@@ -229,14 +279,21 @@ pub fn conjugate_gradient<A: LinearOperator>(
         if lambda > 0.0 {
             axpy(-lambda, &x, &mut s);
         }
+        let mut smoothness = 0.0;
+        if shape.is_some() {
+            axpy(alpha, &lap_p, &mut lap_x);
+            axpy(-gamma_d, &lap_x, &mut s);
+            smoothness = gamma_d * dot(&x, &lap_x);
+        }
         let gamma_new = norm2(&s);
         let residual = (norm2(&r)
             + if lambda > 0.0 {
                 lambda * norm2(&x)
             } else {
                 0.0
-            })
-        .sqrt();
+            }
+            + smoothness)
+            .sqrt();
         let report = IterationReport {
             iteration,
             residual_norm: residual,
@@ -274,6 +331,11 @@ pub fn projected_gradient<A: LinearOperator>(
     on_iteration: &mut dyn FnMut(&IterationReport),
 ) -> Result<Solution> {
     let root_w = prepare(op, b, weights, options)?;
+    if options.gamma > 0.0 {
+        return Err(Error::invalid(
+            "solver: the non-negative projected gradient takes no gamma; use the TV solver",
+        ));
+    }
     let root_w = root_w.as_deref();
     let lambda = options.lambda;
     let n = op.domain_len();
@@ -444,8 +506,9 @@ mod tests {
         }
     }
 
-    /// Solves (AᵀWA + λI) x = AᵀWb directly in f64 (the independent truth).
-    fn normal_equations(op: &Dense, b: &[f32], w: &[f32], lambda: f64) -> Vec<f64> {
+    /// Solves (AᵀWA + λI + γL) x = AᵀWb directly in f64 (the independent truth), with L
+    /// the 1-D Laplacian of a row of unknowns with free ends.
+    fn normal_equations(op: &Dense, b: &[f32], w: &[f32], lambda: f64, gamma: f64) -> Vec<f64> {
         let n = op.cols;
         let m = nalgebra::DMatrix::from_fn(op.rows, n, |i, j| op.a[i * n + j] as f64);
         let wm = nalgebra::DMatrix::from_diagonal(&nalgebra::DVector::from_iterator(
@@ -453,7 +516,17 @@ mod tests {
             w.iter().map(|&x| x as f64),
         ));
         let bv = nalgebra::DVector::from_iterator(op.rows, b.iter().map(|&x| x as f64));
-        let lhs = m.transpose() * &wm * &m + nalgebra::DMatrix::identity(n, n) * lambda;
+        let laplacian = nalgebra::DMatrix::from_fn(n, n, |i, j| {
+            let degree = if i == 0 || i == n - 1 { 1.0 } else { 2.0 };
+            match i.abs_diff(j) {
+                0 => degree,
+                1 => -1.0,
+                _ => 0.0,
+            }
+        });
+        let lhs = m.transpose() * &wm * &m
+            + nalgebra::DMatrix::identity(n, n) * lambda
+            + laplacian * gamma;
         let rhs = m.transpose() * &wm * bv;
         lhs.lu().solve(&rhs).unwrap().iter().copied().collect()
     }
@@ -463,20 +536,63 @@ mod tests {
         let op = example();
         let b = [1.0, -2.0, 3.0, 0.5, 1.5, -1.0];
         let w = [1.0, 2.0, 0.5, 1.0, 3.0, 0.25];
-        let options = SolverOptions {
-            iterations: 20,
-            tolerance: 1e-7,
-            lambda: 0.3,
+        for (lambda, gamma) in [(0.3, 0.0), (0.3, 2.5), (0.0, 0.7)] {
+            let options = SolverOptions {
+                iterations: 20,
+                tolerance: 1e-7,
+                lambda,
+                gamma,
+                volume_shape: Some([4, 1, 1]),
+            };
+            let solution = conjugate_gradient(&op, &b, Some(&w), &options, &mut |_| {}).unwrap();
+            let truth = normal_equations(&op, &b, &w, lambda, gamma);
+            for (x, t) in solution.x.iter().zip(&truth) {
+                assert!(
+                    (*x as f64 - t).abs() < 1e-4,
+                    "λ {lambda} γ {gamma}: {x} vs {t}"
+                );
+            }
+            assert!(solution.converged);
+            for pair in solution.history.windows(2) {
+                assert!(pair[1].residual_norm <= pair[0].residual_norm * (1.0 + 1e-6));
+            }
+        }
+    }
+
+    #[test]
+    fn bad_lambda_gamma_and_iterations_are_named() {
+        let op = example();
+        let b = [0.0; 6];
+        let run = |options: SolverOptions| {
+            conjugate_gradient(&op, &b, None, &options, &mut |_| {})
+                .unwrap_err()
+                .to_string()
         };
-        let solution = conjugate_gradient(&op, &b, Some(&w), &options, &mut |_| {}).unwrap();
-        let truth = normal_equations(&op, &b, &w, 0.3);
-        for (x, t) in solution.x.iter().zip(&truth) {
-            assert!((*x as f64 - t).abs() < 1e-4, "{x} vs {t}");
-        }
-        assert!(solution.converged);
-        for pair in solution.history.windows(2) {
-            assert!(pair[1].residual_norm <= pair[0].residual_norm * (1.0 + 1e-6));
-        }
+        let base = SolverOptions {
+            volume_shape: Some([4, 1, 1]),
+            ..SolverOptions::default()
+        };
+        assert!(run(SolverOptions {
+            lambda: -1.0,
+            ..base
+        })
+        .contains("lambda"));
+        assert!(run(SolverOptions {
+            gamma: -1.0,
+            ..base
+        })
+        .contains("gamma"));
+        assert!(run(SolverOptions {
+            iterations: 0,
+            ..base
+        })
+        .contains("iterations"));
+        let unshaped = SolverOptions {
+            gamma: 1.0,
+            volume_shape: None,
+            ..base
+        };
+        assert!(run(unshaped).contains("shape"));
     }
 
     #[test]
@@ -493,7 +609,7 @@ mod tests {
         let options = SolverOptions {
             iterations: 3000,
             tolerance: 1e-6,
-            lambda: 0.0,
+            ..SolverOptions::default()
         };
         let solution = projected_gradient(&op, &b, None, &options, &mut |_| {}).unwrap();
         assert!(solution.x.iter().all(|&v| v >= 0.0));
