@@ -207,7 +207,7 @@ mod tests {
         let mut g = vec![3.0, 0.1, 4.0, 0.0, 0.0, 0.0];
         shrink_isotropic(&mut g, 1.0);
         // (3, 4) of length 5 becomes (2.4, 3.2) of length 4; (0.1, 0) vanishes.
-        assert!((g[0] - 2.4).abs() < 1e-6 && (g[4] - 3.2).abs() < 1e-6);
+        assert!((g[0] - 2.4).abs() < 1e-6 && (g[2] - 3.2).abs() < 1e-6);
         assert_eq!(g[1], 0.0);
         let step = [0.0f32, 0.0, 1.0, 1.0];
         assert!((total_variation([4, 1, 1], &step) - 1.0).abs() < 1e-9);

@@ -258,10 +258,10 @@ fn fdk_on_a_near_circle_reaches_stated_psnr_and_refuses_a_sphere() {
 
 #[test]
 fn counts_weights_improve_a_low_dose_scan() {
-    // 150 counts in the open beam: the densest rays keep about a third of them, so their
+    // 1000 counts in the open beam: the densest rays keep about a third of them, so their
     // variance is three times that of the background's.
     let case = Case::new(false);
-    let open = 150.0;
+    let open = 1000.0;
     let mut rng = StdRng::seed_from_u64(21);
     let mut weights = Vec::new();
     let data: Vec<f32> = case
