@@ -208,26 +208,25 @@ fn automatic_tv_weight_is_within_1_db_of_the_best_on_a_grid() {
     // At the B1 case's noise (σ 0.005). At σ 0.02 the rule over-smooths (measured: 30.8 dB
     // automatic against 38.7 dB at a quarter of the weight), so it is not claimed there.
     let case = Case::new(false);
-    for sigma in [0.005] {
-        let data = case.gaussian(sigma, 9);
-        let scores: Vec<(f64, f64)> = [0.25, 0.5, 1.0, 2.0, 4.0]
-            .iter()
-            .map(|&w| {
-                let options = ReconstructOptions {
-                    tv_weight: w,
-                    ..ReconstructOptions::default()
-                };
-                (w, case.run(&data, &options).0)
-            })
-            .collect();
-        let best = scores.iter().map(|s| s.1).fold(f64::MIN, f64::max);
-        let automatic = scores[2].1;
-        eprintln!("σ {sigma}: PSNR by TV weight {scores:?}");
-        assert!(
-            automatic > best - 1.0,
-            "σ {sigma}: automatic {automatic:.2} dB, best {best:.2} dB"
-        );
-    }
+    let sigma = 0.005;
+    let data = case.gaussian(sigma, 9);
+    let scores: Vec<(f64, f64)> = [0.25, 0.5, 1.0, 2.0, 4.0]
+        .iter()
+        .map(|&w| {
+            let options = ReconstructOptions {
+                tv_weight: w,
+                ..ReconstructOptions::default()
+            };
+            (w, case.run(&data, &options).0)
+        })
+        .collect();
+    let best = scores.iter().map(|s| s.1).fold(f64::MIN, f64::max);
+    let automatic = scores[2].1;
+    eprintln!("σ {sigma}: PSNR by TV weight {scores:?}");
+    assert!(
+        automatic > best - 1.0,
+        "σ {sigma}: automatic {automatic:.2} dB, best {best:.2} dB"
+    );
 }
 
 #[test]
