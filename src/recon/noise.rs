@@ -37,7 +37,7 @@ pub fn line_integral_sigma(projections: &[f32], cols: usize, rows: usize) -> f64
             for r in 1..rows - 1 {
                 for c in 1..cols - 1 {
                     counter += 1;
-                    if counter % stride != 0 {
+                    if !counter.is_multiple_of(stride) {
                         continue;
                     }
                     let at = |c: usize, r: usize| frame[r * cols + c];

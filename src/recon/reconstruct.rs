@@ -182,8 +182,8 @@ fn noise_scale(
     let sigma = super::noise::line_integral_sigma(projections, g.cols, g.rows);
     let largest = projections.iter().fold(0.0f32, |m, &v| m.max(v.abs())) as f64;
     let floor = NOISE_FLOOR * largest;
-    if !(sigma >= floor) {
-        if !(floor > 0.0) {
+    if sigma.is_nan() || sigma < floor {
+        if floor <= 0.0 {
             return Err(Error::invalid(
                 "reconstruct: the projections are all zero; there is nothing to reconstruct",
             ));
