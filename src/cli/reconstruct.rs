@@ -7,7 +7,8 @@
 use super::Context;
 use crate::geometry::{BeamKind, Pose, ProjectionGeometry, VolumeGrid};
 use crate::io::frames::FrameReader;
-use crate::io::manifest::{CalibFrame, LoadedCalibration, LoadedScan};
+use crate::io::manifest::{CalibFrame, LoadedCalibration, LoadedScan, ValuesKind};
+use crate::io::tiff::read_tiff;
 use crate::recon::{
     self, ReconstructOptions, SolverKind, SolverOptions, VolumePlan, VolumeRequest,
 };
@@ -37,20 +38,31 @@ pub struct ReconstructArgs {
     /// Centre of the volume in the holder frame (mm), x,y,z.
     #[arg(long, value_parser = parse_centre, default_value = "0,0,0")]
     pub center_mm: [f64; 3],
-    /// Solver iterations.
-    #[arg(long, default_value_t = 50)]
-    pub iterations: usize,
-    /// Tikhonov weight λ (mm²).
-    #[arg(long, default_value_t = 0.0)]
-    pub lambda: f64,
+    /// Solver iterations (CG steps for tv; default: 40 for tv, 50 for cg and nonneg).
+    #[arg(long, allow_negative_numbers = true)]
+    pub iterations: Option<i64>,
+    /// Tikhonov weight λ on ‖x‖² (mm²; cg and nonneg).
+    #[arg(long, allow_negative_numbers = true)]
+    pub lambda: Option<f64>,
+    /// Gradient (Laplacian) Tikhonov weight γ on ‖∇x‖² (cg; RTK's gamma).
+    #[arg(long, allow_negative_numbers = true)]
+    pub gamma: Option<f64>,
+    /// TV weight as a multiple of the one scaled to the measured noise (tv; default 1).
+    #[arg(long, allow_negative_numbers = true)]
+    pub tv_weight: Option<f64>,
+    /// Statistical weights: the counts (inverse variances) or none (default: counts when
+    /// the scan's values are counts).
+    #[arg(long, value_enum)]
+    pub weights: Option<WeightsArg>,
     /// Stop early when the gradient norm falls to this fraction of its start.
     #[arg(long, default_value_t = 1e-6)]
     pub tolerance: f64,
     /// Beam model.
     #[arg(long, value_enum, default_value_t = GeometryArg::Cone)]
     pub geometry: GeometryArg,
-    /// Solver: conjugate gradients, or projected gradient with x >= 0.
-    #[arg(long, value_enum, default_value_t = SolverArg::Cg)]
+    /// Solver: TV with x >= 0 and noise-scaled weight (default), CG with λ/γ Tikhonov,
+    /// projected gradient with x >= 0, or FDK (near-circular scans).
+    #[arg(long, value_enum, default_value_t = SolverArg::Tv)]
     pub solver: SolverArg,
     /// Worker threads (default: all cores).
     #[arg(long)]
@@ -75,10 +87,23 @@ pub enum GeometryArg {
 /// `--solver`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum SolverArg {
+    /// Total variation with x >= 0 (ADMM), weight scaled to the noise.
+    Tv,
     /// CGLS (Tikhonov-regularised weighted least squares).
     Cg,
     /// Non-negative projected gradient.
     Nonneg,
+    /// Feldkamp filtered back projection.
+    Fdk,
+}
+
+/// `--weights`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum WeightsArg {
+    /// W = counts above dark, the inverse variance of each line integral.
+    Counts,
+    /// Unweighted least squares.
+    None,
 }
 
 fn parse_size(text: &str) -> Result<[usize; 3], String> {
@@ -148,10 +173,34 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
         );
     }
     let solver = match args.solver {
+        SolverArg::Tv => SolverKind::TotalVariation,
         SolverArg::Cg => SolverKind::ConjugateGradient,
         SolverArg::Nonneg => SolverKind::NonNegative,
+        SolverArg::Fdk => SolverKind::Fdk,
     };
-    let volume_plan = plan_the_volume(ctx, args, &calibration, &frames, threads, solver)?;
+    let solver_options = solver_options(args, solver)?;
+    let use_weights = match (args.weights, scan.values) {
+        (Some(WeightsArg::Counts), ValuesKind::Counts) if solver == SolverKind::Fdk => {
+            bail!("--weights counts: FDK takes no weights; use --solver tv or cg")
+        }
+        (Some(WeightsArg::Counts), ValuesKind::Counts) => true,
+        (Some(WeightsArg::Counts), other) => bail!(
+            "--weights counts: {} holds {} values, not counts; use --weights none",
+            scan.path.display(),
+            other.as_str()
+        ),
+        (None, ValuesKind::Counts) => solver != SolverKind::Fdk,
+        (_, _) => false,
+    };
+    let volume_plan = plan_the_volume(
+        ctx,
+        args,
+        &calibration,
+        &frames,
+        threads,
+        solver,
+        solver_options.iterations,
+    )?;
     let (size, voxel_mm, bin) = (
         volume_plan.choice.size,
         volume_plan.choice.voxel_mm,
@@ -202,18 +251,29 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
         eprintln!("{warning}");
     }
     let reader = FrameReader::new(&scan)?;
+    let dark = match (&scan.manifest.dark, use_weights) {
+        (Some(name), true) => Some(read_tiff(&scan.dir.join(name))?),
+        _ => None,
+    };
     let reading = crate::progress::bar(frames.len() as u64, "reading", ctx.quiet);
     let mut projections = vec![0.0f32; pixels * frames.len()];
     let clamped = crate::io::frames::ClampedTally::default();
-    let read: Vec<crate::Result<()>> = projections
+    // Each frame's statistical weights (empty when unweighted), or why it cannot be used.
+    let read: Vec<crate::Result<Vec<f32>>> = projections
         .par_chunks_mut(pixels)
         .zip(frames.par_iter())
         .map(|(out, frame)| {
-            let line = reader.read_counted(&scan.dir.join(&frame.file), &clamped)?;
+            let path = scan.dir.join(&frame.file);
+            let line = reader.read_counted(&path, &clamped)?;
             let image = crate::sim::binned(&line.image, bin)?;
             out.copy_from_slice(&image.data);
+            let weights = if use_weights {
+                recon::counts_weights(&read_tiff(&path)?, dark.as_ref(), bin)?
+            } else {
+                Vec::new()
+            };
             reading.inc(1);
-            Ok(())
+            Ok(weights)
         })
         .collect();
     reading.finish_and_clear();
@@ -221,21 +281,21 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
         eprintln!("{warning}");
     }
     let unreadable = drop_unreadable(&read, &mut projections, pixels, &mut geometries)?;
+    let weights: Vec<f32> = read.into_iter().filter_map(Result::ok).flatten().collect();
     for problem in &unreadable {
         eprintln!("warning: skipping a frame that cannot be used: {problem}");
     }
 
     let options = ReconstructOptions {
         solver,
-        solver_options: SolverOptions {
-            iterations: args.iterations,
-            tolerance: args.tolerance,
-            lambda: args.lambda,
-        },
-        weights: None,
+        solver_options,
+        tv_weight: args.tv_weight.unwrap_or(1.0),
+        weights: use_weights.then_some(weights),
+        ..ReconstructOptions::default()
     };
-    let bar = crate::progress::bar(args.iterations as u64, "reconstruct", ctx.quiet);
-    let (volume, history) = recon::reconstruct_with_progress(
+    let bar = crate::progress::bar(solver_options.iterations as u64, "reconstruct", ctx.quiet);
+    let started = std::time::Instant::now();
+    let result = recon::reconstruct_with_progress(
         &geometries,
         grid,
         &projections,
@@ -246,7 +306,13 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
         },
     )?;
     bar.finish_and_clear();
+    let seconds = started.elapsed().as_secs_f64();
     drop(projections);
+    for reason in &result.choice.reasons {
+        if let Some(warning) = reason.strip_prefix("warning: ") {
+            eprintln!("warning: {warning}");
+        }
+    }
     // Old previews go first: killed after the volume, none is left showing the old one.
     for old in crate::io::png::slice_preview_paths(&args.out) {
         std::fs::remove_file(&old)
@@ -256,21 +322,28 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
             })
             .with_context(|| format!("cannot replace {}", old.display()))?;
     }
-    crate::io::mhd::write_volume(&args.out, &volume)?;
-    let previews = crate::io::png::write_slice_previews(&args.out, &volume, None)?;
-    if let Some(last) = history.last() {
-        crate::progress::info(
-            ctx.quiet,
-            format!(
-                "reconstructed {} frames in {} iterations: relative residual {:.4e}; wrote {} and {} previews",
-                geometries.len(),
-                last.iteration,
-                last.relative_residual,
-                args.out.display(),
-                previews.len()
-            ),
-        );
+    let sidecar = write_choice(&args.out, &result.choice, use_weights, seconds)?;
+    crate::io::mhd::write_volume(&args.out, &result.volume)?;
+    let previews = crate::io::png::write_slice_previews(&args.out, &result.volume, None)?;
+    let iterations = result.history.last().map_or(0, |last| last.iteration);
+    let residual = result.history.last().map_or(String::new(), |last| {
+        format!(": relative residual {:.4e}", last.relative_residual)
+    });
+    let mut summary = format!(
+        "reconstructed {} frames in {iterations} iterations, {seconds:.1} s{residual}; method {}",
+        geometries.len(),
+        result.choice.summary()
+    );
+    for reason in &result.choice.reasons {
+        summary.push_str(&format!("\n  {reason}"));
     }
+    summary.push_str(&format!(
+        "\nwrote {}, {} and {} previews",
+        args.out.display(),
+        sidecar.display(),
+        previews.len()
+    ));
+    crate::progress::info(ctx.quiet, summary);
     Ok(if unreadable.is_empty() {
         ExitCode::SUCCESS
     } else {
@@ -289,6 +362,8 @@ fn check_outputs(
     let previews = crate::io::png::slice_preview_paths(out);
     let mut outputs = vec![(raw.as_path(), "--out"), (mhd.as_path(), "--out (header)")];
     outputs.extend(previews.iter().map(|p| (p.as_path(), "--out (preview)")));
+    let sidecar = out.with_extension("json");
+    outputs.push((sidecar.as_path(), "--out (method record)"));
     let mut inputs = scan.input_files();
     inputs.push(calibration.path.clone());
     // A folder given as --out would otherwise become `r.raw` beside it.
@@ -302,8 +377,8 @@ fn check_outputs(
 
 /// Removes the frames that could not be read (one failed frame fails only itself) from
 /// the projections and geometries; their reasons, or an error when none is left.
-fn drop_unreadable(
-    read: &[crate::Result<()>],
+fn drop_unreadable<T>(
+    read: &[crate::Result<T>],
     projections: &mut Vec<f32>,
     pixels: usize,
     geometries: &mut Vec<ProjectionGeometry>,
@@ -312,7 +387,7 @@ fn drop_unreadable(
     let mut kept = 0;
     for (i, result) in read.iter().enumerate() {
         match result {
-            Ok(()) => {
+            Ok(_) => {
                 projections.copy_within(i * pixels..(i + 1) * pixels, kept * pixels);
                 geometries[kept] = geometries[i];
                 kept += 1;
@@ -336,6 +411,7 @@ fn plan_the_volume(
     frames: &[&CalibFrame],
     threads: usize,
     solver: SolverKind,
+    iterations: usize,
 ) -> anyhow::Result<VolumePlan> {
     let setup = &calibration.manifest.setup;
     // The holder sizes the volume only when --size is not given (a pose list from another
@@ -357,7 +433,7 @@ fn plan_the_volume(
         size: args.size,
         voxel_mm: args.voxel_mm,
         bin: args.bin,
-        iterations: args.iterations,
+        iterations,
         threads,
         frames: frames.len(),
         available_bytes: crate::io::available_memory_bytes(),
@@ -400,4 +476,99 @@ fn plan_the_volume(
         );
     }
     Ok(plan)
+}
+
+/// The solver options from the flags, refusing values outside their domain and flags
+/// the chosen solver does not use, each naming the flag.
+fn solver_options(args: &ReconstructArgs, solver: SolverKind) -> anyhow::Result<SolverOptions> {
+    let iterations = match args.iterations {
+        Some(n) if n < 1 => bail!("--iterations must be at least 1 (got {n})"),
+        Some(n) => usize::try_from(n)?,
+        None => solver.default_iterations(),
+    };
+    for (flag, value) in [
+        ("--lambda", args.lambda),
+        ("--gamma", args.gamma),
+        ("--tv-weight", args.tv_weight),
+    ] {
+        if let Some(v) = value {
+            if !(v >= 0.0 && v.is_finite()) {
+                bail!("{flag} must be a finite number >= 0 (got {v})");
+            }
+        }
+    }
+    if matches!(args.tv_weight, Some(v) if v == 0.0) {
+        bail!("--tv-weight must be > 0 (for no regularisation use --solver cg)");
+    }
+    let name = |s: SolverKind| match s {
+        SolverKind::TotalVariation => "tv",
+        SolverKind::ConjugateGradient => "cg",
+        SolverKind::NonNegative => "nonneg",
+        SolverKind::Fdk => "fdk",
+    };
+    let allowed: &[SolverKind] = &[SolverKind::ConjugateGradient, SolverKind::NonNegative];
+    let misplaced = [
+        ("--lambda", args.lambda.is_some(), allowed),
+        (
+            "--gamma",
+            args.gamma.is_some(),
+            &[SolverKind::ConjugateGradient][..],
+        ),
+        (
+            "--tv-weight",
+            args.tv_weight.is_some(),
+            &[SolverKind::TotalVariation][..],
+        ),
+        (
+            "--iterations",
+            args.iterations.is_some(),
+            &[
+                SolverKind::TotalVariation,
+                SolverKind::ConjugateGradient,
+                SolverKind::NonNegative,
+            ][..],
+        ),
+    ];
+    for (flag, given, solvers) in misplaced {
+        if given && !solvers.contains(&solver) {
+            let names: Vec<&str> = solvers.iter().map(|&s| name(s)).collect();
+            bail!(
+                "{flag} applies to --solver {}, not --solver {}",
+                names.join(" or "),
+                name(solver)
+            );
+        }
+    }
+    Ok(SolverOptions {
+        iterations,
+        tolerance: args.tolerance,
+        lambda: args.lambda.unwrap_or(0.0),
+        gamma: args.gamma.unwrap_or(0.0),
+        volume_shape: None,
+    })
+}
+
+/// Writes `vol.json` beside the volume: the method, its parameters and why they were
+/// chosen, and the time taken.
+fn write_choice(
+    out: &std::path::Path,
+    choice: &recon::Choice,
+    weighted: bool,
+    seconds: f64,
+) -> anyhow::Result<PathBuf> {
+    let path = out.with_extension("json");
+    let parameters: serde_json::Map<String, serde_json::Value> = choice
+        .parameters
+        .iter()
+        .map(|(k, v)| (k.clone(), serde_json::json!(v)))
+        .collect();
+    let json = serde_json::json!({
+        "method": choice.method,
+        "parameters": parameters,
+        "weights": if weighted { "counts" } else { "none" },
+        "reasons": choice.reasons,
+        "seconds": seconds,
+    });
+    crate::io::write_json(&path, &json)?;
+    Ok(path)
 }
