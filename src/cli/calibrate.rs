@@ -329,7 +329,9 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
         frames,
         extra,
     };
-    crate::io::write_json(&args.out, &manifest)?;
+    // Everything is computed before anything is written, and calibration.json, the file
+    // the exports and the report figure describe, is renamed into place last: a run
+    // interrupted while writing never leaves a new calibration.json beside old exports.
     let report = calib::report::report_path(&args.out);
     let name = args.out.file_name().map_or_else(
         || args.out.display().to_string(),
@@ -337,21 +339,28 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
     );
     let title = format!("{name} (scan {})", manifest.scan);
     let figure = calib::report::calibration_report(&manifest, &options.fit, &title);
-    crate::io::png::write_rgb_png(&report, &figure)?;
     let poses: Vec<Pose> = manifest
         .frames
         .iter()
         .map(|f| Pose::from_json(&f.pose))
         .collect();
-    for pair in args.export.chunks(2) {
-        let path = Path::new(&pair[1]);
-        let text = match pair[0].as_str() {
-            "rtk" => export::rtk_xml(&setup, &poses),
-            "rtk-fdk" => export::rtk_xml_in(&setup, &poses, export::RtkFrame::AxisY),
-            _ => export::astra_text(&setup, &poses),
-        };
+    let exports: Vec<(&Path, String)> = args
+        .export
+        .chunks(2)
+        .map(|pair| {
+            let text = match pair[0].as_str() {
+                "rtk" => export::rtk_xml(&setup, &poses),
+                "rtk-fdk" => export::rtk_xml_in(&setup, &poses, export::RtkFrame::AxisY),
+                _ => export::astra_text(&setup, &poses),
+            };
+            (Path::new(&pair[1]), text)
+        })
+        .collect();
+    crate::io::png::write_rgb_png(&report, &figure)?;
+    for (path, text) in &exports {
         crate::io::atomic_write_bytes(path, text.as_bytes())?;
     }
+    crate::io::write_json(&args.out, &manifest)?;
     progress::info(
         ctx.quiet,
         format!(

@@ -669,17 +669,25 @@ fn calibration_markdown(rows: &[CalibrationRow]) -> String {
     let mut out = String::from(
         "| holder model | frames ok | raw median | raw p95 | aligned median | aligned p95 |\n|---|---|---|---|---|---|\n",
     );
+    // No ok frame means no score: a dash, not "NaN".
+    let um = |v: f64| {
+        if v.is_finite() {
+            format!("{v:.1}")
+        } else {
+            "—".to_string()
+        }
+    };
     for r in rows {
         let _ = writeln!(
             out,
-            "| {} | {} / {} | {:.1} | {:.1} | {:.1} | {:.1} |",
+            "| {} | {} / {} | {} | {} | {} | {} |",
             r.holder,
             r.frames_ok,
             r.frames,
-            r.raw_median_um,
-            r.raw_p95_um,
-            r.aligned_median_um,
-            r.aligned_p95_um
+            um(r.raw_median_um),
+            um(r.raw_p95_um),
+            um(r.aligned_median_um),
+            um(r.aligned_p95_um)
         );
     }
     out
