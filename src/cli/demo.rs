@@ -412,10 +412,10 @@ pub fn run(ctx: &Context, args: DemoArgs) -> anyhow::Result<ExitCode> {
     times.push(("total".into(), total_s));
 
     let frames = loaded.manifest.frames.len();
-    let planned: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&plan)?)?;
-    let requested = planned["summary"]["trajectory_waypoints"]
-        .as_u64()
-        .unwrap_or(frames as u64);
+    let planned: crate::robot::planner::Plan =
+        serde_json::from_str(&std::fs::read_to_string(&plan)?)
+            .with_context(|| format!("{}: not a plan", plan.display()))?;
+    let requested = planned.summary.trajectory_waypoints;
     write_json(
         &dir.join("metrics.json"),
         &serde_json::json!({
