@@ -339,21 +339,7 @@ pub fn run(ctx: &Context, args: DemoArgs) -> anyhow::Result<ExitCode> {
             ssim,
         } = compare(volume, &phantom, &mask);
         let used = LoadedCalibration::load(poses)?;
-        let errors_um: Vec<f64> = used
-            .manifest
-            .frames
-            .iter()
-            .filter_map(|f| {
-                let t = truth.get(&f.file)?;
-                let e = pose_error(
-                    &camera,
-                    &pose_grid,
-                    &Pose::from_json(&f.pose),
-                    &Pose::from_json(t),
-                );
-                Some(e.rms_displacement_mm * 1000.0)
-            })
-            .collect();
+        let errors_um = pose_errors_um(&used, &truth, &camera, &pose_grid);
         rows.push(Row {
             name,
             method,
@@ -582,21 +568,7 @@ fn single_grasp_comparison(
     let truth = load_truth(&scan.join("truth.json"))?;
     let camera = Camera::new(&loaded.manifest.setup);
     let pose_grid = interior_grid();
-    let errors_um: Vec<f64> = loaded
-        .manifest
-        .frames
-        .iter()
-        .filter_map(|f| {
-            let t = truth.get(&f.file)?;
-            let e = pose_error(
-                &camera,
-                &pose_grid,
-                &Pose::from_json(&f.pose),
-                &Pose::from_json(t),
-            );
-            Some(e.rms_displacement_mm * 1000.0)
-        })
-        .collect();
+    let errors_um = pose_errors_um(&loaded, &truth, &camera, &pose_grid);
     let frames = loaded.manifest.frames.len();
     let row = Row {
         name: "single grasp",
@@ -614,6 +586,26 @@ fn single_grasp_comparison(
          (`single_grasp/`): the row \"single grasp\" is its calibrated reconstruction."
     );
     Ok((row, text))
+}
+
+/// Each frame's pose error (µm, RMS displacement of the interior grid) of a calibration's
+/// poses against the truth; frames the truth does not know are left out.
+fn pose_errors_um(
+    calibration: &LoadedCalibration,
+    truth: &crate::io::manifest::Truth,
+    camera: &Camera,
+    grid: &[nalgebra::Point3<f64>],
+) -> Vec<f64> {
+    calibration
+        .manifest
+        .frames
+        .iter()
+        .filter_map(|f| {
+            let t = truth.get(&f.file)?;
+            let e = pose_error(camera, grid, &Pose::from_json(&f.pose), &Pose::from_json(t));
+            Some(e.rms_displacement_mm * 1000.0)
+        })
+        .collect()
 }
 
 /// σ per axis (mm) of the simulated holder as built (a 3D-printed holder with spheres
