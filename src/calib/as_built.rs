@@ -54,6 +54,12 @@ pub struct AsBuiltHolder {
     pub frames_used: usize,
     /// Wall-clock time of the refinement and refits (s).
     pub seconds: f64,
+    /// When the detector was refined with the holder: the camera the frames are to be
+    /// calibrated again with — the refined one when its change is significant (then
+    /// `detector_applied`), the input one otherwise — and the joint refinement's record.
+    pub camera: Camera,
+    /// Whether `camera` is the refined detector.
+    pub detector_applied: bool,
 }
 
 /// Whether a CAD fit's matches can teach the holder: enough matches, converged near the
@@ -171,10 +177,13 @@ pub fn refine_scan_holder(
             model: holder.clone(),
             frames_used: used.len(),
             seconds: start_time.elapsed().as_secs_f64(),
+            camera: *camera,
+            detector_applied: false,
         }));
     }
+    let refined_camera = |r: &HolderRefinement| r.detector.as_ref().map_or(*camera, |d| d.camera);
     let second = rematch(
-        camera,
+        &refined_camera(&refinement),
         holder,
         &refinement.spheres_mm,
         frames,
@@ -184,6 +193,31 @@ pub fn refine_scan_holder(
     if let Ok(r) = refine_holder(camera, cad, &refinement.spheres_mm, &second, options) {
         refinement = r;
     }
+    // A detector change within the noise would only add noise to every pose (the per-frame
+    // depth is known far better from the magnification): then the holder is refined
+    // again with the detector held, and the joint record is kept for the report.
+    let detector_applied = refinement
+        .detector
+        .as_ref()
+        .is_some_and(|d| d.change_sigma > super::refine::SIGNIFICANT_SIGMA);
+    if refinement.detector.is_some() && !detector_applied {
+        let held = HolderRefineOptions {
+            refine_principal: false,
+            refine_sdd: false,
+            ..*options
+        };
+        if let Ok(r) = refine_holder(camera, cad, &refinement.spheres_mm, &second, &held) {
+            refinement = HolderRefinement {
+                detector: refinement.detector,
+                ..r
+            };
+        }
+    }
+    let final_camera = if detector_applied {
+        refined_camera(&refinement)
+    } else {
+        *camera
+    };
     let model = HolderModel {
         spheres_mm: refinement.spheres_mm.clone(),
         ..holder.clone()
@@ -194,6 +228,8 @@ pub fn refine_scan_holder(
         model,
         frames_used: used.len(),
         seconds: start_time.elapsed().as_secs_f64(),
+        camera: final_camera,
+        detector_applied,
     }))
 }
 

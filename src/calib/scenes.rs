@@ -21,6 +21,9 @@ pub enum Trajectory {
     Circular,
     /// Uniformly random orientations.
     Random,
+    /// Holder turned about its axis with the axis tilted by ±`tilt_deg` (sinusoidally
+    /// over the turn), as a lab scans a holder it wants to refine.
+    TiltedCircular { tilt_deg: f64 },
 }
 
 /// A scene's parameters.
@@ -57,7 +60,8 @@ pub struct SceneFrame {
     pub truth: Pose,
 }
 
-fn renderer() -> &'static Renderer {
+/// The renderer of the CAD holder with the walnut inside, no blur.
+pub fn renderer() -> &'static Renderer {
     static R: OnceLock<Renderer> = OnceLock::new();
     R.get_or_init(|| {
         Renderer::new(
@@ -85,6 +89,16 @@ pub fn nominal_poses(spec: &SceneSpec) -> Vec<Pose> {
                     Vector3::zeros(),
                 ))
             }
+            Trajectory::TiltedCircular { tilt_deg } => {
+                let turn = std::f64::consts::TAU * k as f64 / spec.frames as f64;
+                let tilt = tilt_deg.to_radians() * turn.sin();
+                Pose::from_rz_ry_rx(
+                    0.0,
+                    turn,
+                    90f64.to_radians() + tilt,
+                    Vector3::new(0.0, 0.0, 400.0),
+                )
+            }
             Trajectory::Random => {
                 // A uniform random rotation from a normalised Gaussian quaternion.
                 let n = Normal::new(0.0, 1.0).unwrap();
@@ -105,6 +119,18 @@ pub fn nominal_poses(spec: &SceneSpec) -> Vec<Pose> {
 
 /// Renders frame `k` of the spec (deterministic in the seed).
 pub fn render_frame(spec: &SceneSpec, setup: &Setup, nominal: &Pose, k: usize) -> SceneFrame {
+    render_frame_with(renderer(), spec, setup, nominal, k)
+}
+
+/// Renders frame `k` of the spec with `renderer` (e.g. of a holder as built, or with a
+/// detector blur).
+pub fn render_frame_with(
+    renderer: &Renderer,
+    spec: &SceneSpec,
+    setup: &Setup,
+    nominal: &Pose,
+    k: usize,
+) -> SceneFrame {
     let mut rng = rand::rngs::StdRng::seed_from_u64(spec.seed.wrapping_mul(1000) + k as u64);
     let rot = Normal::new(0.0, spec.error_deg.to_radians()).unwrap();
     let tr = Normal::new(0.0, spec.error_mm).unwrap();
@@ -131,7 +157,7 @@ pub fn render_frame(spec: &SceneSpec, setup: &Setup, nominal: &Pose, k: usize) -
         open_beam_counts: spec.dose,
         ..Exposure::default()
     };
-    let transmission = renderer().transmission(setup, &truth).expect("render");
+    let transmission = renderer.transmission(setup, &truth).expect("render");
     let (cols, rows) = (transmission.cols, transmission.rows);
     let counts = exposure.counts(&transmission, spec.seed, NoiseStream::Frame(k as u64));
     let to_image = |v: Vec<u16>| Image {

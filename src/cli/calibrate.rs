@@ -232,6 +232,7 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
     let mut results = results;
     let ok_before = count_ok(&results);
     let mut holder_used = None;
+    let mut joint_detector = None;
     let mut extra = serde_json::Map::new();
     if refine_holder {
         let out = args
@@ -241,6 +242,7 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
         let (stage, record) = super::calibrate_holder::refine_holder_stage(
             ctx,
             &camera,
+            &args.refine,
             &scan,
             &holder_desc,
             input_holder.as_deref(),
@@ -256,7 +258,26 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
             holder_used = Some(stage.path);
             overlays_drawn = args.refine.is_empty();
             let overlays = args.overlays.as_deref().filter(|_| overlays_drawn);
-            results = pass.run(ctx, &holder, overlays, "calibrate with the holder as built")?;
+            results = match stage.detector {
+                // Holder and detector were refined together: the frames are calibrated
+                // with both, and the detector stage below has nothing left to do.
+                Some((refined_setup, record)) => {
+                    let refined_camera = Camera::new(&refined_setup);
+                    let joint_pass = Pass {
+                        camera: &refined_camera,
+                        ..pass
+                    };
+                    let results = joint_pass.run(
+                        ctx,
+                        &holder,
+                        overlays,
+                        "calibrate with the holder as built",
+                    )?;
+                    joint_detector = Some((refined_setup, record));
+                    results
+                }
+                None => pass.run(ctx, &holder, overlays, "calibrate with the holder as built")?,
+            };
             progress::info(
                 ctx.quiet,
                 format!(
@@ -269,6 +290,12 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
 
     let (setup, results, refinement) = if args.refine.is_empty() {
         (setup, results, None)
+    } else if let Some((refined_setup, record)) = joint_detector {
+        (
+            refined_setup,
+            results,
+            Some(("detector_refinement".to_string(), record)),
+        )
     } else {
         let r = refine(
             ctx,

@@ -3,14 +3,17 @@
 //! scan is simulated (printed only; truth never enters calibration.json).
 
 use super::calibrate::FrameResult;
+use super::calibrate::RefineArg;
 use super::Context;
-use crate::calib::as_built::{describe, refine_scan_holder, rms_gate_failures, AsBuilt};
-use crate::calib::holder_refine::HolderRefineOptions;
+use crate::calib::as_built::{
+    describe, refine_scan_holder, rms_gate_failures, AsBuilt, AsBuiltHolder,
+};
+use crate::calib::holder_refine::{DetectorRefinement, HolderRefineOptions};
 use crate::calib::score::{
     interior_grid, quantile, raw_and_aligned_um, similarity_fit, truth_in_cad_gauge,
 };
 use crate::calib::{Camera, FitOptions, HolderModel, ScanFrameFit};
-use crate::geometry::Pose;
+use crate::geometry::{Pose, Setup};
 use crate::holder::Holder;
 use crate::io::manifest::{load_truth, load_truth_holder, relative_path, CalibFrame, LoadedScan};
 use crate::progress;
@@ -23,6 +26,10 @@ pub(super) struct HolderStage {
     pub model: HolderModel,
     /// The written holder.json.
     pub path: PathBuf,
+    /// With `--refine`, the detector refined together with the holder: the setup to
+    /// calibrate the frames with (refined when the change is significant) and the
+    /// `detector_refinement` record.
+    pub detector: Option<(Setup, serde_json::Value)>,
 }
 
 /// Refines the holder over the per-frame fits in `results`, writes it to `out` when it
@@ -32,6 +39,7 @@ pub(super) struct HolderStage {
 pub(super) fn refine_holder_stage(
     ctx: &Context,
     camera: &Camera,
+    detector: &[RefineArg],
     scan: &LoadedScan,
     cad: &Holder,
     input_holder: Option<&Path>,
@@ -55,7 +63,12 @@ pub(super) fn refine_holder_stage(
             FrameResult::Unreadable(_) => None,
         })
         .collect();
-    let outcome = refine_scan_holder(camera, model, &input, fit, &HolderRefineOptions::default());
+    let options = HolderRefineOptions {
+        refine_principal: detector.contains(&RefineArg::Principal),
+        refine_sdd: detector.contains(&RefineArg::Sdd),
+        ..HolderRefineOptions::default()
+    };
+    let outcome = refine_scan_holder(camera, model, &input, fit, &options);
     let built = match outcome {
         AsBuilt::NotRefined(reason) => {
             let fits: Vec<&crate::calib::FrameFit> = input.iter().map(|f| f.fit).collect();
@@ -123,13 +136,88 @@ pub(super) fn refine_holder_stage(
         format!("wrote the holder as built to {}", out.display()),
     );
     record["holder_as_built"] = serde_json::Value::String(out.display().to_string());
+    let detector = built
+        .refinement
+        .detector
+        .as_ref()
+        .map(|d| detector_record(ctx, &scan.manifest.setup, detector, &built, d));
     Ok((
         Some(HolderStage {
             model: built.model.clone(),
             path: out.to_path_buf(),
+            detector,
         }),
         record,
     ))
+}
+
+/// The setup to go on with and the `detector_refinement` record (the same fields as the
+/// detector-only refinement's, plus `with_holder`) of a detector refined with the holder;
+/// prints what changed.
+fn detector_record(
+    ctx: &Context,
+    setup: &Setup,
+    what: &[RefineArg],
+    built: &AsBuiltHolder,
+    d: &DetectorRefinement,
+) -> (Setup, serde_json::Value) {
+    let r = &built.refinement;
+    let mut refined = setup.clone();
+    refined.sdd_mm = setup.sdd_mm * d.magnification;
+    refined.detector.principal_px = [d.camera.cx_px, d.camera.cy_px];
+    let sdd_std_mm = d.magnification_std.map(|s| s * setup.sdd_mm);
+    let mut lines = Vec::new();
+    if let Some(std) = sdd_std_mm {
+        lines.push(format!(
+            "sdd {:.3} mm -> {:.3} ± {:.3} mm",
+            setup.sdd_mm, refined.sdd_mm, std
+        ));
+    }
+    if let Some([sx, sy]) = d.principal_std_px {
+        let [bx, by] = setup.detector.principal_px;
+        let [ax, ay] = refined.detector.principal_px;
+        lines.push(format!(
+            "principal point ({bx:.2}, {by:.2}) -> ({ax:.2} ± {sx:.2}, {ay:.2} ± {sy:.2}) px"
+        ));
+    }
+    progress::info(
+        ctx.quiet,
+        format!(
+            "detector refined with the holder: {}; change {:.1} σ: {}",
+            lines.join(", "),
+            d.change_sigma,
+            if built.detector_applied {
+                "applied, frames refitted"
+            } else {
+                "not significant, setup kept"
+            }
+        ),
+    );
+    let record = serde_json::json!({
+        "refined": what.iter().map(|w| match w {
+            RefineArg::Sdd => "sdd",
+            RefineArg::Principal => "principal",
+        }).collect::<Vec<_>>(),
+        "with_holder": true,
+        "applied": built.detector_applied,
+        "change_sigma": d.change_sigma,
+        "setup_sdd_mm": setup.sdd_mm,
+        "sdd_mm": refined.sdd_mm,
+        "sdd_std_mm": sdd_std_mm,
+        "setup_principal_px": setup.detector.principal_px,
+        "principal_px": refined.detector.principal_px,
+        "principal_std_px": d.principal_std_px,
+        "rms_before_px": r.rms_before_px,
+        "rms_after_px": r.rms_after_px,
+        "observations": r.observations,
+        "iterations": r.iterations,
+    });
+    let setup_out = if built.detector_applied {
+        refined
+    } else {
+        setup.clone()
+    };
+    (setup_out, record)
 }
 
 fn same_file(a: &Path, b: &Path) -> bool {

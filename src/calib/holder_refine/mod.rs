@@ -20,6 +20,11 @@
 //! σ = 0.06 mm on the reference holder), and a scale error moves every pose along its
 //! ray by that fraction of the source distance (≈ 0.14 mm at 400 mm per 3.6e-4).
 //!
+//! Detector: with `refine_principal` / `refine_sdd` the principal point and the
+//! source–detector distance join the sphere system (three more global parameters, the
+//! same elimination), so a holder and a detector that are both off are refined together
+//! instead of one absorbing the other's error.
+//!
 //! Sphere diameters are not fitted: a centre is what the pose fit uses, and a 1 % diameter
 //! error changes the projected radius by 0.03 px, which the profile fit absorbs per
 //! detection (the radius is one of its free parameters).
@@ -63,6 +68,10 @@ pub struct HolderRefineOptions {
     pub rounds: usize,
     /// Most Gauss–Newton steps per round.
     pub max_iterations: usize,
+    /// Refine the principal point with the spheres.
+    pub refine_principal: bool,
+    /// Refine the source–detector distance (the camera's magnification) with the spheres.
+    pub refine_sdd: bool,
 }
 
 impl Default for HolderRefineOptions {
@@ -74,6 +83,8 @@ impl Default for HolderRefineOptions {
             max_sphere_std_mm: 0.02,
             rounds: 3,
             max_iterations: 30,
+            refine_principal: false,
+            refine_sdd: false,
         }
     }
 }
@@ -102,6 +113,23 @@ pub struct HolderRefinement {
     pub frames: usize,
     /// Matched spheres used.
     pub observations: usize,
+    /// The detector refined with the spheres, when asked for.
+    pub detector: Option<DetectorRefinement>,
+}
+
+/// The detector parameters refined jointly with the holder.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DetectorRefinement {
+    /// The refined camera (principal point; focal lengths scaled by `magnification`).
+    pub camera: Camera,
+    /// The refined sdd over the starting one (1 when the sdd is held).
+    pub magnification: f64,
+    /// Standard deviation of the principal point (px), when refined.
+    pub principal_std_px: Option<[f64; 2]>,
+    /// Relative standard deviation of the sdd, when refined.
+    pub magnification_std: Option<f64>,
+    /// The largest change of a refined parameter in units of its standard deviation.
+    pub change_sigma: f64,
 }
 
 impl HolderRefinement {
@@ -169,6 +197,24 @@ pub(crate) fn residual_and_jacobians(
     (uv - uv_px, jp, js)
 }
 
+/// ∂uv/∂(cx, cy, m) of a projection `uv` (px) by `camera`, whose focal lengths are
+/// `magnification` times the starting ones: the principal point shifts the image, the
+/// magnification scales it about the principal point.
+pub(crate) fn detector_jacobian(
+    camera: &Camera,
+    uv: &Vector2<f64>,
+    magnification: f64,
+) -> SMatrix<f64, 2, 3> {
+    SMatrix::<f64, 2, 3>::new(
+        1.0,
+        0.0,
+        (uv.x - camera.cx_px) / magnification,
+        0.0,
+        1.0,
+        (uv.y - camera.cy_px) / magnification,
+    )
+}
+
 fn huber_weight(r: f64, k: f64) -> f64 {
     if r <= k {
         1.0
@@ -214,12 +260,14 @@ fn rms(norms: &[f64]) -> f64 {
 }
 
 /// One frame's part of the normal equations: its pose block, the pose–sphere coupling
-/// per observed (free) sphere, and the pose right-hand side.
+/// per observed (free) sphere, the pose–detector coupling and the pose right-hand side.
 struct FrameNormal {
     a: Matrix6<f64>,
     ra: Vector6<f64>,
     /// (free sphere index, 6 × 3 coupling).
     b: Vec<(usize, SMatrix<f64, 6, 3>)>,
+    /// Coupling to the detector parameters (cx, cy, magnification).
+    bd: SMatrix<f64, 6, 3>,
 }
 
 /// The normal equations of one step.
@@ -228,23 +276,41 @@ struct Normal {
     /// Sphere blocks (3 × 3 per free sphere, on the diagonal of the sphere system).
     c: Vec<Matrix3<f64>>,
     rc: Vec<Vector3<f64>>,
+    /// Sphere–detector blocks (3 × 3 per free sphere).
+    csd: Vec<Matrix3<f64>>,
+    /// Detector block and right-hand side.
+    cdd: Matrix3<f64>,
+    rd: Vector3<f64>,
     weighted_sq: f64,
 }
 
-/// One solved step: pose steps, sphere steps (free spheres, 3 each) and the inverse of
-/// the constrained sphere system.
+/// One solved step: pose steps, sphere steps (free spheres, 3 each), detector steps
+/// (cx, cy, magnification; zero where held) and the inverse of the constrained global
+/// system (spheres, then the free detector parameters).
 struct Solution {
     poses: Vec<Vector6<f64>>,
     spheres: DVector<f64>,
+    detector: Vector3<f64>,
     covariance: DMatrix<f64>,
 }
 
-/// The problem: the camera, the CAD spheres, the free-sphere numbering and the gauge.
+/// The current estimate: spheres, poses and the detector (cx, cy, magnification).
+#[derive(Clone)]
+struct State {
+    spheres: Vec<Point3<f64>>,
+    poses: Vec<Pose>,
+    detector: Vector3<f64>,
+}
+
+/// The problem: the starting camera, the frames, the free-sphere numbering, the free
+/// detector parameters and the gauge.
 struct Problem<'a> {
     camera: &'a Camera,
     frames: &'a [HolderFrame],
     /// Free index of each sphere (None: held at CAD).
     free: Vec<Option<usize>>,
+    /// The free detector parameters (indices into cx, cy, magnification).
+    detector_free: Vec<usize>,
     /// The seven gauge constraints over the free spheres' displacements (7 × 3n).
     gauge: DMatrix<f64>,
 }
@@ -254,53 +320,107 @@ impl Problem<'_> {
         self.gauge.ncols() / 3
     }
 
-    fn normal(&self, spheres: &[Point3<f64>], poses: &[Pose], k: f64) -> Normal {
+    /// The camera at detector parameters `g` (cx, cy, magnification of the start's).
+    fn camera_at(&self, g: &Vector3<f64>) -> Camera {
+        Camera {
+            fu_px: self.camera.fu_px * g[2],
+            fv_px: self.camera.fv_px * g[2],
+            cx_px: g[0],
+            cy_px: g[1],
+            ..*self.camera
+        }
+    }
+
+    fn residual_norms(&self, state: &State) -> Vec<f64> {
+        let camera = self.camera_at(&state.detector);
+        residual_norms(&camera, &state.spheres, &state.poses, self.frames)
+    }
+
+    fn normal(&self, state: &State, k: f64) -> Normal {
         let n = self.n_free();
-        let mut c = vec![Matrix3::zeros(); n];
-        let mut rc = vec![Vector3::zeros(); n];
-        let mut weighted_sq = 0.0;
-        let mut frames = Vec::with_capacity(self.frames.len());
-        for (pose, f) in poses.iter().zip(self.frames) {
+        let camera = self.camera_at(&state.detector);
+        let magnification = state.detector[2];
+        let mut normal = Normal {
+            frames: Vec::with_capacity(self.frames.len()),
+            c: vec![Matrix3::zeros(); n],
+            rc: vec![Vector3::zeros(); n],
+            csd: vec![Matrix3::zeros(); n],
+            cdd: Matrix3::zeros(),
+            rd: Vector3::zeros(),
+            weighted_sq: 0.0,
+        };
+        for (pose, f) in state.poses.iter().zip(self.frames) {
             let mut fnorm = FrameNormal {
                 a: Matrix6::zeros(),
                 ra: Vector6::zeros(),
                 b: Vec::with_capacity(f.observations.len()),
+                bd: SMatrix::zeros(),
             };
             for o in &f.observations {
-                let (r, jp, js) =
-                    residual_and_jacobians(self.camera, pose, &spheres[o.sphere].coords, &o.uv_px);
+                let (r, jp, js) = residual_and_jacobians(
+                    &camera,
+                    pose,
+                    &state.spheres[o.sphere].coords,
+                    &o.uv_px,
+                );
+                let jg = detector_jacobian(&camera, &(r + o.uv_px), magnification);
                 let w = huber_weight(r.norm(), k);
                 fnorm.a += jp.transpose() * jp * w;
                 fnorm.ra += jp.transpose() * r * w;
-                weighted_sq += w * r.norm_squared();
+                normal.weighted_sq += w * r.norm_squared();
+                if !self.detector_free.is_empty() {
+                    fnorm.bd += jp.transpose() * jg * w;
+                    normal.cdd += jg.transpose() * jg * w;
+                    normal.rd += jg.transpose() * r * w;
+                }
                 if let Some(s) = self.free[o.sphere] {
                     fnorm.b.push((s, jp.transpose() * js * w));
-                    c[s] += js.transpose() * js * w;
-                    rc[s] += js.transpose() * r * w;
+                    normal.c[s] += js.transpose() * js * w;
+                    normal.rc[s] += js.transpose() * r * w;
+                    if !self.detector_free.is_empty() {
+                        normal.csd[s] += js.transpose() * jg * w;
+                    }
                 }
             }
-            frames.push(fnorm);
+            normal.frames.push(fnorm);
         }
-        Normal {
-            frames,
-            c,
-            rc,
-            weighted_sq,
-        }
+        normal
     }
 
-    /// The damped, gauge-constrained step (pose steps, sphere steps) and, undamped, the
-    /// inverse of the constrained sphere system (the sphere covariance up to σ²).
-    fn solve(&self, n: &Normal, mu: f64) -> Option<Solution> {
+    /// The global system (spheres, then free detector parameters) before elimination.
+    fn global_system(&self, n: &Normal) -> (DMatrix<f64>, DVector<f64>) {
         let ns = 3 * self.n_free();
-        let mut s = DMatrix::<f64>::zeros(ns, ns);
-        let mut rhs = DVector::<f64>::zeros(ns);
+        let nd = self.detector_free.len();
+        let mut s = DMatrix::<f64>::zeros(ns + nd, ns + nd);
+        let mut rhs = DVector::<f64>::zeros(ns + nd);
         for (i, (c, r)) in n.c.iter().zip(&n.rc).enumerate() {
             let mut block = s.fixed_view_mut::<3, 3>(3 * i, 3 * i);
             block += c;
             let mut part = rhs.fixed_rows_mut::<3>(3 * i);
             part -= r;
+            for (e, &d) in self.detector_free.iter().enumerate() {
+                for a in 0..3 {
+                    s[(3 * i + a, ns + e)] += n.csd[i][(a, d)];
+                    s[(ns + e, 3 * i + a)] += n.csd[i][(a, d)];
+                }
+            }
         }
+        for (e, &d) in self.detector_free.iter().enumerate() {
+            rhs[ns + e] -= n.rd[d];
+            for (f, &g) in self.detector_free.iter().enumerate() {
+                s[(ns + e, ns + f)] += n.cdd[(d, g)];
+            }
+        }
+        (s, rhs)
+    }
+
+    /// The damped, gauge-constrained step and, undamped, the inverse of the constrained
+    /// global system (the covariance of spheres and detector up to σ²).
+    fn solve(&self, n: &Normal, mu: f64) -> Option<Solution> {
+        let ns = 3 * self.n_free();
+        let nd = self.detector_free.len();
+        let nt = ns + nd;
+        let (mut s, mut rhs) = self.global_system(n);
         let mut inverses = Vec::with_capacity(n.frames.len());
         for f in &n.frames {
             let mut a = f.a;
@@ -308,7 +428,7 @@ impl Problem<'_> {
                 a[(d, d)] += mu * a[(d, d)].max(1e-9);
             }
             let inv = a.try_inverse()?;
-            // S −= Bᵀ A⁻¹ B, rhs += Bᵀ A⁻¹ ra.
+            // S −= Bᵀ A⁻¹ B, rhs += Bᵀ A⁻¹ ra, over the frame's spheres and the detector.
             let g: Vec<SMatrix<f64, 6, 3>> = f.b.iter().map(|(_, b)| inv * b).collect();
             let ainv_ra = inv * f.ra;
             for (si, bi) in &f.b {
@@ -319,61 +439,80 @@ impl Problem<'_> {
                     block -= bi.transpose() * gj;
                 }
             }
+            if nd > 0 {
+                let gd = inv * f.bd;
+                let rd = f.bd.transpose() * ainv_ra;
+                let dd = f.bd.transpose() * gd;
+                for (e, &d) in self.detector_free.iter().enumerate() {
+                    rhs[ns + e] += rd[d];
+                    for (h, &dh) in self.detector_free.iter().enumerate() {
+                        s[(ns + e, ns + h)] -= dd[(d, dh)];
+                    }
+                    for (si, bi) in &f.b {
+                        let sd = bi.transpose() * gd;
+                        for a in 0..3 {
+                            s[(3 * si + a, ns + e)] -= sd[(a, d)];
+                            s[(ns + e, 3 * si + a)] -= sd[(a, d)];
+                        }
+                    }
+                }
+            }
             inverses.push(inv);
         }
-        for d in 0..ns {
+        for d in 0..nt {
             s[(d, d)] += mu * s[(d, d)].max(1e-12);
         }
-        // KKT system [S Kᵀ; K 0] [dp; λ] = [rhs; 0].
+        // KKT system [S Kᵀ; K 0] [dp; λ] = [rhs; 0]; the gauge involves the spheres only.
         let m = self.gauge.nrows();
-        let mut kkt = DMatrix::<f64>::zeros(ns + m, ns + m);
-        kkt.view_mut((0, 0), (ns, ns)).copy_from(&s);
-        kkt.view_mut((ns, 0), (m, ns)).copy_from(&self.gauge);
-        kkt.view_mut((0, ns), (ns, m))
+        let mut kkt = DMatrix::<f64>::zeros(nt + m, nt + m);
+        kkt.view_mut((0, 0), (nt, nt)).copy_from(&s);
+        kkt.view_mut((nt, 0), (m, ns)).copy_from(&self.gauge);
+        kkt.view_mut((0, nt), (ns, m))
             .copy_from(&self.gauge.transpose());
-        let mut b = DVector::<f64>::zeros(ns + m);
-        b.rows_mut(0, ns).copy_from(&rhs);
+        let mut b = DVector::<f64>::zeros(nt + m);
+        b.rows_mut(0, nt).copy_from(&rhs);
         let inverse = kkt.try_inverse()?;
         let solution = &inverse * b;
         let dp = solution.rows(0, ns).into_owned();
+        let mut detector = Vector3::zeros();
+        for (e, &d) in self.detector_free.iter().enumerate() {
+            detector[d] = solution[ns + e];
+        }
         let poses = n
             .frames
             .iter()
             .zip(&inverses)
             .map(|(f, inv)| {
-                let mut coupling = -f.ra;
+                let mut coupling = -f.ra - f.bd * detector;
                 for (si, bi) in &f.b {
                     coupling -= bi * dp.fixed_rows::<3>(3 * si);
                 }
                 inv * coupling
             })
             .collect();
-        let covariance = inverse.view((0, 0), (ns, ns)).into_owned();
+        let covariance = inverse.view((0, 0), (nt, nt)).into_owned();
         Some(Solution {
             poses,
             spheres: dp,
+            detector,
             covariance,
         })
     }
 
-    fn apply(
-        &self,
-        spheres: &[Point3<f64>],
-        poses: &[Pose],
-        steps: &[Vector6<f64>],
-        dp: &DVector<f64>,
-    ) -> (Vec<Point3<f64>>, Vec<Pose>) {
-        let spheres = spheres
+    fn apply(&self, state: &State, step: &Solution) -> State {
+        let spheres = state
+            .spheres
             .iter()
             .zip(&self.free)
             .map(|(p, f)| match f {
-                Some(s) => p + dp.fixed_rows::<3>(3 * s),
+                Some(s) => p + step.spheres.fixed_rows::<3>(3 * s),
                 None => *p,
             })
             .collect();
-        let poses = poses
+        let poses = state
+            .poses
             .iter()
-            .zip(steps)
+            .zip(&step.poses)
             .map(|(p, s)| {
                 increment(
                     p,
@@ -382,7 +521,11 @@ impl Problem<'_> {
                 )
             })
             .collect();
-        (spheres, poses)
+        State {
+            spheres,
+            poses,
+            detector: state.detector + step.detector,
+        }
     }
 }
 
@@ -408,8 +551,9 @@ fn gauge_constraints(cad: &[Point3<f64>], free: &[Option<usize>], n_free: usize)
 
 /// Refines the sphere centres (from `start`, e.g. `cad` itself or an earlier refinement
 /// that already satisfies the gauge) and the poses of `frames` jointly, the holder frame
-/// pinned to the CAD model `cad`. Call [`check_support`] first: this errors only when the
-/// system cannot be solved at all, or a refined sphere is not determined by the views.
+/// pinned to the CAD model `cad`; with `refine_principal` / `refine_sdd` the detector too,
+/// starting from `camera`. Call [`check_support`] first: this errors only when the system
+/// cannot be solved at all, or a refined sphere is not determined by the views.
 pub fn refine_holder(
     camera: &Camera,
     cad: &[Point3<f64>],
@@ -444,48 +588,63 @@ pub fn refine_holder(
             options.min_views_per_sphere
         )));
     }
+    if start.len() != cad.len() {
+        return Err(Error::invalid("start and CAD spheres differ in number"));
+    }
+    let mut detector_free = Vec::new();
+    if options.refine_principal {
+        detector_free.extend([0, 1]);
+    }
+    if options.refine_sdd {
+        detector_free.push(2);
+    }
     let problem = Problem {
         camera,
         frames,
         gauge: gauge_constraints(cad, &free, n_free),
         free,
+        detector_free,
     };
-    if start.len() != cad.len() {
-        return Err(Error::invalid("start and CAD spheres differ in number"));
-    }
-    let mut spheres: Vec<Point3<f64>> = start.to_vec();
-    let mut poses: Vec<Pose> = frames.iter().map(|f| f.pose).collect();
-    let observations: usize = frames.iter().map(|f| f.observations.len()).sum();
-    let rms_before_px = rms(&residual_norms(camera, &spheres, &poses, frames));
+    let start = State {
+        spheres: start.to_vec(),
+        poses: frames.iter().map(|f| f.pose).collect(),
+        detector: Vector3::new(camera.cx_px, camera.cy_px, 1.0),
+    };
+    let rms_before_px = rms(&problem.residual_norms(&start));
+    let (state, k, iterations) = minimise(&problem, start, options);
+    summarise(&problem, cad, state, k, iterations, rms_before_px, options)
+}
+
+/// Gauss–Newton with Levenberg damping in rounds of Huber-scale re-estimation. Returns
+/// the final state, Huber scale and the steps taken.
+fn minimise(
+    problem: &Problem,
+    mut state: State,
+    options: &HolderRefineOptions,
+) -> (State, f64, usize) {
     let mut iterations = 0;
     let mut k = 1.0;
     for _ in 0..options.rounds {
-        let mut norms = residual_norms(camera, &spheres, &poses, frames);
+        let mut norms = problem.residual_norms(&state);
         norms.sort_by(f64::total_cmp);
         k = (2.0 * 1.4826 * norms[norms.len() / 2]).max(0.02);
         let mut cost = huber_cost(&norms, k);
         let mut mu = 1e-4;
         for _ in 0..options.max_iterations {
             iterations += 1;
-            let normal = problem.normal(&spheres, &poses, k);
+            let normal = problem.normal(&state, k);
             let mut accepted = false;
             let mut converged = false;
             for _ in 0..12 {
-                let Some(Solution {
-                    poses: steps,
-                    spheres: dp,
-                    ..
-                }) = problem.solve(&normal, mu)
-                else {
+                let Some(step) = problem.solve(&normal, mu) else {
                     mu *= 10.0;
                     continue;
                 };
-                let (s_new, p_new) = problem.apply(&spheres, &poses, &steps, &dp);
-                let cost_new = huber_cost(&residual_norms(camera, &s_new, &p_new, frames), k);
+                let next = problem.apply(&state, &step);
+                let cost_new = huber_cost(&problem.residual_norms(&next), k);
                 if cost_new.is_finite() && cost_new <= cost {
                     converged = cost - cost_new <= 1e-10 * cost.max(1e-30);
-                    spheres = s_new;
-                    poses = p_new;
+                    state = next;
                     cost = cost_new;
                     mu = (mu / 3.0).max(1e-12);
                     accepted = true;
@@ -498,13 +657,31 @@ pub fn refine_holder(
             }
         }
     }
-    let normal = problem.normal(&spheres, &poses, k);
+    (state, k, iterations)
+}
+
+/// Standard deviations, the χ² of the displacements from CAD and the detector record of
+/// a converged state; errors when a refined sphere is not determined by the views.
+fn summarise(
+    problem: &Problem,
+    cad: &[Point3<f64>],
+    state: State,
+    k: f64,
+    iterations: usize,
+    rms_before_px: f64,
+    options: &HolderRefineOptions,
+) -> Result<HolderRefinement> {
+    let frames = problem.frames;
+    let n_free = problem.n_free();
+    let nd = problem.detector_free.len();
+    let observations: usize = frames.iter().map(|f| f.observations.len()).sum();
+    let normal = problem.normal(&state, k);
     let covariance = problem
         .solve(&normal, 0.0)
         .ok_or_else(|| Error::invalid("the holder refinement's system is singular"))?
         .covariance;
     let dof = (2 * observations)
-        .saturating_sub(6 * frames.len() + 3 * n_free - 7)
+        .saturating_sub(6 * frames.len() + 3 * n_free + nd - 7)
         .max(1) as f64;
     let sigma2 = normal.weighted_sq / dof;
     let mut spheres_std_mm = vec![[0.0; 3]; cad.len()];
@@ -513,7 +690,7 @@ pub fn refine_holder(
         let Some(s) = f else { continue };
         for a in 0..3 {
             spheres_std_mm[i][a] = (covariance[(3 * s + a, 3 * s + a)].max(0.0) * sigma2).sqrt();
-            displacement[3 * s + a] = spheres[i][a] - cad[i][a];
+            displacement[3 * s + a] = state.spheres[i][a] - cad[i][a];
         }
     }
     if let Some((i, std)) = spheres_std_mm
@@ -529,264 +706,62 @@ pub fn refine_holder(
             options.max_sphere_std_mm
         )));
     }
-    // χ² of the displacements with the (pseudo-)inverse of the constrained covariance.
-    let information = (covariance * sigma2)
+    // χ² of the displacements with the (pseudo-)inverse of their marginal covariance.
+    let ns = 3 * n_free;
+    let information = (covariance.view((0, 0), (ns, ns)) * sigma2)
         .pseudo_inverse(1e-12)
-        .unwrap_or_else(|_| DMatrix::identity(3 * n_free, 3 * n_free));
+        .unwrap_or_else(|_| DMatrix::identity(ns, ns));
     let chi2 = (displacement.transpose() * information * &displacement)[(0, 0)];
-    let chi2_per_dof = chi2 / (3 * n_free - 7).max(1) as f64;
+    let chi2_per_dof = chi2 / (ns.saturating_sub(7)).max(1) as f64;
+    let detector = (nd > 0).then(|| {
+        let std = |d: usize| {
+            problem
+                .detector_free
+                .iter()
+                .position(|&e| e == d)
+                .map(|e| (covariance[(ns + e, ns + e)].max(0.0) * sigma2).sqrt())
+        };
+        let start = Vector3::new(problem.camera.cx_px, problem.camera.cy_px, 1.0);
+        let change_sigma = problem
+            .detector_free
+            .iter()
+            .map(|&d| {
+                let change = (state.detector[d] - start[d]).abs();
+                match std(d) {
+                    Some(s) if s > 0.0 => change / s,
+                    _ if change == 0.0 => 0.0,
+                    _ => f64::INFINITY,
+                }
+            })
+            .fold(0.0, f64::max);
+        DetectorRefinement {
+            camera: problem.camera_at(&state.detector),
+            magnification: state.detector[2],
+            principal_std_px: std(0).zip(std(1)).map(|(a, b)| [a, b]),
+            magnification_std: std(2),
+            change_sigma,
+        }
+    });
+    let camera = problem.camera_at(&state.detector);
     Ok(HolderRefinement {
-        rms_after_px: rms(&residual_norms(camera, &spheres, &poses, frames)),
+        rms_after_px: rms(&residual_norms(
+            &camera,
+            &state.spheres,
+            &state.poses,
+            frames,
+        )),
         refined: problem.free.iter().map(Option::is_some).collect(),
-        spheres_mm: spheres,
+        spheres_mm: state.spheres,
         spheres_std_mm,
-        poses,
+        poses: state.poses,
         rms_before_px,
         chi2_per_dof,
         iterations,
         frames: frames.len(),
         observations,
+        detector,
     })
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::calib::score::{interior_grid, quantile, raw_and_aligned_um, truth_in_cad_gauge};
-    use crate::geometry::Setup;
-    use crate::holder::Holder;
-    use rand::{rngs::SmallRng, SeedableRng};
-    use rand_distr::{Distribution, Normal};
-
-    #[test]
-    fn sphere_jacobian_matches_finite_differences() {
-        let camera = Camera::new(&Setup::paper());
-        let pose = Pose::from_rz_ry_rx(0.3, -0.2, 1.4, Vector3::new(3.0, -2.0, 410.0));
-        let p = Vector3::new(18.0, -4.0, 12.0);
-        let uv = Vector2::new(300.0, 200.0);
-        let (_, jp, js) = residual_and_jacobians(&camera, &pose, &p, &uv);
-        let h = 1e-6;
-        for k in 0..3 {
-            let mut d = Vector3::zeros();
-            d[k] = h;
-            let fd = (residual_and_jacobians(&camera, &pose, &(p + d), &uv).0
-                - residual_and_jacobians(&camera, &pose, &(p - d), &uv).0)
-                / (2.0 * h);
-            assert!((fd - js.column(k)).norm() < 1e-6, "sphere {k}");
-        }
-        for k in 0..6 {
-            let mut s = Vector6::zeros();
-            s[k] = h;
-            let at = |s: Vector6<f64>| {
-                let q = increment(
-                    &pose,
-                    &Vector3::new(s[0], s[1], s[2]),
-                    &Vector3::new(s[3], s[4], s[5]),
-                );
-                residual_and_jacobians(&camera, &q, &p, &uv).0
-            };
-            let fd = (at(s) - at(-s)) / (2.0 * h);
-            assert!((fd - jp.column(k)).norm() < 1e-5, "pose {k}");
-        }
-    }
-
-    /// Nominal poses of `n` frames about the holder axis, tilted by ±`tilt_deg`
-    /// (sinusoidally over the turn), turning through `range_deg`.
-    fn circle(n: usize, tilt_deg: f64, range_deg: f64) -> Vec<Pose> {
-        (0..n)
-            .map(|k| {
-                let theta = (range_deg * k as f64 / n as f64).to_radians();
-                let tilt =
-                    tilt_deg.to_radians() * (std::f64::consts::TAU * k as f64 / n as f64).sin();
-                Pose::from_rz_ry_rx(
-                    0.0,
-                    theta,
-                    90f64.to_radians() + tilt,
-                    Vector3::new(0.0, 0.0, 400.0),
-                )
-            })
-            .collect()
-    }
-
-    /// Exact projections of `spheres` at `poses` with Gaussian centre noise.
-    fn observe(spheres: &[Point3<f64>], poses: &[Pose], noise_px: f64) -> Vec<HolderFrame> {
-        let camera = Camera::new(&Setup::paper());
-        let mut rng = SmallRng::seed_from_u64(9);
-        let noise = Normal::new(0.0, noise_px).unwrap();
-        let err = Normal::new(0.0, 0.3).unwrap();
-        poses
-            .iter()
-            .map(|pose| {
-                let observations = spheres
-                    .iter()
-                    .enumerate()
-                    .map(|(sphere, p)| SphereObservation {
-                        sphere,
-                        uv_px: camera.project(&pose.apply(p).coords)
-                            + Vector2::new(noise.sample(&mut rng), noise.sample(&mut rng)),
-                    })
-                    .collect();
-                // Start each frame from a pose that is off, as a CAD fit would be.
-                let mut e = || err.sample(&mut rng);
-                let start = increment(
-                    pose,
-                    &Vector3::new(e(), e(), e()).map(|x: f64| x.to_radians()),
-                    &Vector3::new(e(), e(), e()),
-                );
-                HolderFrame {
-                    pose: start,
-                    observations,
-                }
-            })
-            .collect()
-    }
-
-    #[test]
-    fn a_holder_as_built_is_recovered_in_the_cad_gauge() {
-        let cad = Holder::builtin().sphere_centres();
-        let built = Holder::builtin()
-            .perturbed(0.06, 4)
-            .unwrap()
-            .sphere_centres();
-        let truth = circle(24, 20.0, 360.0);
-        let frames = observe(&built, &truth, 0.04);
-        check_support(&frames, &HolderRefineOptions::default()).unwrap();
-        let camera = Camera::new(&Setup::paper());
-        let r = refine_holder(
-            &camera,
-            &cad,
-            &cad,
-            &frames,
-            &HolderRefineOptions::default(),
-        )
-        .unwrap();
-        // The truth expressed in the frame the CAD model pins; the refined spheres and
-        // poses must land there.
-        let gauge = truth_in_cad_gauge(&cad, &built, &truth);
-        let src: Vec<Vector3<f64>> = cad.iter().map(|p| p.coords).collect();
-        let dst: Vec<Vector3<f64>> = built.iter().map(|p| p.coords).collect();
-        let (scale, s) = crate::calib::score::similarity_fit(&src, &dst, true);
-        let sphere_err_um: Vec<f64> = r
-            .spheres_mm
-            .iter()
-            .zip(&built)
-            .map(|(p, b)| {
-                let expected = s.inverse().apply(b).coords / scale;
-                (p.coords - expected).norm() * 1000.0
-            })
-            .collect();
-        let grid = interior_grid();
-        let (in_gauge, _) = raw_and_aligned_um(&camera, &grid, &r.poses, &gauge);
-        let std_um = r
-            .spheres_std_mm
-            .iter()
-            .map(|s| Vector3::from(*s).norm() * 1000.0);
-        let max_std_um = std_um.fold(0.0, f64::max);
-        eprintln!(
-            "spheres {:.2} µm median / {:.2} max from truth (std ≤ {max_std_um:.2}); poses {:.2} µm median, {:.2} p95 in the gauge; chi2/dof {:.0}; rms {:.3} -> {:.3} px; {} steps",
-            quantile(&sphere_err_um, 0.5),
-            quantile(&sphere_err_um, 1.0),
-            quantile(&in_gauge, 0.5),
-            quantile(&in_gauge, 0.95),
-            r.chi2_per_dof,
-            r.rms_before_px,
-            r.rms_after_px,
-            r.iterations
-        );
-        assert!(r.refined.iter().all(|&f| f));
-        assert!(quantile(&sphere_err_um, 1.0) < 6.0 * max_std_um.max(0.5));
-        assert!(quantile(&sphere_err_um, 0.5) < 3.0, "{sphere_err_um:?}");
-        // The same views of a perfect holder: the per-frame noise floor (mostly depth,
-        // which one frame knows only from its magnification).
-        let perfect = refine_holder(
-            &camera,
-            &cad,
-            &cad,
-            &observe(&cad, &truth, 0.04),
-            &HolderRefineOptions::default(),
-        )
-        .unwrap();
-        let (floor, _) = raw_and_aligned_um(&camera, &grid, &perfect.poses, &truth);
-        eprintln!(
-            "perfect holder, same views: {:.2} µm median, {:.2} p95",
-            quantile(&floor, 0.5),
-            quantile(&floor, 0.95)
-        );
-        assert!(quantile(&in_gauge, 0.5) < 1.3 * quantile(&floor, 0.5) + 1.0);
-        assert!(quantile(&in_gauge, 0.95) < 1.3 * quantile(&floor, 0.95) + 2.0);
-        assert!(r.chi2_per_dof > 50.0);
-        assert!(r.rms_after_px < 0.07 && r.rms_before_px > 0.2);
-    }
-
-    #[test]
-    fn a_perfect_holder_is_left_unchanged_within_noise() {
-        let cad = Holder::builtin().sphere_centres();
-        let truth = circle(24, 20.0, 360.0);
-        let frames = observe(&cad, &truth, 0.04);
-        let camera = Camera::new(&Setup::paper());
-        let r = refine_holder(
-            &camera,
-            &cad,
-            &cad,
-            &frames,
-            &HolderRefineOptions::default(),
-        )
-        .unwrap();
-        let d = r.displacements_mm(&cad);
-        eprintln!(
-            "perfect holder: chi2/dof {:.2}, displacement median {:.2} µm, max {:.2} µm",
-            r.chi2_per_dof,
-            quantile(&d, 0.5) * 1000.0,
-            quantile(&d, 1.0) * 1000.0
-        );
-        assert!(r.chi2_per_dof < 2.0, "{}", r.chi2_per_dof);
-        for (i, (m, s)) in d.iter().zip(&r.spheres_std_mm).enumerate() {
-            assert!(*m < 5.0 * Vector3::from(*s).norm(), "sphere {i}: {m} mm");
-        }
-    }
-
-    #[test]
-    fn short_or_alike_views_are_refused_and_a_plain_circle_is_not_degenerate() {
-        let cad = Holder::builtin().sphere_centres();
-        let options = HolderRefineOptions::default();
-        let short = observe(&cad, &circle(3, 20.0, 360.0), 0.04);
-        let e = check_support(&short, &options).unwrap_err().to_string();
-        assert!(e.contains("too short") && e.contains("3 frames"), "{e}");
-        let alike = observe(&cad, &circle(12, 2.0, 20.0), 0.04);
-        let e = check_support(&alike, &options).unwrap_err().to_string();
-        assert!(e.contains("too alike"), "{e}");
-        // Views about one axis with no tilt triangulate every sphere as well: the
-        // axis coordinate is seen in every view, the other two from the turn.
-        let built = Holder::builtin()
-            .perturbed(0.06, 5)
-            .unwrap()
-            .sphere_centres();
-        let flat = circle(24, 0.0, 360.0);
-        let frames = observe(&built, &flat, 0.04);
-        check_support(&frames, &options).unwrap();
-        let camera = Camera::new(&Setup::paper());
-        let r = refine_holder(&camera, &cad, &cad, &frames, &options).unwrap();
-        let gauge = truth_in_cad_gauge(&cad, &built, &flat);
-        let (in_gauge, _) = raw_and_aligned_um(&camera, &interior_grid(), &r.poses, &gauge);
-        eprintln!(
-            "no tilt: poses {:.2} µm median in the gauge",
-            quantile(&in_gauge, 0.5)
-        );
-        assert!(quantile(&in_gauge, 0.5) < 12.0);
-        assert!(r
-            .spheres_std_mm
-            .iter()
-            .all(|s| Vector3::from(*s).norm() < 0.005));
-        // Sixteen views within 10° of one direction leave the depth of every sphere
-        // poorly determined: refused by the standard deviations, not refined into noise.
-        let narrow = observe(&built, &circle(16, 1.0, 10.0), 0.04);
-        let loose = HolderRefineOptions {
-            min_spread_rad: 0.0,
-            ..options
-        };
-        let e = refine_holder(&camera, &cad, &cad, &narrow, &loose)
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("do not determine"), "{e}");
-    }
-}
+mod tests;
