@@ -2,7 +2,9 @@
 //!
 //! The chain is [`preprocess`] (background removal on line integrals), [`detect`]
 //! (candidates and a sub-pixel fit of the projected-sphere profile, [`sphere_model`]),
-//! then pose fitting against the holder's sphere centres.
+//! then pose fitting against the holder's sphere centres. [`scan::calibrate_scan`] runs
+//! the whole scan: every frame, the holder as built ([`as_built`], [`holder_refine`]) and
+//! the detector ([`refine`]).
 
 pub mod as_built;
 pub mod bench;
@@ -17,6 +19,7 @@ pub mod overlay;
 pub mod preprocess;
 pub mod refine;
 pub mod report;
+pub mod scan;
 pub mod score;
 pub mod sphere_model;
 pub mod tube;
@@ -29,6 +32,7 @@ pub use refine::{
     refine_detector, refine_scan, FrameObservations, Observation, RefineOptions, Refinement,
     ScanFrameFit,
 };
+pub use scan::{calibrate_scan, nominal_poses, FittedFrame, FrameResult, ScanCalibration};
 pub mod scenes;
 #[cfg(test)]
 pub(crate) mod synthetic;

@@ -19,6 +19,7 @@
 use super::camera::{increment, Camera};
 use super::fit::{fit_spheres, Cost, FitOptions, FrameFit, HolderModel};
 use super::Detection;
+use crate::error::{Error, Result};
 use crate::geometry::{Pose, Setup};
 use nalgebra::{Matrix2x3, Matrix3, Matrix6, Matrix6x3, SMatrix, Vector2, Vector3, Vector6};
 use rayon::prelude::*;
@@ -272,12 +273,12 @@ pub fn refine_detector(
     setup: &Setup,
     frames: &[FrameObservations],
     options: &RefineOptions,
-) -> Result<Refinement, String> {
+) -> Result<Refinement> {
     let used = frames.iter().filter(|f| f.observations.len() >= 4).count();
     if used < 3 {
-        return Err(format!(
+        return Err(Error::invalid(format!(
             "joint refinement needs at least 3 calibrated frames with matched spheres (got {used})"
-        ));
+        )));
     }
     let free = [options.principal, options.principal, options.sdd];
     let d = &setup.detector;
@@ -430,9 +431,11 @@ pub fn refine_scan(
     frames: &[ScanFrameFit],
     fit_options: &FitOptions,
     options: &RefineOptions,
-) -> Result<(Refinement, Vec<FrameFit>), String> {
+) -> Result<(Refinement, Vec<FrameFit>)> {
     if fit_options.cost != Cost::Spheres {
-        return Err("joint refinement needs the sphere cost (--cost spheres)".to_string());
+        return Err(Error::invalid(
+            "joint refinement needs the sphere cost (--cost spheres)",
+        ));
     }
     let ok: Vec<usize> = (0..frames.len())
         .filter(|&i| frames[i].fit.status.is_ok())
@@ -758,7 +761,9 @@ mod tests {
 
     #[test]
     fn too_few_frames_is_a_clear_error() {
-        let e = refine_detector(&Setup::paper(), &[], &RefineOptions::default()).unwrap_err();
+        let e = refine_detector(&Setup::paper(), &[], &RefineOptions::default())
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("at least 3"), "{e}");
     }
 }

@@ -7,14 +7,12 @@
 //! frame failed, after writing everything.
 
 use super::Context;
-use crate::calib::{
-    self, export, Camera, Cost, FrameOptions, HolderModel, RefineOptions, ScanFrameFit,
-};
+use crate::calib::scan::{DetectorChoice, ScanOptions};
+use crate::calib::{self, export, Camera, Cost, FrameOptions, FrameResult, HolderModel};
 use crate::geometry::Pose;
 use crate::io::frames::FrameReader;
 use crate::io::manifest::{relative_path, CalibFrame, CalibrationManifest, HolderRef, LoadedScan};
 use crate::progress;
-use crate::robot::model::{JointVector, RobotModel};
 use anyhow::{bail, Context as _};
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
@@ -84,85 +82,6 @@ pub enum CostArg {
     Helix,
 }
 
-/// What the per-frame pass produced for one frame.
-pub(super) enum FrameResult {
-    /// The frame could not be read (the reason).
-    Unreadable(String),
-    /// Detections and the pose fit.
-    Fitted(Box<(calib::Detections, calib::FrameFit)>),
-}
-
-/// What `--refine` hands on: the setup to write, the frames' final fits and the
-/// `detector_refinement` record for calibration.json.
-struct Refined {
-    setup: crate::geometry::Setup,
-    results: Vec<FrameResult>,
-    record: (String, serde_json::Value),
-}
-
-/// Nominal poses of all frames: the given pose, or the robot's forward kinematics of the
-/// joint reading (`base_pose * FK_flange(q) * holder_in_flange`).
-fn nominal_poses(ctx: &Context, scan: &LoadedScan) -> anyhow::Result<Vec<Pose>> {
-    let setup = &scan.manifest.setup;
-    let needs_robot = scan.manifest.frames.iter().any(|f| f.joints_rad.is_some());
-    let robot = match (&setup.robot, needs_robot) {
-        (Some(r), true) => {
-            if r.urdf.is_some() {
-                None
-            } else {
-                Some((RobotModel::for_setup(r)?, Pose::from_json(&r.base_pose)))
-            }
-        }
-        _ => None,
-    };
-    let fk = |i: usize, q: &[f64]| -> anyhow::Result<Option<Pose>> {
-        let Some((model, base)) = &robot else {
-            return Ok(None);
-        };
-        if q.len() != 7 {
-            bail!(
-                "{}: frames[{i}]: joints_rad has {} values, the Panda has 7",
-                scan.path.display(),
-                q.len()
-            );
-        }
-        let q = JointVector::from_column_slice(q);
-        Ok(Some(base.compose(&model.holder_pose(&q))))
-    };
-    let mut poses = Vec::with_capacity(scan.manifest.frames.len());
-    for (i, f) in scan.manifest.frames.iter().enumerate() {
-        let from_joints = match &f.joints_rad {
-            Some(q) => fk(i, q)?,
-            None => None,
-        };
-        match (f.pose.as_ref().map(Pose::from_json), from_joints) {
-            (Some(p), Some(k)) => {
-                let (angle, dist) = p.distance_to(&k);
-                if dist > 1.0 || angle > 0.1f64.to_radians() {
-                    progress::info(
-                        ctx.quiet,
-                        format!(
-                            "warning: {}: frames[{i}] ({}): pose and joints_rad disagree by {dist:.2} mm / {:.2}°; using pose",
-                            scan.path.display(),
-                            f.file,
-                            angle.to_degrees()
-                        ),
-                    );
-                }
-                poses.push(p);
-            }
-            (Some(p), None) => poses.push(p),
-            (None, Some(k)) => poses.push(k),
-            (None, None) => bail!(
-                "{}: frames[{i}] ({}) has only joints_rad, and the setup has no built-in robot to turn them into a pose",
-                scan.path.display(),
-                f.file
-            ),
-        }
-    }
-    Ok(poses)
-}
-
 /// Runs `robct calibrate`.
 pub fn run(ctx: &Context, args: CalibrateArgs) -> anyhow::Result<ExitCode> {
     let (pool, _) = super::thread_pool(args.threads)?;
@@ -191,155 +110,61 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
         (None, HolderRef::Path(p)) => Some(PathBuf::from(p)),
         (None, HolderRef::Inline(_)) => None,
     };
-    let mut holder = HolderModel::new(&holder_desc);
-    let setup = scan.manifest.setup.clone();
-    let camera = Camera::new(&setup);
+    let holder = HolderModel::new(&holder_desc);
     check_outputs(args, &scan)?;
-    let nominals = nominal_poses(ctx, &scan)?;
+    let nominals = calib::nominal_poses(&scan, ctx.quiet)?;
     let reader = FrameReader::new(&scan)?;
-    let mut options = FrameOptions {
+    let mut frame = FrameOptions {
         median: args.median,
         ..FrameOptions::default()
     };
-    options.fit.cost = match args.cost {
+    frame.fit.cost = match args.cost {
         CostArg::Spheres => Cost::Spheres,
         CostArg::Helix => Cost::Helix,
     };
     if let Some(dir) = &args.overlays {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
-    if !args.refine.is_empty() && options.fit.cost != Cost::Spheres {
-        bail!("--refine needs the sphere cost (it uses the per-frame sphere matches)");
-    }
-    let n = scan.manifest.frames.len();
-    // Overlays show the final fits: drawn while the frame is in memory in the last pass
-    // over the frames, or after a detector refinement (then the frames are read again).
-    let refine_holder = !args.no_refine_holder && options.fit.cost == Cost::Spheres;
-    let mut overlays_drawn = !refine_holder && args.refine.is_empty();
-    let pass = Pass {
-        scan: &scan,
-        reader: &reader,
-        camera: &camera,
-        nominals: &nominals,
-        options: &options,
+    let options = ScanOptions {
+        frame,
+        refine_holder: !args.no_refine_holder,
+        detector: DetectorChoice {
+            sdd: args.refine.contains(&RefineArg::Sdd),
+            principal: args.refine.contains(&RefineArg::Principal),
+        },
+        quiet: ctx.quiet,
     };
-    let first_overlays = args.overlays.as_deref().filter(|_| overlays_drawn);
-    let results = pass.run(ctx, &holder, first_overlays, FIRST_PASS)?;
+    let mut calibration = calib::calibrate_scan(&scan, &reader, &holder, &nominals, &options)?;
     let out_dir = match args.out.parent() {
         Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
         _ => PathBuf::from("."),
     };
-    let mut results = results;
-    let ok_before = count_ok(&results);
-    let mut holder_used = None;
-    let mut joint_detector = None;
-    let mut extra = serde_json::Map::new();
-    if refine_holder {
-        let out = args
-            .holder_out
-            .clone()
-            .unwrap_or_else(|| out_dir.join("holder_as_built.json"));
-        let (stage, record) = super::calibrate_holder::refine_holder_stage(
-            ctx,
-            &camera,
-            &args.refine,
-            &scan,
-            &holder_desc,
-            input_holder.as_deref(),
-            &holder,
-            &nominals,
-            &results,
-            &options.fit,
-            &out,
-        )?;
-        extra.insert("holder_refinement".to_string(), record);
-        if let Some(stage) = stage {
-            holder = stage.model;
-            holder_used = Some(stage.path);
-            overlays_drawn = args.refine.is_empty();
-            let overlays = args.overlays.as_deref().filter(|_| overlays_drawn);
-            results = match stage.detector {
-                // Holder and detector were refined together: the frames are calibrated
-                // with both, and the detector stage below has nothing left to do.
-                Some((refined_setup, record)) => {
-                    let refined_camera = Camera::new(&refined_setup);
-                    let joint_pass = Pass {
-                        camera: &refined_camera,
-                        ..pass
-                    };
-                    let results = joint_pass.run(
-                        ctx,
-                        &holder,
-                        overlays,
-                        "calibrate with the holder as built",
-                    )?;
-                    joint_detector = Some((refined_setup, record));
-                    results
-                }
-                None => pass.run(ctx, &holder, overlays, "calibrate with the holder as built")?,
-            };
-            progress::info(
-                ctx.quiet,
-                format!(
-                    "frames ok: {ok_before} with the CAD holder, {} with the holder as built",
-                    count_ok(&results)
-                ),
-            );
-        }
-    }
-
-    let (setup, results, refinement) = if args.refine.is_empty() {
-        (setup, results, None)
-    } else if let Some((refined_setup, record)) = joint_detector {
-        (
-            refined_setup,
-            results,
-            Some(("detector_refinement".to_string(), record)),
-        )
-    } else {
-        let r = refine(
-            ctx,
-            &setup,
-            &holder,
-            &nominals,
-            results,
-            &options,
-            &args.refine,
-        )?;
-        (r.setup, r.results, Some(r.record))
-    };
+    let holder_out = args
+        .holder_out
+        .clone()
+        .unwrap_or_else(|| out_dir.join("holder_as_built.json"));
+    let holder_used = super::calibrate_holder::write_holder_as_built(
+        ctx,
+        &scan,
+        &holder_desc,
+        input_holder.as_deref(),
+        &mut calibration,
+        &holder_out,
+    )?;
+    let setup = calibration.setup.clone();
     let camera = Camera::new(&setup);
-
+    let n = scan.manifest.frames.len();
     let mut frames = Vec::with_capacity(n);
     let mut failed = Vec::new();
-    for (i, result) in results.iter().enumerate() {
+    for (i, result) in calibration.results.iter().enumerate() {
         let frame = calib_frame(&scan.manifest.frames[i].file, &nominals[i], result)?;
         if frame.status != "ok" {
             failed.push(format!("{}: {}", frame.file, frame.status));
         }
         frames.push(frame);
     }
-    if let (Some(dir), false) = (&args.overlays, overlays_drawn) {
-        (0..n).into_par_iter().try_for_each(|i| {
-            let FrameResult::Fitted(fitted) = &results[i] else {
-                return Ok(());
-            };
-            let line_integrals = reader.read_frame(&scan, i)?.image;
-            let view = OverlayFrame {
-                line_integrals: &line_integrals,
-                nominal: &nominals[i],
-                detections: &fitted.0,
-                fit: &fitted.1,
-            };
-            write_overlay(
-                dir,
-                &scan.manifest.frames[i].file,
-                i,
-                &camera,
-                &holder,
-                &view,
-            )
-        })?;
+    if let Some(dir) = &args.overlays {
+        write_overlays(dir, &scan, &reader, &camera, &calibration, &nominals)?;
     }
     let holder_ref = match (&holder_used, &args.holder) {
         (Some(p), _) | (None, Some(p)) => HolderRef::Path(relative_path(p, &out_dir)),
@@ -348,7 +173,19 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
             inline => inline,
         },
     };
-    extra.extend(refinement);
+    let mut extra = serde_json::Map::new();
+    if let Some(record) = &calibration.holder_record {
+        extra.insert(
+            "holder_refinement".to_string(),
+            serde_json::to_value(record)?,
+        );
+    }
+    if let Some(record) = &calibration.detector_record {
+        extra.insert(
+            "detector_refinement".to_string(),
+            serde_json::to_value(record)?,
+        );
+    }
     let manifest = CalibrationManifest {
         setup: setup.clone(),
         holder: holder_ref,
@@ -356,38 +193,7 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
         frames,
         extra,
     };
-    // Everything is computed before anything is written, and calibration.json, the file
-    // the exports and the report figure describe, is renamed into place last: a run
-    // interrupted while writing never leaves a new calibration.json beside old exports.
-    let report = calib::report::report_path(&args.out);
-    let name = args.out.file_name().map_or_else(
-        || args.out.display().to_string(),
-        |n| n.to_string_lossy().into_owned(),
-    );
-    let title = format!("{name} (scan {})", manifest.scan);
-    let figure = calib::report::calibration_report(&manifest, &options.fit, &title);
-    let poses: Vec<Pose> = manifest
-        .frames
-        .iter()
-        .map(|f| Pose::from_json(&f.pose))
-        .collect();
-    let exports: Vec<(&Path, String)> = args
-        .export
-        .chunks(2)
-        .map(|pair| {
-            let text = match pair[0].as_str() {
-                "rtk" => export::rtk_xml(&setup, &poses),
-                "rtk-fdk" => export::rtk_xml_in(&setup, &poses, export::RtkFrame::AxisY),
-                _ => export::astra_text(&setup, &poses),
-            };
-            (Path::new(&pair[1]), text)
-        })
-        .collect();
-    crate::io::png::write_rgb_png(&report, &figure)?;
-    for (path, text) in &exports {
-        crate::io::atomic_write_bytes(path, text.as_bytes())?;
-    }
-    crate::io::write_json(&args.out, &manifest)?;
+    write_outputs(args, &manifest, &options.frame.fit)?;
     progress::info(
         ctx.quiet,
         format!(
@@ -395,7 +201,7 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
             n - failed.len(),
             failed.len(),
             args.out.display(),
-            report.display()
+            calib::report::report_path(&args.out).display()
         ),
     );
     for f in &failed {
@@ -406,7 +212,7 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
         &scan,
         &camera,
         &manifest.frames,
-        &holder.spheres_mm,
+        &calibration.holder.spheres_mm,
         &holder_desc,
     );
     Ok(if failed.is_empty() {
@@ -416,74 +222,79 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
     })
 }
 
-/// The label of the first pass over the frames (which also reports clamped pixels).
-const FIRST_PASS: &str = "calibrate";
-
-/// One pass of detection and pose fitting over every frame of a scan.
-struct Pass<'a> {
-    scan: &'a LoadedScan,
-    reader: &'a FrameReader,
-    camera: &'a Camera,
-    nominals: &'a [Pose],
-    options: &'a FrameOptions,
-}
-
-impl Pass<'_> {
-    /// Calibrates every frame with `holder`, drawing overlays into `overlays` if given.
-    fn run(
-        &self,
-        ctx: &Context,
-        holder: &HolderModel,
-        overlays: Option<&Path>,
-        label: &str,
-    ) -> anyhow::Result<Vec<FrameResult>> {
-        let n = self.scan.manifest.frames.len();
-        let bar = progress::bar(n as u64, label, ctx.quiet);
-        let clamped = crate::io::frames::ClampedTally::default();
-        let results = (0..n)
-            .into_par_iter()
-            .map(|i| {
-                let out = match self.reader.read_frame_counted(self.scan, i, &clamped) {
-                    Ok(li) => {
-                        let nominal = &self.nominals[i];
-                        let (detections, fit) = calib::calibrate_frame(
-                            &li.image,
-                            self.camera,
-                            holder,
-                            nominal,
-                            self.options,
-                        );
-                        if let Some(dir) = overlays {
-                            let file = &self.scan.manifest.frames[i].file;
-                            let view = OverlayFrame {
-                                line_integrals: &li.image,
-                                nominal,
-                                detections: &detections,
-                                fit: &fit,
-                            };
-                            write_overlay(dir, file, i, self.camera, holder, &view)?;
-                        }
-                        FrameResult::Fitted(Box::new((detections, fit)))
-                    }
-                    Err(e) => FrameResult::Unreadable(format!("cannot read the frame ({e})")),
-                };
-                bar.inc(1);
-                Ok(out)
-            })
-            .collect::<anyhow::Result<_>>()?;
-        bar.finish_and_clear();
-        if let (Some(warning), true) = (clamped.warning(), label == FIRST_PASS) {
-            eprintln!("{warning}");
-        }
-        Ok(results)
-    }
-}
-
-fn count_ok(results: &[FrameResult]) -> usize {
-    results
+/// Writes the report figure, the exports and calibration.json. Everything is computed
+/// before anything is written, and calibration.json, the file the exports and the report
+/// figure describe, is renamed into place last: a run interrupted while writing never
+/// leaves a new calibration.json beside old exports.
+fn write_outputs(
+    args: &CalibrateArgs,
+    manifest: &CalibrationManifest,
+    fit: &calib::FitOptions,
+) -> anyhow::Result<()> {
+    let report = calib::report::report_path(&args.out);
+    let name = args.out.file_name().map_or_else(
+        || args.out.display().to_string(),
+        |n| n.to_string_lossy().into_owned(),
+    );
+    let title = format!("{name} (scan {})", manifest.scan);
+    let figure = calib::report::calibration_report(manifest, fit, &title);
+    let poses: Vec<Pose> = manifest
+        .frames
         .iter()
-        .filter(|r| matches!(r, FrameResult::Fitted(f) if f.1.status.is_ok()))
-        .count()
+        .map(|f| Pose::from_json(&f.pose))
+        .collect();
+    let setup = &manifest.setup;
+    let exports: Vec<(&Path, String)> = args
+        .export
+        .chunks(2)
+        .map(|pair| {
+            let text = match pair[0].as_str() {
+                "rtk" => export::rtk_xml(setup, &poses),
+                "rtk-fdk" => export::rtk_xml_in(setup, &poses, export::RtkFrame::AxisY),
+                _ => export::astra_text(setup, &poses),
+            };
+            (Path::new(&pair[1]), text)
+        })
+        .collect();
+    crate::io::png::write_rgb_png(&report, &figure)?;
+    for (path, text) in &exports {
+        crate::io::atomic_write_bytes(path, text.as_bytes())?;
+    }
+    crate::io::write_json(&args.out, manifest)?;
+    Ok(())
+}
+
+/// One overlay PNG per readable frame, of its final fit (the frames are read again).
+fn write_overlays(
+    dir: &Path,
+    scan: &LoadedScan,
+    reader: &FrameReader,
+    camera: &Camera,
+    calibration: &calib::ScanCalibration,
+    nominals: &[Pose],
+) -> anyhow::Result<()> {
+    (0..scan.manifest.frames.len())
+        .into_par_iter()
+        .try_for_each(|i| {
+            let Some(fitted) = calibration.results[i].fitted() else {
+                return Ok(());
+            };
+            let line_integrals = reader.read_frame(scan, i)?.image;
+            let view = OverlayFrame {
+                line_integrals: &line_integrals,
+                nominal: &nominals[i],
+                detections: &fitted.detections,
+                fit: &fitted.fit,
+            };
+            write_overlay(
+                dir,
+                &scan.manifest.frames[i].file,
+                i,
+                camera,
+                &calibration.holder,
+                &view,
+            )
+        })
 }
 
 /// Refuses, before any work, outputs that are folders, lie in missing folders, or are one
@@ -521,110 +332,6 @@ fn check_outputs(args: &CalibrateArgs, scan: &LoadedScan) -> anyhow::Result<()> 
     Ok(())
 }
 
-/// The joint refinement (`--refine`).
-fn refine(
-    ctx: &Context,
-    setup: &crate::geometry::Setup,
-    holder: &HolderModel,
-    nominals: &[Pose],
-    results: Vec<FrameResult>,
-    options: &FrameOptions,
-    what: &[RefineArg],
-) -> anyhow::Result<Refined> {
-    let refine_options = RefineOptions {
-        principal: what.contains(&RefineArg::Principal),
-        sdd: what.contains(&RefineArg::Sdd),
-        ..RefineOptions::default()
-    };
-    let fitted: Vec<usize> = (0..results.len())
-        .filter(|&i| matches!(results[i], FrameResult::Fitted(..)))
-        .collect();
-    let input: Vec<ScanFrameFit> = fitted
-        .iter()
-        .map(|&i| match &results[i] {
-            FrameResult::Fitted(fitted) => ScanFrameFit {
-                nominal: &nominals[i],
-                detections: &fitted.0.spheres,
-                fit: &fitted.1,
-            },
-            FrameResult::Unreadable(_) => unreachable!("only fitted frames are listed"),
-        })
-        .collect();
-    let (r, fits) = calib::refine_scan(setup, holder, &input, &options.fit, &refine_options)
-        .map_err(|e| anyhow::anyhow!("--refine: {e}"))?;
-    let before = setup.detector.principal_px;
-    let after = r.setup.detector.principal_px;
-    let mut lines = Vec::new();
-    if let Some(std) = r.sdd_std_mm {
-        lines.push(format!(
-            "sdd {:.3} mm -> {:.3} ± {:.3} mm",
-            setup.sdd_mm, r.setup.sdd_mm, std
-        ));
-    }
-    if let Some(std) = r.principal_std_px {
-        lines.push(format!(
-            "principal point ({:.2}, {:.2}) -> ({:.2} ± {:.2}, {:.2} ± {:.2}) px",
-            before[0], before[1], after[0], std[0], after[1], std[1]
-        ));
-    }
-    progress::info(
-        ctx.quiet,
-        format!(
-            "joint refinement over {} frames ({} spheres): {}; change {:.1} σ: {}; RMS {:.4} -> {:.4} px",
-            input.iter().filter(|f| f.fit.status.is_ok()).count(),
-            r.observations,
-            lines.join(", "),
-            r.change_sigma,
-            if r.applied {
-                "applied, frames refitted"
-            } else {
-                "not significant, setup kept"
-            },
-            r.rms_before_px,
-            r.rms_after_px
-        ),
-    );
-    let record = serde_json::json!({
-        "refined": what.iter().map(|w| match w {
-            RefineArg::Sdd => "sdd",
-            RefineArg::Principal => "principal",
-        }).collect::<Vec<_>>(),
-        "applied": r.applied,
-        "change_sigma": r.change_sigma,
-        "setup_sdd_mm": setup.sdd_mm,
-        "sdd_mm": r.setup.sdd_mm,
-        "sdd_std_mm": r.sdd_std_mm,
-        "setup_principal_px": before,
-        "principal_px": after,
-        "principal_std_px": r.principal_std_px,
-        "rms_before_px": r.rms_before_px,
-        "rms_after_px": r.rms_after_px,
-        "observations": r.observations,
-        "iterations": r.iterations,
-    });
-    let setup_out = if r.applied {
-        r.setup.clone()
-    } else {
-        setup.clone()
-    };
-    let mut fits = fits.into_iter();
-    let results = results
-        .into_iter()
-        .map(|res| match res {
-            FrameResult::Fitted(fitted) => {
-                let fit = fits.next().expect("one fit per fitted frame");
-                FrameResult::Fitted(Box::new((fitted.0, fit)))
-            }
-            unreadable => unreadable,
-        })
-        .collect();
-    Ok(Refined {
-        setup: setup_out,
-        results,
-        record: ("detector_refinement".to_string(), record),
-    })
-}
-
 /// The calibration.json record of one frame.
 fn calib_frame(file: &str, nominal: &Pose, result: &FrameResult) -> anyhow::Result<CalibFrame> {
     let fit = match result {
@@ -640,7 +347,7 @@ fn calib_frame(file: &str, nominal: &Pose, result: &FrameResult) -> anyhow::Resu
                 extra: serde_json::Map::new(),
             })
         }
-        FrameResult::Fitted(fitted) => &fitted.1,
+        FrameResult::Fitted(fitted) => &fitted.fit,
     };
     let mut extra = serde_json::Map::new();
     if let Some(std) = &fit.pose_std {

@@ -9,6 +9,7 @@ pub mod ik;
 pub mod kinematics;
 pub mod model;
 pub mod multigrasp;
+pub mod nominal;
 pub mod occlusion;
 pub mod path;
 pub mod planner;
