@@ -146,6 +146,8 @@ fn run_case(args: &BenchArgs) -> anyhow::Result<CaseResult> {
             let mut value = serde_json::to_value(estimate)?;
             value["cpu_features"] = crate::recon::cpu_features().into();
             value["peak_memory_gb"] = (estimate.peak_memory_bytes as f64 / 1e9).into();
+            value["peak_memory_default_gb"] =
+                (estimate.peak_memory_default_bytes as f64 / 1e9).into();
             Ok(CaseResult::Json(value))
         }
         "calibrate" => Ok(CaseResult::Json(crate::calib::bench::calibrate(count(

@@ -223,7 +223,8 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
     let setup = &binned_setup;
     let pixels = setup.detector.cols * setup.detector.rows;
     let rows = setup.detector.rows * frames.len();
-    let needed = recon::memory_needed_bytes(&grid, pixels * frames.len(), rows, solver);
+    let needed =
+        recon::memory_needed_bytes(&grid, pixels * frames.len(), rows, solver, use_weights);
     if let Some(available) = crate::io::available_memory_bytes() {
         if needed > available {
             bail!(

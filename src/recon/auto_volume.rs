@@ -159,6 +159,8 @@ pub fn plan_volume(
                 pixels,
                 binned.rows * request.frames,
                 request.solver,
+                // The counts' weights, which the iterative solvers use by default.
+                true,
             ),
         })
     };

@@ -292,10 +292,12 @@ pub struct PaperEstimate {
     pub cg_s_per_iteration: f64,
     /// Threads that ran the measurement.
     pub threads: usize,
-    /// Peak memory of a CG reconstruction at this size, bytes, as `robct reconstruct`
-    /// estimates it ([`memory_needed_bytes`]; the same for any thread count and
-    /// trajectory).
+    /// Peak memory of an unweighted CG reconstruction (the paper's) at this size, bytes,
+    /// as `robct reconstruct` estimates it ([`memory_needed_bytes`]; the same for any
+    /// thread count and trajectory).
     pub peak_memory_bytes: u128,
+    /// The same for `robct reconstruct`'s default: the TV solver with the counts' weights.
+    pub peak_memory_default_bytes: u128,
 }
 
 /// The paper's case, from `measured_frames` and twice as many frames actually projected.
@@ -363,6 +365,14 @@ pub fn paper_estimate(measured_frames: usize, simd: Option<SimdPath>) -> Result<
             pixels * FRAMES,
             setup.detector.rows * FRAMES,
             SolverKind::ConjugateGradient,
+            false,
+        ),
+        peak_memory_default_bytes: memory_needed_bytes(
+            &grid,
+            pixels * FRAMES,
+            setup.detector.rows * FRAMES,
+            SolverKind::default(),
+            true,
         ),
     })
 }

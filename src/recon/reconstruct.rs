@@ -375,30 +375,38 @@ fn tv_solve(
     Ok((solution, choice))
 }
 
-/// Bytes a reconstruction holds at its peak, whatever the thread count: the solver's
-/// `v` volume-sized vectors, the projector's scratch ([`JosephProjector::scratch_bytes`]:
-/// two padded volumes and the back projection's plan of the `detector_rows` of all
-/// frames), and `k` projection-sized vectors (the data plus the solver's own):
+/// Bytes a reconstruction holds at its peak, whatever the thread count and trajectory:
+/// the solver's `v` volume-sized vectors, the projector's scratch
+/// ([`JosephProjector::scratch_bytes`]: two padded volumes and the back projection's plan
+/// of the `detector_rows` of all frames), and `k` projection-sized vectors (the data plus
+/// the solver's own, and with `weighted` the weights and their square roots):
 /// `4 · (v n_x n_y n_z + 2 (n_x + 2)(n_y + 2)(n_z + 2) + k · pixels) + 24 · rows` bytes,
-/// (v, k) = (5, 3) for CG, (3, 4) projected gradient, (21, 5) TV, (1, 2) FDK.
+/// (v, k) = (5, 3) for CG (x, s, p and, for γ, DᵀDp, DᵀDx; the data, r, q), (3, 4)
+/// projected gradient (x, d, trial; the data, r, q, scratch), (19, 5) TV (x, AᵀWb,
+/// AᵀWAx, rhs, r, p, AᵀWAp, Hp; z, u and Dx of three components each; y, v; the data,
+/// W½b, W½Ax, q, W½Ap), (1, 2) FDK (which takes no weights); k + 2 with `weighted`.
 pub fn memory_needed_bytes(
     grid: &VolumeGrid,
     projection_values: usize,
     detector_rows: usize,
     solver: SolverKind,
+    weighted: bool,
 ) -> u128 {
     let projection = projection_values as u128 * 4;
-    // Volume-sized vectors: CG 3 (+2 for γ), projected gradient 3, TV 12 (x, its CG
-    // vectors and splits) + 9 (the three-component z, u and Dx), FDK 1.
     let (volume_vectors, range_vectors) = match solver {
         SolverKind::ConjugateGradient => (5, 3),
         SolverKind::NonNegative => (3, 4),
-        SolverKind::TotalVariation => (21, 5),
+        SolverKind::TotalVariation => (19, 5),
         SolverKind::Fdk => (1, 2),
+    };
+    let weight_vectors = if weighted && solver != SolverKind::Fdk {
+        2
+    } else {
+        0
     };
     grid.bytes() * volume_vectors
         + JosephProjector::scratch_bytes(grid, detector_rows)
-        + projection * range_vectors
+        + projection * (range_vectors + weight_vectors)
 }
 
 #[cfg(test)]
