@@ -9,7 +9,7 @@ use super::frame::{detect_frame, fit_detections, FrameOptions};
 use super::holder_refine::HolderRefineOptions;
 use super::refine::ScanFrameFit;
 use super::scenes::{
-    nominal_poses, render_frame, render_frame_with, SceneFrame, SceneSpec, Trajectory,
+    nominal_poses, render_frame, render_frame_with, SceneFrame, SceneSpec, SceneTrajectory,
 };
 use super::score::{interior_grid, pose_error, quantile, raw_and_aligned_um, truth_in_cad_gauge};
 use super::{Camera, Cost, Detections, FrameFit, HolderModel};
@@ -129,7 +129,7 @@ fn calibrate_all(
 /// truth in the frame the CAD model pins (what the views can know).
 pub fn holder_as_built(frames: usize) -> serde_json::Value {
     let spec = SceneSpec {
-        trajectory: Trajectory::TiltedCircular { tilt_deg: 20.0 },
+        trajectory: SceneTrajectory::TiltedCircular { tilt_deg: 20.0 },
         seed: 7,
         ..SceneSpec::default_circular(frames.max(1))
     };

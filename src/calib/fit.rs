@@ -660,7 +660,7 @@ fn icp(
 #[cfg(test)]
 mod tests {
     use crate::calib::frame::FrameOptions;
-    use crate::calib::scenes::{run_scene, SceneResult, SceneSpec, Trajectory};
+    use crate::calib::scenes::{run_scene, SceneResult, SceneSpec, SceneTrajectory};
     use crate::calib::Cost;
 
     #[test]
@@ -699,7 +699,7 @@ mod tests {
     #[test]
     fn random_orientations_meet_targets() {
         let spec = SceneSpec {
-            trajectory: Trajectory::Random,
+            trajectory: SceneTrajectory::Random,
             seed: 23,
             ..SceneSpec::default_circular(12)
         };

@@ -32,7 +32,7 @@ pub use refine::{
     refine_detector, refine_scan, FrameObservations, Observation, RefineOptions, Refinement,
     ScanFrameFit,
 };
-pub use scan::{calibrate_scan, nominal_poses, FittedFrame, FrameResult, ScanCalibration};
+pub use scan::{calibrate_scan, FittedFrame, FrameResult, ScanCalibration};
 pub mod scenes;
 #[cfg(test)]
 pub(crate) mod synthetic;

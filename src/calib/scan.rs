@@ -222,51 +222,6 @@ impl Pass<'_> {
     }
 }
 
-/// Nominal poses of all frames: the given pose, or the robot's forward kinematics of the
-/// joint reading (`base_pose * FK_flange(q) * holder_in_flange`, the setup's robot). A
-/// frame with both uses its pose, with a warning when they disagree by more than 1 mm or
-/// 0.1°.
-pub fn nominal_poses(scan: &LoadedScan, quiet: bool) -> Result<Vec<Pose>> {
-    let frames = &scan.manifest.frames;
-    let mut poses = Vec::with_capacity(frames.len());
-    for (i, f) in frames.iter().enumerate() {
-        let from_joints = match (&f.joints_rad, &scan.manifest.setup.robot) {
-            (Some(q), Some(robot)) => {
-                let what = format!("{}: frames[{i}].joints_rad", scan.path.display());
-                Some(crate::robot::nominal::holder_poses_from_joints(robot, &[q], &what)?[0])
-            }
-            _ => None,
-        };
-        match (f.pose.as_ref().map(Pose::from_json), from_joints) {
-            (Some(p), Some(k)) => {
-                let (angle, dist) = p.distance_to(&k);
-                if dist > 1.0 || angle > 0.1f64.to_radians() {
-                    progress::info(
-                        quiet,
-                        format!(
-                            "warning: {}: frames[{i}] ({}): pose and joints_rad disagree by {dist:.2} mm / {:.2}°; using pose",
-                            scan.path.display(),
-                            f.file,
-                            angle.to_degrees()
-                        ),
-                    );
-                }
-                poses.push(p);
-            }
-            (Some(p), None) => poses.push(p),
-            (None, Some(k)) => poses.push(k),
-            (None, None) => {
-                return Err(Error::invalid(format!(
-                    "{}: frames[{i}] ({}) has only joints_rad, and the setup has no \"robot\" to turn them into a pose",
-                    scan.path.display(),
-                    f.file
-                )))
-            }
-        }
-    }
-    Ok(poses)
-}
-
 /// The fitted frames of `results` as the refinements take them.
 fn scan_fits<'a>(results: &'a [FrameResult], nominals: &'a [Pose]) -> Vec<ScanFrameFit<'a>> {
     results
@@ -650,7 +605,8 @@ mod tests {
         crate::io::write_json(&dir.path().join("scan.json"), &manifest).unwrap();
         let scan = LoadedScan::load(dir.path()).unwrap();
         let reader = FrameReader::new(&scan).unwrap();
-        let nominals = nominal_poses(&scan, true).unwrap();
+        let nominals: Vec<Pose> = scene.iter().map(|f| f.nominal).collect();
+        let nominals = [nominals, vec![scene[0].nominal]].concat();
         let holder = HolderModel::new(&scan.holder().unwrap());
         let options = ScanOptions {
             frame: FrameOptions::default(),

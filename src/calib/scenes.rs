@@ -16,7 +16,7 @@ use std::sync::OnceLock;
 
 /// How the nominal poses are laid out.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Trajectory {
+pub enum SceneTrajectory {
     /// Upright holder turned about its axis.
     Circular,
     /// Uniformly random orientations.
@@ -30,7 +30,7 @@ pub enum Trajectory {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SceneSpec {
     pub frames: usize,
-    pub trajectory: Trajectory,
+    pub trajectory: SceneTrajectory,
     pub dose: f64,
     pub error_mm: f64,
     pub error_deg: f64,
@@ -43,7 +43,7 @@ impl SceneSpec {
     pub fn default_circular(frames: usize) -> Self {
         SceneSpec {
             frames,
-            trajectory: Trajectory::Circular,
+            trajectory: SceneTrajectory::Circular,
             dose: 20000.0,
             error_mm: 0.7,
             error_deg: 0.7,
@@ -82,14 +82,14 @@ pub fn nominal_poses(spec: &SceneSpec) -> Vec<Pose> {
     let mut rng = rand::rngs::StdRng::seed_from_u64(spec.seed ^ 0x5eed);
     (0..spec.frames)
         .map(|k| match spec.trajectory {
-            Trajectory::Circular => {
+            SceneTrajectory::Circular => {
                 let theta = std::f64::consts::TAU * k as f64 / spec.frames as f64;
                 upright().compose(&Pose::new(
                     UnitQuaternion::from_axis_angle(&Vector3::z_axis(), theta),
                     Vector3::zeros(),
                 ))
             }
-            Trajectory::TiltedCircular { tilt_deg } => {
+            SceneTrajectory::TiltedCircular { tilt_deg } => {
                 let turn = std::f64::consts::TAU * k as f64 / spec.frames as f64;
                 let tilt = tilt_deg.to_radians() * turn.sin();
                 Pose::from_rz_ry_rx(
@@ -99,7 +99,7 @@ pub fn nominal_poses(spec: &SceneSpec) -> Vec<Pose> {
                     Vector3::new(0.0, 0.0, 400.0),
                 )
             }
-            Trajectory::Random => {
+            SceneTrajectory::Random => {
                 // A uniform random rotation from a normalised Gaussian quaternion.
                 let n = Normal::new(0.0, 1.0).unwrap();
                 let q = nalgebra::Quaternion::new(

@@ -112,7 +112,7 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
     };
     let holder = HolderModel::new(&holder_desc);
     check_outputs(args, &scan)?;
-    let nominals = calib::nominal_poses(&scan, ctx.quiet)?;
+    let nominals = crate::robot::nominal::nominal_poses(&scan, ctx.quiet)?;
     let reader = FrameReader::new(&scan)?;
     let mut frame = FrameOptions {
         median: args.median,
