@@ -300,22 +300,61 @@ impl Renderer {
     /// centre-and-corners rule instead of the full `supersample²` rays (pixels a sphere
     /// touches always get every ray).
     fn render_unbinned_with(&self, setup: &Setup, pose: &Pose, adaptive: bool) -> Result<Image> {
-        let g = ProjectionGeometry::from_pose(setup, pose, BeamKind::Cone);
-        let (cols, rows) = (g.cols, g.rows);
-        let source = pose.inverse().apply(&Point3::origin());
-        // Direction of the ray to pixel (c, r): base + c u + r v (not normalised).
-        let base = g.detector_origin_mm - source;
-        let (u, v) = (g.u_mm, g.v_mm);
+        let tracer = FrameTracer::new(self, setup, pose, adaptive)?;
+        let (cols, rows) = (tracer.cols, tracer.rows);
+        let mut data = vec![1.0f32; cols * rows];
+        data.par_chunks_mut(cols)
+            .enumerate()
+            .for_each(|(row, out)| tracer.render_row(row, out));
+        Ok(Image { cols, rows, data })
+    }
+}
 
-        let holder_fp = self.holder.as_ref().and_then(|h| {
+/// One frame prepared for tracing: the ray geometry, each part's footprint on the
+/// detector and the sample's per-frame state, shared read-only by the row workers.
+struct FrameTracer<'a> {
+    cols: usize,
+    rows: usize,
+    /// The focal spot in the holder frame.
+    source: Point3<f64>,
+    /// The ray to pixel (c, r) has direction `base + c u + r v` (not normalised).
+    base: Vector3<f64>,
+    u: Vector3<f64>,
+    v: Vector3<f64>,
+    /// The holder and the pixels its tube can touch.
+    holder: Option<(&'a HolderSolids, Footprint)>,
+    /// Each sphere (index into the holder's spheres) that reaches the detector, with its
+    /// footprint.
+    sphere_footprints: Vec<(usize, Footprint)>,
+    /// The analytic sample's footprint and its parts mapped for this frame's source.
+    sample_footprint: Option<Footprint>,
+    sample_parts: Vec<FramePart>,
+    /// A voxel sample's transmission at every pixel.
+    voxel_transmission: Option<Vec<f32>>,
+    /// Sub-pixel ray offsets (pixels) along each axis for the holder and the sample.
+    holder_offsets: Vec<f64>,
+    sample_offsets: Vec<f64>,
+    adaptive: bool,
+}
+
+/// `n` ray offsets evenly spread over a pixel, in pixels from its centre.
+fn subpixel_offsets(n: usize) -> Vec<f64> {
+    (0..n).map(|i| (i as f64 + 0.5) / n as f64 - 0.5).collect()
+}
+
+impl<'a> FrameTracer<'a> {
+    fn new(renderer: &'a Renderer, setup: &Setup, pose: &Pose, adaptive: bool) -> Result<Self> {
+        let g = ProjectionGeometry::from_pose(setup, pose, BeamKind::Cone);
+        let source = pose.inverse().apply(&Point3::origin());
+        let holder = renderer.holder.as_ref().and_then(|h| {
             let r = h.outer_radius_mm;
             let corners = box_corners(
                 &Point3::new(-r, -r, -h.half_height_mm),
                 &Point3::new(r, r, h.half_height_mm),
             );
-            footprint(&g, &corners, 0.5)
+            footprint(&g, &corners, 0.5).map(|fp| (h, fp))
         });
-        let sphere_fps: Vec<(usize, Footprint)> = self
+        let sphere_footprints = renderer
             .holder
             .iter()
             .flat_map(|h| h.spheres.iter().enumerate())
@@ -324,7 +363,7 @@ impl Renderer {
                 footprint(&g, &box_corners(&(s.centre - e), &(s.centre + e)), 0.5).map(|f| (i, f))
             })
             .collect();
-        let (sample_fp, parts) = match &self.sample {
+        let (sample_footprint, sample_parts) = match &renderer.sample {
             Sample::Analytic(p) => {
                 let (lo, hi) = p.bounds_mm();
                 (
@@ -334,110 +373,156 @@ impl Renderer {
             }
             Sample::Empty | Sample::Voxels(_) => (None, Vec::new()),
         };
-        let voxel_transmission = match &self.sample {
+        let voxel_transmission = match &renderer.sample {
             Sample::Voxels(volume) => Some(voxel_sample_transmission(
                 volume,
                 &g,
-                self.options.sample_supersample,
+                renderer.options.sample_supersample,
             )?),
             _ => None,
         };
+        Ok(FrameTracer {
+            cols: g.cols,
+            rows: g.rows,
+            source,
+            base: g.detector_origin_mm - source,
+            u: g.u_mm,
+            v: g.v_mm,
+            holder,
+            sphere_footprints,
+            sample_footprint,
+            sample_parts,
+            voxel_transmission,
+            holder_offsets: subpixel_offsets(renderer.options.supersample),
+            sample_offsets: subpixel_offsets(renderer.options.sample_supersample),
+            adaptive,
+        })
+    }
 
-        let offsets =
-            |n: usize| -> Vec<f64> { (0..n).map(|i| (i as f64 + 0.5) / n as f64 - 0.5).collect() };
-        let holder_offsets = offsets(self.options.supersample);
-        let sample_offsets = offsets(self.options.sample_supersample);
+    /// The direction of the ray to the (fractional) pixel position (col, row).
+    #[inline]
+    fn ray(&self, col: f64, row: f64) -> Vector3<f64> {
+        self.base + self.u * col + self.v * row
+    }
 
-        let mut data = vec![1.0f32; cols * rows];
-        data.par_chunks_mut(cols)
-            .enumerate()
-            .for_each(|(row, out)| {
-                let row_spheres: Vec<&(usize, Footprint)> = sphere_fps
-                    .iter()
-                    .filter(|(_, f)| (f.rows.0..=f.rows.1).contains(&row))
-                    .collect();
-                let mut local: Vec<usize> = Vec::with_capacity(8);
-                // Tube line integrals at the pixel corners above and below this row.
-                let corner_line = |dr: f64| -> Vec<f64> {
-                    match (&self.holder, holder_fp) {
-                        (Some(h), Some(fp))
-                            if adaptive && (fp.rows.0..=fp.rows.1).contains(&row) =>
-                        {
-                            (fp.cols.0..=fp.cols.1 + 1)
-                                .map(|c| {
-                                    let d = base + u * (c as f64 - 0.5) + v * (row as f64 + dr);
-                                    h.pla_per_mm * h.tube_chord(&source, &d)
-                                })
-                                .collect()
-                        }
-                        _ => Vec::new(),
-                    }
-                };
-                let (top, bottom) = (corner_line(-0.5), corner_line(0.5));
-                for (col, o) in out.iter_mut().enumerate() {
-                    let mut t = voxel_transmission
-                        .as_ref()
-                        .map_or(1.0, |v| v[row * cols + col] as f64);
-                    if sample_fp.is_some_and(|f| f.contains(col, row)) {
-                        let mut sum = 0.0;
-                        for &dr in &sample_offsets {
-                            for &dc in &sample_offsets {
-                                let d = base + u * (col as f64 + dc) + v * (row as f64 + dr);
-                                sum += (-sample_line_integral(&parts, &d)).exp();
-                            }
-                        }
-                        t *= sum / (sample_offsets.len() * sample_offsets.len()) as f64;
-                    }
-                    if let (Some(h), Some(fp)) = (&self.holder, holder_fp) {
-                        if fp.contains(col, row) {
-                            local.clear();
-                            local.extend(
-                                row_spheres
-                                    .iter()
-                                    .filter(|(_, f)| (f.cols.0..=f.cols.1).contains(&col))
-                                    .map(|(i, _)| *i),
-                            );
-                            let tube = |dc: f64, dr: f64| {
-                                let d = base + u * (col as f64 + dc) + v * (row as f64 + dr);
-                                (d, h.pla_per_mm * h.tube_chord(&source, &d))
-                            };
-                            let smooth = if adaptive && local.is_empty() {
-                                let (_, centre) = tube(0.0, 0.0);
-                                let k = col - fp.cols.0;
-                                let corners = [top[k], top[k + 1], bottom[k], bottom[k + 1]];
-                                let (lo, hi) = corners
-                                    .iter()
-                                    .fold((centre, centre), |(lo, hi), &c| (lo.min(c), hi.max(c)));
-                                // Pixel mean of a smooth function: 2/3 centre + 1/3 corner
-                                // mean (exact up to the fourth-order terms).
-                                (hi - lo <= SMOOTH_LINE_INTEGRAL_SPREAD).then(|| {
-                                    let corner_mean = corners.iter().sum::<f64>() / 4.0;
-                                    (-(2.0 * centre + corner_mean) / 3.0).exp()
-                                })
-                            } else {
-                                None
-                            };
-                            t *= smooth.unwrap_or_else(|| {
-                                let mut sum = 0.0;
-                                for &dr in &holder_offsets {
-                                    for &dc in &holder_offsets {
-                                        let (d, mut p) = tube(dc, dr);
-                                        for &i in &local {
-                                            let s = &h.spheres[i];
-                                            p += s.excess_attenuation_per_mm
-                                                * sphere_chord(&source, &d, &s.centre, s.radius_mm);
-                                        }
-                                        sum += (-p).exp();
-                                    }
-                                }
-                                sum / (holder_offsets.len() * holder_offsets.len()) as f64
-                            });
-                        }
-                    }
-                    *o = t as f32;
+    /// Transmission `T = T_voxels × T_sample × T_holder` of every pixel of `row` into `out`.
+    fn render_row(&self, row: usize, out: &mut [f32]) {
+        let row_spheres: Vec<&(usize, Footprint)> = self
+            .sphere_footprints
+            .iter()
+            .filter(|(_, f)| (f.rows.0..=f.rows.1).contains(&row))
+            .collect();
+        let mut pixel_spheres: Vec<usize> = Vec::with_capacity(8);
+        let (top, bottom) = (
+            self.tube_corner_line(row, -0.5),
+            self.tube_corner_line(row, 0.5),
+        );
+        for (col, o) in out.iter_mut().enumerate() {
+            let mut t = self
+                .voxel_transmission
+                .as_ref()
+                .map_or(1.0, |v| v[row * self.cols + col] as f64);
+            if self.sample_footprint.is_some_and(|f| f.contains(col, row)) {
+                t *= self.sample_transmission(col, row);
+            }
+            if let Some((h, fp)) = self.holder {
+                if fp.contains(col, row) {
+                    pixel_spheres.clear();
+                    pixel_spheres.extend(
+                        row_spheres
+                            .iter()
+                            .filter(|(_, f)| (f.cols.0..=f.cols.1).contains(&col))
+                            .map(|(i, _)| *i),
+                    );
+                    let smooth = if self.adaptive && pixel_spheres.is_empty() {
+                        let k = col - fp.cols.0;
+                        let corners = [top[k], top[k + 1], bottom[k], bottom[k + 1]];
+                        self.smooth_tube_transmission(h, col, row, &corners)
+                    } else {
+                        None
+                    };
+                    t *= smooth.unwrap_or_else(|| {
+                        self.supersampled_holder_transmission(h, col, row, &pixel_spheres)
+                    });
                 }
-            });
-        Ok(Image { cols, rows, data })
+            }
+            *o = t as f32;
+        }
+    }
+
+    /// The analytic sample's transmission over pixel (col, row): `exp(-p)` averaged over
+    /// its `sample_supersample²` rays.
+    fn sample_transmission(&self, col: usize, row: usize) -> f64 {
+        let mut sum = 0.0;
+        for &dr in &self.sample_offsets {
+            for &dc in &self.sample_offsets {
+                let d = self.ray(col as f64 + dc, row as f64 + dr);
+                sum += (-sample_line_integral(&self.sample_parts, &d)).exp();
+            }
+        }
+        sum / (self.sample_offsets.len() * self.sample_offsets.len()) as f64
+    }
+
+    /// Tube line integrals at the pixel corners `dr` (±0.5) pixels above or below `row`,
+    /// one per column boundary of the holder's footprint; empty when the adaptive rule is
+    /// off or the row misses the holder.
+    fn tube_corner_line(&self, row: usize, dr: f64) -> Vec<f64> {
+        match self.holder {
+            Some((h, fp)) if self.adaptive && (fp.rows.0..=fp.rows.1).contains(&row) => (fp.cols.0
+                ..=fp.cols.1 + 1)
+                .map(|c| {
+                    let d = self.ray(c as f64 - 0.5, row as f64 + dr);
+                    h.pla_per_mm * h.tube_chord(&self.source, &d)
+                })
+                .collect(),
+            _ => Vec::new(),
+        }
+    }
+
+    /// The centre-and-corners rule for a tube pixel no sphere touches: 2/3 centre + 1/3
+    /// corner mean of the line integral (a smooth function's pixel mean, exact up to the
+    /// fourth-order terms), or None when the integral spreads by more than
+    /// [`SMOOTH_LINE_INTEGRAL_SPREAD`] over the pixel (a silhouette or rim inside it).
+    fn smooth_tube_transmission(
+        &self,
+        h: &HolderSolids,
+        col: usize,
+        row: usize,
+        corners: &[f64; 4],
+    ) -> Option<f64> {
+        let centre = h.pla_per_mm * h.tube_chord(&self.source, &self.ray(col as f64, row as f64));
+        let (lo, hi) = corners
+            .iter()
+            .fold((centre, centre), |(lo, hi), &c| (lo.min(c), hi.max(c)));
+        (hi - lo <= SMOOTH_LINE_INTEGRAL_SPREAD).then(|| {
+            let corner_mean = corners.iter().sum::<f64>() / 4.0;
+            (-(2.0 * centre + corner_mean) / 3.0).exp()
+        })
+    }
+
+    /// The holder's transmission over pixel (col, row): tube and the `spheres` that can
+    /// touch it, `exp(-p)` averaged over `supersample²` rays.
+    fn supersampled_holder_transmission(
+        &self,
+        h: &HolderSolids,
+        col: usize,
+        row: usize,
+        spheres: &[usize],
+    ) -> f64 {
+        let mut sum = 0.0;
+        for &dr in &self.holder_offsets {
+            for &dc in &self.holder_offsets {
+                let d = self.ray(col as f64 + dc, row as f64 + dr);
+                let mut p = h.pla_per_mm * h.tube_chord(&self.source, &d);
+                for &i in spheres {
+                    let s = &h.spheres[i];
+                    p += s.excess_attenuation_per_mm
+                        * sphere_chord(&self.source, &d, &s.centre, s.radius_mm);
+                }
+                sum += (-p).exp();
+            }
+        }
+        sum / (self.holder_offsets.len() * self.holder_offsets.len()) as f64
     }
 }
 
@@ -552,261 +637,4 @@ fn footprint(g: &ProjectionGeometry, corners: &[Point3<f64>], margin_px: f64) ->
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::geometry::PoseJson;
-    use std::path::Path;
-
-    /// A holder of the reference size with the given spheres and PLA attenuation.
-    fn holder(spheres: &[[f64; 3]], pla: f64) -> Holder {
-        let text = serde_json::json!({
-            "sphere_diameter_mm": 0.678,
-            "cylinder": {"inner_diameter_mm": 35.0, "outer_diameter_mm": 40.0, "height_mm": 56.0},
-            "attenuation_per_mm": {"aluminium": 0.9, "PLA": pla},
-            "spheres_mm": spheres,
-        });
-        Holder::from_json_str(&text.to_string(), Path::new("test-holder.json")).unwrap()
-    }
-
-    fn pose(rz_ry_rx_deg: [f64; 3], t_mm: [f64; 3]) -> Pose {
-        Pose::from_json(&PoseJson { rz_ry_rx_deg, t_mm })
-    }
-
-    fn small_setup(size: usize, principal: [f64; 2]) -> Setup {
-        let mut s = Setup::paper();
-        s.detector = Detector {
-            cols: size,
-            rows: size,
-            pixel_mm: [0.6, 0.6],
-            principal_px: principal,
-        };
-        s
-    }
-
-    #[test]
-    fn line_integral_through_sphere_centre_is_mu_times_diameter() {
-        let mut setup = Setup::paper();
-        setup.detector.principal_px = [360.0, 360.0];
-        let options = RenderOptions {
-            supersample: 1,
-            ..RenderOptions::default()
-        };
-        let r = Renderer::new(
-            Some(&holder(&[[0.0, 0.0, 0.0]], 0.09)),
-            Sample::Empty,
-            options,
-        )
-        .unwrap();
-        let img = r
-            .line_integrals(&setup, &pose([0.0, 0.0, 90.0], [0.0, 0.0, 400.0]))
-            .unwrap();
-        // The central ray crosses the sphere through its centre and the 2.5 mm wall twice.
-        let expected = 0.9 * 0.678 + 0.09 * 5.0;
-        assert!(
-            (img.at(360, 360) as f64 - expected).abs() < 1e-5,
-            "{}",
-            img.at(360, 360)
-        );
-        // Far outside the holder the beam is open.
-        assert_eq!(img.at(5, 5), 0.0);
-    }
-
-    #[test]
-    fn sphere_blob_centroid_matches_formats_projection() {
-        let setup = small_setup(121, [60.0, 60.0]);
-        let mut worst: f64 = 0.0;
-        for (k, centre) in [
-            [0.0, 0.0, 0.0],
-            [0.0137, -0.0291, 3.1],
-            [0.071, 0.033, -2.0],
-            [-0.05, 0.09, 4.0],
-        ]
-        .into_iter()
-        .enumerate()
-        {
-            let r = Renderer::new(
-                Some(&holder(&[centre], 0.0)),
-                Sample::Empty,
-                RenderOptions::default(),
-            )
-            .unwrap();
-            let p = pose([3.0 * k as f64, -5.0, 17.0], [0.2, -0.1, 400.0]);
-            let img = r.line_integrals(&setup, &p).unwrap();
-            let (mut sw, mut sc, mut sr) = (0.0, 0.0, 0.0);
-            for row in 0..img.rows {
-                for col in 0..img.cols {
-                    let w = img.at(col, row) as f64;
-                    sw += w;
-                    sc += w * col as f64;
-                    sr += w * row as f64;
-                }
-            }
-            let expected = setup.project(&p, &Point3::from(centre));
-            let err = (sc / sw - expected.x).hypot(sr / sw - expected.y);
-            worst = worst.max(err);
-        }
-        assert!(worst < 0.03, "centroid off by {worst} px");
-    }
-
-    #[test]
-    fn walnut_in_holder_renders_plausible_attenuation() {
-        let r = Renderer::new(
-            Some(&Holder::builtin()),
-            Sample::Analytic(AnalyticPhantom::walnut()),
-            RenderOptions::default(),
-        )
-        .unwrap();
-        let mut setup = Setup::paper();
-        setup.detector.principal_px = [360.0, 360.0];
-        let p = pose([0.0, 0.0, 90.0], [0.0, 0.0, 400.0]);
-        let img = r.line_integrals(&setup, &p).unwrap();
-        // Centre ray: tube wall twice + walnut along v through the middle.
-        let walnut = AnalyticPhantom::walnut();
-        let source = p.inverse().apply(&Point3::origin());
-        let expected = 0.09 * 5.0 + walnut.line_integral(&source, &(Point3::origin() - source));
-        assert!(
-            (img.at(360, 360) as f64 - expected).abs() < 2e-3,
-            "{} vs {expected}",
-            img.at(360, 360)
-        );
-        assert!(img.data.iter().all(|v| v.is_finite() && *v >= 0.0));
-    }
-
-    #[test]
-    fn adaptive_tube_integration_is_as_good_as_full_supersampling() {
-        let r = Renderer::new(
-            Some(&Holder::builtin()),
-            Sample::Empty,
-            RenderOptions::default(),
-        )
-        .unwrap();
-        let fine = Renderer::new(
-            Some(&Holder::builtin()),
-            Sample::Empty,
-            RenderOptions {
-                supersample: 9,
-                ..RenderOptions::default()
-            },
-        )
-        .unwrap();
-        let mut setup = small_setup(300, [149.5, 149.5]);
-        setup.detector.pixel_mm = [1.0, 1.0];
-        for p in [
-            pose([0.0, 0.0, 90.0], [0.0, 0.0, 400.0]),
-            pose([20.0, 35.0, 60.0], [3.0, -2.0, 420.0]),
-        ] {
-            let reference = fine.render_unbinned_with(&setup, &p, false).unwrap();
-            let worst = |img: &Image| {
-                img.data
-                    .iter()
-                    .zip(&reference.data)
-                    .map(|(a, b)| (a - b).abs())
-                    .fold(0.0f32, f32::max)
-            };
-            let adaptive = worst(&r.render_unbinned_with(&setup, &p, true).unwrap());
-            let full = worst(&r.render_unbinned_with(&setup, &p, false).unwrap());
-            assert!(
-                adaptive <= full.max(1e-3),
-                "adaptive {adaptive}, full 3 × 3 {full}"
-            );
-        }
-    }
-
-    #[test]
-    fn voxel_sample_through_joseph_agrees_with_the_analytic_walnut() {
-        let walnut = AnalyticPhantom::walnut();
-        let grid = VolumeGrid::centred([112, 104, 124], 0.25, [0.0, 0.0, 0.0]).unwrap();
-        let volume = walnut.voxelise(&grid, 2);
-        let setup = small_setup(200, [99.5, 99.5]);
-        let p = pose([10.0, 30.0, 80.0], [0.5, -0.3, 400.0]);
-        let render = |sample| {
-            Renderer::new(None, sample, RenderOptions::default())
-                .unwrap()
-                .line_integrals(&setup, &p)
-                .unwrap()
-        };
-        let exact = render(Sample::Analytic(walnut));
-        let voxels = render(Sample::Voxels(volume));
-        let n = exact.data.len() as f64;
-        let mean_exact = exact.data.iter().map(|&v| v as f64).sum::<f64>() / n;
-        let mean_abs_diff = exact
-            .data
-            .iter()
-            .zip(&voxels.data)
-            .map(|(a, b)| (a - b).abs() as f64)
-            .sum::<f64>()
-            / n;
-        assert!(mean_exact > 0.3, "{mean_exact}");
-        assert!(
-            mean_abs_diff < 0.02 * mean_exact,
-            "{mean_abs_diff} vs mean {mean_exact}"
-        );
-        let centre = (exact.at(100, 100) - voxels.at(100, 100)).abs();
-        assert!(
-            centre < 0.01 * exact.at(100, 100),
-            "centre differs by {centre}"
-        );
-    }
-
-    #[test]
-    fn holder_behind_source_or_off_detector_is_an_error() {
-        let r = Renderer::new(
-            Some(&Holder::builtin()),
-            Sample::Empty,
-            RenderOptions::default(),
-        )
-        .unwrap();
-        let setup = Setup::paper();
-        let behind = r.transmission(&setup, &pose([0.0, 0.0, 90.0], [0.0, 0.0, 10.0]));
-        assert!(behind.unwrap_err().to_string().contains("behind"));
-        let off = r.transmission(&setup, &pose([0.0, 0.0, 90.0], [500.0, 0.0, 400.0]));
-        assert!(off.unwrap_err().to_string().contains("off the detector"));
-    }
-
-    #[test]
-    fn binning_renders_the_binned_detector() {
-        let r = Renderer::new(
-            Some(&Holder::builtin()),
-            Sample::Empty,
-            RenderOptions {
-                bin: 4,
-                supersample: 1,
-                ..RenderOptions::default()
-            },
-        )
-        .unwrap();
-        let mut setup = Setup::paper();
-        setup.detector = Detector {
-            cols: 720,
-            rows: 720,
-            pixel_mm: [0.15, 0.15],
-            principal_px: [359.5, 359.5],
-        };
-        let p = pose([0.0, 0.0, 90.0], [0.0, 0.0, 1600.0]);
-        let img = r.transmission(&setup, &p).unwrap();
-        assert_eq!((img.cols, img.rows), (180, 180));
-        // The binned image equals a rendering on the binned detector up to pixel
-        // integration: compare a smooth region of the tube wall.
-        let coarse = Renderer::new(
-            Some(&Holder::builtin()),
-            Sample::Empty,
-            RenderOptions::default(),
-        )
-        .unwrap()
-        .transmission(
-            &Setup {
-                detector: r.output_detector(&setup),
-                ..setup.clone()
-            },
-            &p,
-        )
-        .unwrap();
-        let (c, row) = (90 + 38, 90);
-        assert!(
-            (img.at(c, row) - coarse.at(c, row)).abs() < 2e-3,
-            "{} vs {}",
-            img.at(c, row),
-            coarse.at(c, row)
-        );
-    }
-}
+mod tests;
