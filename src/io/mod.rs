@@ -1,5 +1,5 @@
-//! Files: manifests (docs/formats.md), TIFF frames, MetaImage volumes, PNG previews, and
-//! the atomic write that keeps partial outputs from ever looking complete.
+//! Files: manifests (docs/formats.md), TIFF frames, MetaImage volumes, PNG previews, STL
+//! meshes, and the atomic write that keeps partial outputs from ever looking complete.
 
 mod atomic;
 pub mod frames;
@@ -8,6 +8,7 @@ pub mod mhd;
 pub mod outputs;
 pub mod png;
 pub mod staging;
+pub mod stl;
 pub mod tiff;
 
 pub use atomic::{atomic_write, atomic_write_bytes, write_json};

@@ -17,6 +17,7 @@ use super::shapes::{LinkShape, Primitive};
 use super::RobotModel;
 use crate::error::{Error, Result};
 use crate::geometry::{Obstacle, ObstacleShape, Pose, Setup};
+use crate::io::stl::StlMesh;
 use nalgebra::{Isometry3, Point3};
 use parry3d_f64::bounding_volume::{Aabb, BoundingVolume};
 use parry3d_f64::math::{Pose as PPose, Rotation, Vector};
@@ -823,24 +824,8 @@ fn cloud_min_distance(
 
 /// Reads an STL file (ascii or binary) as a triangle mesh in mm.
 fn read_stl(path: &Path, scale_to_mm: f64) -> Result<SharedShape> {
-    let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
-    let mut reader = std::io::BufReader::new(file);
-    let mesh = stl_io::read_stl(&mut reader)
-        .map_err(|e| Error::file(path, format!("not a readable STL file: {e}")))?;
-    if mesh.faces.is_empty() {
-        return Err(Error::file(path, "the STL file has no triangles"));
-    }
-    let vertices: Vec<[f64; 3]> = mesh
-        .vertices
-        .iter()
-        .map(|v| std::array::from_fn(|k| v.0[k] as f64 * scale_to_mm))
-        .collect();
-    let triangles: Vec<[u32; 3]> = mesh
-        .faces
-        .iter()
-        .map(|f| std::array::from_fn(|k| f.vertices[k] as u32))
-        .collect();
-    trimesh(&vertices, &triangles, &path.display().to_string())
+    let mesh = StlMesh::read_file(path)?.scaled([scale_to_mm; 3]);
+    trimesh(&mesh.vertices, &mesh.triangles, &path.display().to_string())
 }
 
 #[cfg(test)]
