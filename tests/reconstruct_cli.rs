@@ -1,8 +1,8 @@
 //! `robct reconstruct` end to end on a small simulated scan of a ball (exact line
 //! integrals written as f32 TIFF frames), and its refusals of bad input.
 
+use robct::geometry::Image;
 use robct::geometry::{BeamKind, ProjectionGeometry, Setup};
-use robct::io::Image;
 use serde_json::json;
 use std::path::{Path, PathBuf};
 use std::process::Command;

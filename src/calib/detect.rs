@@ -4,7 +4,7 @@
 
 use super::preprocess::{gaussian_blur, median5, row_of, top_hat};
 use super::sphere_model::pixel_chord;
-use crate::io::Image;
+use crate::geometry::Image;
 use nalgebra::{SMatrix, SVector};
 
 /// How to look for spheres in one frame.

@@ -5,9 +5,9 @@ use super::detect::refine_detection;
 use super::detect::{detect_spheres, DetectOptions, Detections, Region};
 use super::fit::{fit_frame, fit_spheres, Cost, FitOptions, FrameFit, HolderModel};
 use super::tube::{Tube, TubeView};
+use crate::geometry::Image;
 use crate::geometry::Pose;
 use crate::holder::{fit_helix, Holder};
-use crate::io::Image;
 
 impl HolderModel {
     /// The model of `holder`: its sphere centres and the helix fitted through them.

@@ -5,9 +5,9 @@
 use super::camera::Camera;
 use super::detect::Detection;
 use crate::figure::{draw_label, Anchor, Colour, LabelStyle, Legend, Marker, WHITE};
+use crate::geometry::Image;
 use crate::geometry::Pose;
 use crate::io::png::{percentile_window, to_gray};
-use crate::io::Image;
 use image::{Rgb, RgbImage};
 use imageproc::drawing::{draw_cross_mut, draw_hollow_circle_mut};
 use nalgebra::Point3;

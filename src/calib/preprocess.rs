@@ -5,7 +5,7 @@
 //! than the square and removes the rest; a small Gaussian then suppresses pixel noise
 //! before local maxima are taken. The paper's 5 × 5 median is offered as an option.
 
-use crate::io::Image;
+use crate::geometry::Image;
 
 /// Row `r` of an image as a slice.
 #[inline]

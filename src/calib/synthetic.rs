@@ -1,7 +1,7 @@
 //! Test images made from the analytic sphere chord (not a renderer: no cylinder, no sample;
 //! a smooth background and Gaussian noise stand in for them).
 
-use crate::io::Image;
+use crate::geometry::Image;
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
 

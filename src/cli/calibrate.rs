@@ -646,7 +646,7 @@ fn calib_frame(file: &str, nominal: &Pose, result: &FrameResult) -> anyhow::Resu
 
 /// What an overlay shows of one frame.
 struct OverlayFrame<'a> {
-    line_integrals: &'a crate::io::Image,
+    line_integrals: &'a crate::geometry::Image,
     nominal: &'a Pose,
     detections: &'a calib::Detections,
     fit: &'a calib::FrameFit,
@@ -699,10 +699,10 @@ fn write_overlay(
 mod tests {
     use super::*;
     use crate::calib::scenes::{nominal_poses, render_frame, SceneSpec};
+    use crate::geometry::Image;
     use crate::geometry::Setup;
     use crate::io::manifest::{LoadedCalibration, ScanFrame, ScanManifest};
     use crate::io::tiff::write_tiff_f32;
-    use crate::io::Image;
 
     fn args(scan: &Path, out: &Path) -> CalibrateArgs {
         CalibrateArgs {

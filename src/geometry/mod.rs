@@ -1,6 +1,8 @@
 //! Frames of reference, poses, the lab setup and per-frame projection geometry
-//! (docs/formats.md: "Frames of reference", "Pose", "Projection").
+//! (docs/formats.md: "Frames of reference", "Pose", "Projection"), and the grids values
+//! live on: detector images ([`Image`]) and volumes ([`Volume`]).
 
+mod image;
 mod lab;
 mod obstacle;
 mod pose;
@@ -8,6 +10,7 @@ mod projection;
 mod setup;
 mod volume;
 
+pub use image::Image;
 pub use lab::{PAPER_BASE_POSE, PAPER_HOLDER_IN_FLANGE};
 pub use obstacle::{Obstacle, ObstacleShape};
 pub use pose::{Pose, PoseJson};

@@ -3,8 +3,8 @@
 
 use super::manifest::{LoadedScan, ValuesKind};
 use super::tiff::read_tiff_frame;
-use super::Image;
 use crate::error::{Error, Result};
+use crate::geometry::Image;
 use std::path::Path;
 
 /// A frame converted to line integrals, with the number of pixels that had to be clamped

@@ -20,35 +20,3 @@ pub fn available_memory_bytes() -> Option<u128> {
     let kb: u128 = line.split_whitespace().nth(1)?.parse().ok()?;
     Some(kb * 1024)
 }
-
-/// A single-channel image, row-major (`data[row * cols + col]`).
-#[derive(Debug, Clone, PartialEq)]
-pub struct Image {
-    /// Width in pixels.
-    pub cols: usize,
-    /// Height in pixels.
-    pub rows: usize,
-    /// Pixel values.
-    pub data: Vec<f32>,
-}
-
-impl Image {
-    /// An image of `cols × rows` zeros.
-    pub fn zeros(cols: usize, rows: usize) -> Self {
-        Image::filled(cols, rows, 0.0)
-    }
-
-    /// An image of `cols × rows` pixels all equal to `value`.
-    pub fn filled(cols: usize, rows: usize, value: f32) -> Self {
-        Image {
-            cols,
-            rows,
-            data: vec![value; cols * rows],
-        }
-    }
-
-    /// Value at (col, row).
-    pub fn at(&self, col: usize, row: usize) -> f32 {
-        self.data[row * self.cols + col]
-    }
-}

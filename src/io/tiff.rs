@@ -1,8 +1,9 @@
 //! Single-channel TIFF frames: read 8/16/32-bit unsigned and 32/64-bit float, uncompressed,
 //! LZW or deflate; write 16-bit unsigned or 32-bit float.
 
-use super::{atomic_write, Image};
+use super::atomic_write;
 use crate::error::{Error, Result};
+use crate::geometry::Image;
 use std::io::{BufReader, Seek, Write};
 use std::path::Path;
 use tiff::decoder::{Decoder, DecodingResult, Limits};

@@ -11,7 +11,7 @@
 //!   deviation σ, `p[i] − (p[i−1] + p[i+1]) / 2` has standard deviation σ √1.5.
 
 use crate::error::Result;
-use crate::io::Image;
+use crate::geometry::Image;
 use rayon::prelude::*;
 
 /// The MAD-to-σ factor of a normal distribution.

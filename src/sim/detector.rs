@@ -2,7 +2,7 @@
 //! and pixel binning.
 
 use crate::error::{Error, Result};
-use crate::io::Image;
+use crate::geometry::Image;
 use rayon::prelude::*;
 
 /// The mean of each `factor × factor` block of `image` (docs/formats.md: the principal point

@@ -6,7 +6,7 @@
 //! output depends on the seed only, never on the thread count or on the frame order.
 
 use crate::error::{Error, Result};
-use crate::io::Image;
+use crate::geometry::Image;
 use rand::rngs::StdRng;
 use rand::SeedableRng;
 use rand_distr::{Distribution, Poisson};
