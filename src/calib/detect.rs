@@ -2,7 +2,7 @@
 //! projected-sphere profile ([`super::sphere_model`]) on the line integrals themselves,
 //! over a local quadratic background.
 
-use super::preprocess::{gaussian_blur, median5, row_of, top_hat};
+use super::preprocess::{median5, row_of, top_hat};
 use super::sphere_model::pixel_chord;
 use crate::geometry::Image;
 use nalgebra::{SMatrix, SVector};
@@ -138,7 +138,7 @@ pub fn detect_spheres(line_integrals: &Image, options: &DetectOptions) -> Detect
     };
     let noise = noise_sigma(line_integrals);
     let half = (r0.ceil() as usize) + 1;
-    let smooth = gaussian_blur(&top_hat(source, half), 1.0);
+    let smooth = top_hat(source, half).gaussian_blurred(1.0);
     let candidates: Vec<(usize, usize)> = local_maxima(&smooth, noise, options.expected_spheres)
         .into_iter()
         .map(|(c, r)| (c + origin.0, r + origin.1))

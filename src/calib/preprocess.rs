@@ -2,8 +2,9 @@
 //!
 //! The spheres project to blobs of about 6 px; the PLA wall and the sample are wider.
 //! A grey-level top-hat (image minus its opening by a square) keeps everything narrower
-//! than the square and removes the rest; a small Gaussian then suppresses pixel noise
-//! before local maxima are taken. The paper's 5 × 5 median is offered as an option.
+//! than the square and removes the rest; a small Gaussian ([`Image::gaussian_blurred`])
+//! then suppresses pixel noise before local maxima are taken. The paper's 5 × 5 median is
+//! offered as an option.
 
 use crate::geometry::Image;
 
@@ -133,51 +134,6 @@ pub fn top_hat(image: &Image, half: usize) -> Image {
     out
 }
 
-/// Gaussian blur with standard deviation `sigma_px`, separable, edges clamped.
-pub fn gaussian_blur(image: &Image, sigma_px: f64) -> Image {
-    let radius = (3.0 * sigma_px).ceil().max(1.0) as usize;
-    let mut kernel: Vec<f32> = (0..=2 * radius)
-        .map(|i| {
-            let x = i as f64 - radius as f64;
-            (-0.5 * x * x / (sigma_px * sigma_px)).exp() as f32
-        })
-        .collect();
-    let sum: f32 = kernel.iter().sum();
-    kernel.iter_mut().for_each(|k| *k /= sum);
-    let (cols, rows) = (image.cols, image.rows);
-    let clamp = |i: isize, n: usize| i.clamp(0, n as isize - 1) as usize;
-    let mut horizontal = Image::zeros(cols, rows);
-    for r in 0..rows {
-        let src = row_of(image, r);
-        let dst = &mut horizontal.data[r * cols..(r + 1) * cols];
-        for (c, d) in dst.iter_mut().enumerate() {
-            let interior = c >= radius && c + radius < cols;
-            *d = if interior {
-                let window = &src[c - radius..=c + radius];
-                window.iter().zip(&kernel).map(|(v, k)| v * k).sum()
-            } else {
-                kernel
-                    .iter()
-                    .enumerate()
-                    .map(|(i, k)| k * src[clamp(c as isize + i as isize - radius as isize, cols)])
-                    .sum()
-            };
-        }
-    }
-    let mut out = Image::zeros(cols, rows);
-    for r in 0..rows {
-        let dst = &mut out.data[r * cols..(r + 1) * cols];
-        for (i, k) in kernel.iter().enumerate() {
-            let src_row = clamp(r as isize + i as isize - radius as isize, rows);
-            let src = row_of(&horizontal, src_row);
-            for (d, s) in dst.iter_mut().zip(src) {
-                *d += k * s;
-            }
-        }
-    }
-    out
-}
-
 /// The paper's 5 × 5 median filter, in f32 (edges use the clipped window).
 pub fn median5(image: &Image) -> Image {
     let (cols, rows) = (image.cols, image.rows);
@@ -271,18 +227,44 @@ mod tests {
                 img.data[r * cols + c] = 0.05 * c as f32 + blob;
             }
         }
-        let th = top_hat(&img, 4);
-        assert!((th.at(20, 15) - 1.0).abs() < 0.25, "{}", th.at(20, 15));
-        assert!(th.at(5, 5).abs() < 1e-5);
+        // Opening by the 9 × 9 square removes the 5 × 5 blob and keeps the ramp, except
+        // within `half` of the right edge, where the clipped window lowers the opening to
+        // the ramp's value at column cols − 1 − half: the top-hat is exactly the blob
+        // there plus 0.05 (c − (cols − 1 − half)).
+        let half = 4;
+        let th = top_hat(&img, half);
+        for r in 0..rows {
+            for c in 0..cols {
+                let blob = if (c as i32 - 20).abs() <= 2 && (r as i32 - 15).abs() <= 2 {
+                    1.0
+                } else {
+                    0.0
+                };
+                let edge = 0.05 * c.saturating_sub(cols - 1 - half) as f32;
+                let expected = blob + edge;
+                assert!(
+                    (th.at(c, r) - expected).abs() < 1e-5,
+                    "({c}, {r}): {} vs {expected}",
+                    th.at(c, r)
+                );
+            }
+        }
     }
 
     #[test]
-    fn gaussian_preserves_constant_and_median_removes_spike() {
-        let mut img = Image::zeros(20, 20);
-        img.data.iter_mut().for_each(|v| *v = 2.0);
-        let g = gaussian_blur(&img, 1.5);
-        assert!(g.data.iter().all(|v| (v - 2.0).abs() < 1e-5));
+    fn median_removes_a_spike_and_keeps_an_edge() {
+        let mut img = Image::filled(20, 20, 2.0);
         img.data[10 * 20 + 10] = 100.0;
-        assert_eq!(median5(&img).at(10, 10), 2.0);
+        let m = median5(&img);
+        assert!(m.data.iter().all(|&v| v == 2.0));
+        // A step edge survives the median unmoved.
+        let step = Image {
+            cols: 20,
+            rows: 20,
+            data: (0..400)
+                .map(|i| if i % 20 < 8 { 0.0 } else { 1.0 })
+                .collect(),
+        };
+        assert_eq!(median5(&step), step);
     }
 }

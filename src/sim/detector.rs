@@ -1,5 +1,5 @@
-//! The detector's own effects on an image: Gaussian blur (focal spot and scintillator)
-//! and pixel binning.
+//! Pixel binning, the detector's own averaging of B × B pixels (its blur, focal spot and
+//! scintillator, is [`Image::gaussian_blurred`]).
 
 use crate::error::{Error, Result};
 use crate::geometry::Image;
@@ -34,48 +34,6 @@ pub fn binned(image: &Image, factor: usize) -> Result<Image> {
     Ok(Image { cols, rows, data })
 }
 
-/// `image` convolved with a normalised Gaussian of `sigma_px` (separable, kernel cut at
-/// 4σ, edges extended by their border value); `sigma_px <= 0` returns a copy.
-pub fn blurred(image: &Image, sigma_px: f64) -> Image {
-    if sigma_px.is_nan() || sigma_px <= 0.0 {
-        return image.clone();
-    }
-    let radius = (4.0 * sigma_px).ceil() as isize;
-    let mut kernel: Vec<f64> = (-radius..=radius)
-        .map(|k| (-(k as f64).powi(2) / (2.0 * sigma_px * sigma_px)).exp())
-        .collect();
-    let total: f64 = kernel.iter().sum();
-    kernel.iter_mut().for_each(|k| *k /= total);
-    let (cols, rows) = (image.cols, image.rows);
-    let mut horizontal = vec![0.0f32; cols * rows];
-    horizontal
-        .par_chunks_mut(cols)
-        .enumerate()
-        .for_each(|(r, out)| {
-            let line = &image.data[r * cols..(r + 1) * cols];
-            for (c, o) in out.iter_mut().enumerate() {
-                let mut acc = 0.0;
-                for (k, w) in kernel.iter().enumerate() {
-                    let cc = (c as isize + k as isize - radius).clamp(0, cols as isize - 1);
-                    acc += w * line[cc as usize] as f64;
-                }
-                *o = acc as f32;
-            }
-        });
-    let mut data = vec![0.0f32; cols * rows];
-    data.par_chunks_mut(cols).enumerate().for_each(|(r, out)| {
-        for (c, o) in out.iter_mut().enumerate() {
-            let mut acc = 0.0;
-            for (k, w) in kernel.iter().enumerate() {
-                let rr = (r as isize + k as isize - radius).clamp(0, rows as isize - 1);
-                acc += w * horizontal[rr as usize * cols + c] as f64;
-            }
-            *o = acc as f32;
-        }
-    });
-    Image { cols, rows, data }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -91,19 +49,5 @@ mod tests {
         assert_eq!((b.cols, b.rows), (2, 1));
         assert_eq!(b.data, vec![3.5, 5.5]);
         assert!(binned(&img, 3).is_err());
-    }
-
-    #[test]
-    fn blur_keeps_mass_and_spreads_by_sigma() {
-        let mut img = Image::zeros(41, 41);
-        img.data[20 * 41 + 20] = 1.0;
-        let b = blurred(&img, 2.0);
-        let mass: f64 = b.data.iter().map(|&v| v as f64).sum();
-        assert!((mass - 1.0).abs() < 1e-6);
-        let var: f64 = (0..41)
-            .map(|c| b.at(c, 20) as f64 * (c as f64 - 20.0).powi(2))
-            .sum::<f64>()
-            / (0..41).map(|c| b.at(c, 20) as f64).sum::<f64>();
-        assert!((var - 4.0).abs() < 0.05, "{var}");
     }
 }

@@ -15,7 +15,7 @@ mod placement;
 mod render;
 mod scan;
 
-pub use detector::{binned, blurred};
+pub use detector::binned;
 pub use kinematic_error::{KinematicError, TrueRobot};
 pub use noise::{poisson, Exposure, NoiseStream};
 pub use phantom::{AnalyticPhantom, Ellipsoid, Sample};

@@ -16,7 +16,7 @@
 //! binning.
 
 use super::chord::{sphere_chord, tube_chord, unit_sphere_chord_scaled};
-use super::detector::{binned, blurred};
+use super::detector::binned;
 use super::phantom::{AnalyticPhantom, Sample};
 use crate::error::{Error, Result};
 use crate::geometry::Image;
@@ -217,7 +217,7 @@ impl Renderer {
         }
         let image = self.render_unbinned(setup, pose)?;
         binned(
-            &blurred(&image, self.options.blur_sigma_px),
+            &image.gaussian_blurred(self.options.blur_sigma_px),
             self.options.bin,
         )
     }
