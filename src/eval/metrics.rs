@@ -186,7 +186,32 @@ mod tests {
             data: shifted.data,
         };
         let m = compare(&moved, &reference, &mask);
-        assert!(m.ssim < s.ssim || m.rmse > s.rmse);
+        // The shifted ball differs by its full value 0.05 exactly where one of the two
+        // balls has a voxel the other lacks.
+        let (differing, inside) = mask
+            .iter()
+            .zip(moved.data.iter().zip(&reference.data))
+            .filter(|(&m, _)| m)
+            .fold((0usize, 0usize), |(d, n), (_, (a, b))| {
+                (d + usize::from(a != b), n + 1)
+            });
+        let expected_rmse = 0.05 * (differing as f64 / inside as f64).sqrt();
+        assert!(differing > 100, "{differing} voxels differ");
+        assert!(
+            (m.rmse - expected_rmse).abs() < 1e-9,
+            "{} vs {expected_rmse}",
+            m.rmse
+        );
+        assert!(
+            (m.psnr_db - 20.0 * (0.05 / expected_rmse).log10()).abs() < 1e-6,
+            "{}",
+            m.psnr_db
+        );
+        assert!(m.rmse > 2.0 * s.rmse, "{} vs {}", m.rmse, s.rmse);
+        // A one-voxel shift of a 6 mm ball is a larger defect than ±0.005 noise by SSIM
+        // too: its surface windows lose their structure.
+        assert!(m.ssim < 0.99, "shifted SSIM {}", m.ssim);
+        assert!(m.ssim < s.ssim, "shifted {} vs noisy {}", m.ssim, s.ssim);
     }
 
     #[test]

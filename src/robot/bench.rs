@@ -19,8 +19,9 @@ const UNREACHABLE_POSES: usize = 20;
 /// of uniformly random in-limit joints, fixed RNG seed), solved once from a nearby seed
 /// (truth + uniform ±0.05 rad per joint, like the previous waypoint) and once from the
 /// neutral "ready" seed. Reports per-solve wall time (median, p95, max in µs), success rate
-/// at the default tolerances (1e-3 mm, 1e-6 rad) and mean iterations; and the median time
-/// to give up on a pose out of reach.
+/// at the default tolerances (1e-3 mm, 1e-6 rad), mean iterations and the worst error of
+/// the solutions' own forward kinematics against their targets; and the median time to
+/// give up on a pose out of reach.
 pub fn ik(poses: usize) -> serde_json::Value {
     let model = RobotModel::builtin_panda();
     let solver = IkSolver::new(&model, Tip::Holder, IkOptions::default());
@@ -46,6 +47,9 @@ pub fn ik(poses: usize) -> serde_json::Value {
         let mut ok = 0usize;
         let mut iterations = 0usize;
         let mut restarts = 0usize;
+        // Each solution checked outside the timing by forward kinematics of its joints.
+        let (mut worst_position_mm, mut worst_orientation_rad) = (0.0f64, 0.0f64);
+        let mut all_within_limits = true;
         for (k, target) in targets.iter().enumerate() {
             let seed = seed_of(k);
             let start = Instant::now();
@@ -55,6 +59,12 @@ pub fn ik(poses: usize) -> serde_json::Value {
                 ok += 1;
                 iterations += sol.iterations;
                 restarts += sol.restarts;
+                let reached = model.tip_pose(&sol.q, Tip::Holder);
+                worst_position_mm = worst_position_mm
+                    .max((reached.translation.vector - target.translation.vector).norm());
+                worst_orientation_rad =
+                    worst_orientation_rad.max(reached.rotation.angle_to(&target.rotation));
+                all_within_limits &= model.within_limits(&sol.q);
             }
         }
         times_us.sort_by(f64::total_cmp);
@@ -66,6 +76,9 @@ pub fn ik(poses: usize) -> serde_json::Value {
             "success_rate": ok as f64 / poses as f64,
             "mean_iterations": iterations as f64 / ok.max(1) as f64,
             "restarts": restarts,
+            "worst_position_error_mm": worst_position_mm,
+            "worst_orientation_error_rad": worst_orientation_rad,
+            "solutions_within_limits": all_within_limits,
         })
     };
     let nearby = run(&|k| cases[k].1);
@@ -102,13 +115,31 @@ pub fn ik(poses: usize) -> serde_json::Value {
 
 #[cfg(test)]
 mod tests {
+    use super::*;
+
     #[test]
-    fn ik_bench_reports_both_seedings() {
-        let v = super::ik(20);
+    fn ik_bench_solutions_reach_their_targets_within_tolerance() {
+        let v = ik(20);
+        let tolerance = IkOptions::default();
         for key in ["nearby_seed", "neutral_seed"] {
-            let rate = v[key]["success_rate"].as_f64().unwrap();
-            assert!(rate > 0.9, "{key}: {rate}");
-            assert!(v[key]["median_us"].as_f64().unwrap() > 0.0);
+            let report = &v[key];
+            let rate = report["success_rate"].as_f64().unwrap();
+            assert!(rate > 0.9, "{key}: success rate {rate}");
+            assert!(report["median_us"].as_f64().unwrap() > 0.0);
+            // What the solver calls a solution is one: its joints, put through forward
+            // kinematics again, land on the target within the tolerances and the limits.
+            let position = report["worst_position_error_mm"].as_f64().unwrap();
+            let orientation = report["worst_orientation_error_rad"].as_f64().unwrap();
+            assert!(
+                position <= tolerance.position_tolerance_mm * (1.0 + 1e-9),
+                "{key}: {position} mm"
+            );
+            assert!(
+                orientation <= tolerance.orientation_tolerance_rad * (1.0 + 1e-6),
+                "{key}: {orientation} rad"
+            );
+            assert_eq!(report["solutions_within_limits"], true, "{key}");
         }
+        assert_eq!(v["unreachable"]["poses"], UNREACHABLE_POSES);
     }
 }
