@@ -292,14 +292,14 @@ proptest! {
         let elements = if faces_first { format!("{face}{vertex}") } else { format!("{vertex}{face}") };
         let mut bytes = format!("ply\nformat {format} 1.0\n{elements}end_header\n").into_bytes();
         bytes.extend(body);
-        let _ = robct::robot::pointcloud::parse_ply(&bytes);
+        let _ = robct::io::pointcloud::parse_ply(&bytes, Path::new("fuzz.ply"));
     }
 
     #[test]
     fn ply_from_arbitrary_bytes(bytes in prop::collection::vec(any::<u8>(), 0..300)) {
         let mut b = b"ply\n".to_vec();
         b.extend(bytes);
-        let _ = robct::robot::pointcloud::parse_ply(&b);
+        let _ = robct::io::pointcloud::parse_ply(&b, Path::new("fuzz.ply"));
     }
 }
 

@@ -8,7 +8,6 @@ pub mod as_built;
 pub mod bench;
 pub mod camera;
 pub mod detect;
-pub mod export;
 pub mod fit;
 mod frame;
 pub mod helix_cost;
@@ -21,6 +20,9 @@ pub mod score;
 pub mod sphere_model;
 pub mod tube;
 
+/// The RTK and ASTRA geometry writers live in [`crate::io::export`]; the calibration's
+/// exports reach them here too.
+pub use crate::io::export;
 pub use camera::Camera;
 pub use detect::{detect_spheres, DetectOptions, Detection, Detections};
 pub use fit::{fit_frame, Cost, FitOptions, FrameFit, FrameStatus, HolderModel, PoseStd};

@@ -1,12 +1,15 @@
 //! Files: manifests (docs/formats.md), TIFF frames, MetaImage volumes, PNG previews, STL
-//! meshes, and the atomic write that keeps partial outputs from ever looking complete.
+//! meshes, point clouds (PLY, `x y z`), the RTK and ASTRA geometry exports, and the atomic
+//! write that keeps partial outputs from ever looking complete.
 
 mod atomic;
+pub mod export;
 pub mod frames;
 pub mod manifest;
 pub mod mhd;
 pub mod outputs;
 pub mod png;
+pub mod pointcloud;
 pub mod staging;
 pub mod stl;
 pub mod tiff;

@@ -12,11 +12,12 @@
 //!   links, the allowed-collision list) collide when they touch (distance ≤ 0): Franka's
 //!   self-collision capsules already carry their 30 mm margin.
 
-use super::pointcloud::{read_points, PointGrid};
+use super::pointcloud::PointGrid;
 use super::shapes::{LinkShape, Primitive};
 use super::RobotModel;
 use crate::error::{Error, Result};
 use crate::geometry::{Obstacle, ObstacleShape, Pose, Setup};
+use crate::io::pointcloud::read_points;
 use crate::io::stl::StlMesh;
 use nalgebra::{Isometry3, Point3};
 use parry3d_f64::bounding_volume::{Aabb, BoundingVolume};
