@@ -2,14 +2,12 @@
 //! default), written as a reusable holder.json, and the score against truth.json when the
 //! scan is simulated (printed only; truth never enters calibration.json).
 
-use super::calibrate::FrameResult;
 use super::Context;
-use crate::calib::as_built::{describe, refine_scan_holder, rms_gate_failures, AsBuilt};
-use crate::calib::holder_refine::HolderRefineOptions;
+use crate::calib::scan::{HolderOutcome, ScanCalibration};
 use crate::calib::score::{
     interior_grid, quantile, raw_and_aligned_um, similarity_fit, truth_in_cad_gauge,
 };
-use crate::calib::{Camera, FitOptions, HolderModel, ScanFrameFit};
+use crate::calib::Camera;
 use crate::geometry::Pose;
 use crate::holder::Holder;
 use crate::io::manifest::{load_truth, load_truth_holder, relative_path, CalibFrame, LoadedScan};
@@ -17,89 +15,22 @@ use crate::progress;
 use anyhow::bail;
 use std::path::{Path, PathBuf};
 
-/// What the holder stage hands on when it refined and applied a holder.
-pub(super) struct HolderStage {
-    /// The refined model for the overlays and the detector refinement.
-    pub model: HolderModel,
-    /// The written holder.json.
-    pub path: PathBuf,
-}
-
-/// Refines the holder over the per-frame fits in `results`, writes it to `out` when it
-/// differs from CAD (the frames are then to be calibrated again with the returned model),
-/// and returns the `holder_refinement` record for calibration.json.
-#[allow(clippy::too_many_arguments)]
-pub(super) fn refine_holder_stage(
+/// Writes the holder as built to `out` when the calibration refined and applied one, and
+/// names it in the `holder_refinement` record; returns its path. Refuses to overwrite the
+/// holder file the calibration read.
+pub(super) fn write_holder_as_built(
     ctx: &Context,
-    camera: &Camera,
     scan: &LoadedScan,
     cad: &Holder,
     input_holder: Option<&Path>,
-    model: &HolderModel,
-    nominals: &[Pose],
-    results: &[FrameResult],
-    fit: &FitOptions,
+    calibration: &mut ScanCalibration,
     out: &Path,
-) -> anyhow::Result<(Option<HolderStage>, serde_json::Value)> {
-    let fitted: Vec<usize> = (0..results.len())
-        .filter(|&i| matches!(results[i], FrameResult::Fitted(..)))
-        .collect();
-    let input: Vec<ScanFrameFit> = fitted
-        .iter()
-        .filter_map(|&i| match &results[i] {
-            FrameResult::Fitted(f) => Some(ScanFrameFit {
-                nominal: &nominals[i],
-                detections: &f.0.spheres,
-                fit: &f.1,
-            }),
-            FrameResult::Unreadable(_) => None,
-        })
-        .collect();
-    let outcome = refine_scan_holder(camera, model, &input, fit, &HolderRefineOptions::default());
-    let built = match outcome {
-        AsBuilt::NotRefined(reason) => {
-            let fits: Vec<&crate::calib::FrameFit> = input.iter().map(|f| f.fit).collect();
-            let gate = rms_gate_failures(&fits, fit);
-            progress::info(ctx.quiet, format!("holder not refined: {reason}"));
-            if gate.len() * 2 > input.len().max(1) {
-                progress::info(
-                    ctx.quiet,
-                    format!(
-                        "{} of {} frames fail the RMS gate with similar residuals (median {:.2} px): \
-                         the holder probably differs from its CAD model. Refine it once with a scan of \
-                         many well-spread views and pass the holder_as_built.json it writes with --holder.",
-                        gate.len(),
-                        input.len(),
-                        quantile(&gate, 0.5)
-                    ),
-                );
-            }
-            return Ok((
-                None,
-                serde_json::json!({"refined": false, "reason": reason}),
-            ));
-        }
-        AsBuilt::Refined(built) => built,
+) -> anyhow::Result<Option<PathBuf>> {
+    let HolderOutcome::Refined(built) = &calibration.holder_outcome else {
+        return Ok(None);
     };
-    for line in describe(&model.spheres_mm, &built) {
-        progress::info(ctx.quiet, line);
-    }
-    let r = &built.refinement;
-    let displacements = r.displacements_mm(&model.spheres_mm);
-    let mut record = serde_json::json!({
-        "refined": true,
-        "applied": built.applied,
-        "frames": built.frames_used,
-        "observations": r.observations,
-        "iterations": r.iterations,
-        "rms_before_px": r.rms_before_px,
-        "rms_after_px": r.rms_after_px,
-        "chi2_per_dof": r.chi2_per_dof,
-        "displacement_median_mm": quantile(&displacements, 0.5),
-        "displacement_max_mm": displacements.iter().copied().fold(0.0, f64::max),
-    });
     if !built.applied {
-        return Ok((None, record));
+        return Ok(None);
     }
     if let Some(input) = input_holder.filter(|p| same_file(p, out)) {
         bail!(
@@ -112,6 +43,7 @@ pub(super) fn refine_holder_stage(
         .parent()
         .filter(|d| !d.as_os_str().is_empty())
         .unwrap_or(Path::new("."));
+    let r = &built.refinement;
     let as_built = cad.as_built(
         &r.spheres_mm,
         &r.spheres_std_mm,
@@ -122,14 +54,10 @@ pub(super) fn refine_holder_stage(
         ctx.quiet,
         format!("wrote the holder as built to {}", out.display()),
     );
-    record["holder_as_built"] = serde_json::Value::String(out.display().to_string());
-    Ok((
-        Some(HolderStage {
-            model: built.model.clone(),
-            path: out.to_path_buf(),
-        }),
-        record,
-    ))
+    if let Some(record) = &mut calibration.holder_record {
+        record.holder_as_built = Some(out.display().to_string());
+    }
+    Ok(Some(out.to_path_buf()))
 }
 
 fn same_file(a: &Path, b: &Path) -> bool {
