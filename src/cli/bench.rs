@@ -12,7 +12,9 @@ use std::process::ExitCode;
 #[derive(Debug, clap::Args)]
 pub struct BenchArgs {
     /// The case to run (B1, B2: projector and CG on the standard cone-beam scans; B1S:
-    /// B1 on a full-sphere trajectory; paper: the paper's size, extrapolated).
+    /// B1 on a full-sphere trajectory; B1Q, B1SQ: PSNR and time of each reconstruction
+    /// method on B1's near-circle and full-sphere scans; paper: the paper's size,
+    /// extrapolated).
     #[arg(long)]
     pub case: String,
     /// Projector kernels (scalar, avx2, avx512; default: the best this CPU runs, or
@@ -26,7 +28,7 @@ pub struct BenchArgs {
     #[arg(long)]
     pub threads: Option<usize>,
     /// Problem size where a case has one (ik: number of poses; paper: frames measured,
-    /// default 4, and twice as many).
+    /// default 4, and twice as many; B1Q, B1SQ: voxels per axis, default 128).
     #[arg(long)]
     pub count: Option<usize>,
 }
@@ -35,6 +37,8 @@ pub struct BenchArgs {
 pub const CASES: &[&str] = &[
     "B1",
     "B1S",
+    "B1Q",
+    "B1SQ",
     "B2",
     "paper",
     "calibrate",
@@ -140,6 +144,8 @@ fn run_case(args: &BenchArgs) -> anyhow::Result<CaseResult> {
             )?;
             projector_case(ProjectorCase::b1s(), Some(&sphere.poses()), simd)
         }
+        "B1Q" | "b1q" => quality_case(false, count(args, 128, 256)?),
+        "B1SQ" | "b1sq" => quality_case(true, count(args, 128, 256)?),
         "B2" | "b2" => projector_case(ProjectorCase::b2(), None, simd),
         "paper" => {
             let estimate = crate::recon::paper_estimate(count(args, 4, 500)?, simd)?;
@@ -222,6 +228,39 @@ fn projector_case(
     extra.insert("rays".into(), serde_json::to_value(t.rays)?);
     extra.insert("cpu_features".into(), crate::recon::cpu_features().into());
     Ok(CaseResult::Figures(figures, extra))
+}
+
+/// B1's reconstruction quality case on the near circle or the full sphere (the nominal
+/// poses `robct plan` gives 180 sphere views), at `voxels` per axis, N(0, 0.005²) noise.
+fn quality_case(sphere: bool, voxels: usize) -> anyhow::Result<CaseResult> {
+    use crate::recon::{b1_setup, near_circle_poses, score_methods, standard_methods};
+    let poses = if sphere {
+        crate::robot::trajectory::Trajectory::from_json_str(
+            r#"{"kind": "sphere", "count": 180}"#,
+            std::path::Path::new("B1SQ trajectory"),
+        )?
+        .poses()
+    } else {
+        near_circle_poses(180, 11)
+    };
+    let voxel_mm = 0.625 * 128.0 / voxels as f64;
+    let scan =
+        crate::recon::QualityScan::walnut(&b1_setup(voxels), &poses, voxels, voxel_mm, 0.005, 5)?;
+    let scores = score_methods(&scan, &standard_methods(), &mut |s| {
+        eprintln!(
+            "{:<16} {:>7.2} dB {:>8.1} s ({:.1} s CPU)  {}",
+            s.name, s.psnr_db, s.seconds, s.cpu_seconds, s.chosen
+        )
+    });
+    let mut value = serde_json::json!({
+        "trajectory": if sphere { "full sphere (180 Fibonacci views)" } else { "near circle (180 views, 0.3 deg / 0.3 mm wobble)" },
+        "voxels": voxels,
+        "voxel_mm": voxel_mm,
+        "noise_sigma": 0.005,
+        "methods": serde_json::to_value(&scores)?,
+    });
+    value["cpu_features"] = crate::recon::cpu_features().into();
+    Ok(CaseResult::Json(value))
 }
 
 /// Peak resident memory of this process (VmHWM in /proc/self/status), MB; `None` where

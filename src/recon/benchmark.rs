@@ -82,7 +82,7 @@ fn process_cpu_s() -> Option<f64> {
 }
 
 /// Wall and processor seconds of `f`.
-fn timed(f: &mut dyn FnMut()) -> (f64, f64) {
+pub(super) fn timed(f: &mut dyn FnMut()) -> (f64, f64) {
     let cpu = process_cpu_s();
     let start = Instant::now();
     f();

@@ -12,6 +12,7 @@ pub mod gradient;
 mod joseph;
 mod noise;
 mod operator;
+mod quality_bench;
 mod reconstruct;
 mod solver;
 mod tv;
@@ -30,6 +31,9 @@ pub use fdk::{fdk, CircleFit};
 pub use joseph::{cpu_features, JosephProjector, KernelCounts, RayCensus, SimdPath};
 pub use noise::{counts_weights, line_integral_sigma};
 pub use operator::LinearOperator;
+pub use quality_bench::{
+    b1_setup, near_circle_poses, score_methods, standard_methods, Method, MethodScore, QualityScan,
+};
 pub use reconstruct::{
     memory_needed_bytes, reconstruct, reconstruct_with_progress, Choice, ReconstructOptions,
     Reconstruction, SolverKind,

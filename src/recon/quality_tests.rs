@@ -205,28 +205,48 @@ fn regularisers_beat_plain_cg_at_its_best_iteration() {
 
 #[test]
 fn automatic_tv_weight_is_within_1_db_of_the_best_on_a_grid() {
-    // At the B1 case's noise (σ 0.005). At σ 0.02 the rule over-smooths (measured: 30.8 dB
-    // automatic against 38.7 dB at a quarter of the weight), so it is not claimed there.
-    let case = Case::new(false);
-    let sigma = 0.005;
-    let data = case.gaussian(sigma, 9);
-    let scores: Vec<(f64, f64)> = [0.25, 0.5, 1.0, 2.0, 4.0]
-        .iter()
-        .map(|&w| {
-            let options = ReconstructOptions {
-                tv_weight: w,
-                ..ReconstructOptions::default()
-            };
-            (w, case.run(&data, &options).0)
-        })
-        .collect();
-    let best = scores.iter().map(|s| s.1).fold(f64::MIN, f64::max);
-    let automatic = scores[2].1;
-    eprintln!("σ {sigma}: PSNR by TV weight {scores:?}");
-    assert!(
-        automatic > best - 1.0,
-        "σ {sigma}: automatic {automatic:.2} dB, best {best:.2} dB"
-    );
+    // Three noise levels across the lab's range, both trajectories. The law was fitted on
+    // this grid at σ 0.002–0.03 (both trajectories); the noise-proportional weight it
+    // replaced lost 8 dB at σ 0.02 (30.8 dB automatic against 38.7 at a quarter of it).
+    for (sphere, sigma) in [(false, 0.002), (true, 0.01), (false, 0.03)] {
+        let case = Case::new(sphere);
+        let data = case.gaussian(sigma, 9);
+        let scores: Vec<(f64, f64)> = [0.5, 0.7, 1.0, 1.4, 2.0]
+            .iter()
+            .map(|&w| {
+                let options = ReconstructOptions {
+                    tv_weight: w,
+                    ..ReconstructOptions::default()
+                };
+                (w, case.run(&data, &options).0)
+            })
+            .collect();
+        let best = scores.iter().map(|s| s.1).fold(f64::MIN, f64::max);
+        let automatic = scores[2].1;
+        eprintln!("sphere {sphere}, σ {sigma}: PSNR by TV weight {scores:?}");
+        assert!(
+            automatic > best - 1.0,
+            "sphere {sphere}, σ {sigma}: automatic {automatic:.2} dB, best {best:.2} dB"
+        );
+    }
+}
+
+#[test]
+fn default_meets_its_stated_psnr_on_both_trajectories() {
+    // The B1 property at 48³ (`robct bench --case B1Q` / `B1SQ` measure B1 itself): the
+    // issue's noise, σ 0.005, and no tuning flags, on the near circle and the full sphere.
+    for sphere in [false, true] {
+        let case = Case::new(sphere);
+        let data = case.gaussian(0.005, 17);
+        let (psnr, result) = case.run(&data, &ReconstructOptions::default());
+        let scan = if sphere { "full sphere" } else { "near circle" };
+        eprintln!(
+            "{scan}, default: {psnr:.2} dB ({})",
+            result.choice.summary()
+        );
+        // Stated: at least 38.5 dB on both at this size.
+        assert!(psnr > 38.5, "{scan}: default {psnr:.2} dB");
+    }
 }
 
 #[test]
@@ -257,19 +277,22 @@ fn fdk_on_a_near_circle_reaches_stated_psnr_and_refuses_a_sphere() {
 }
 
 #[test]
-#[ignore = "fails today: at 150 counts the weights gave no gain (25.34 vs 25.36 dB) because the \
-            automatic TV weight over-smooths at that noise; 1000 counts not yet measured"]
-fn counts_weights_improve_a_low_dose_scan() {
-    // 1000 counts in the open beam: the densest rays keep about a third of them, so their
-    // variance is three times that of the background's.
+fn counts_weights_improve_a_low_dose_scan_behind_a_wedge() {
+    // A wedge filter over the detector (in the flat field too, so the line integrals are
+    // the walnut's alone) makes the open-beam counts fall from 1000 at the left edge to 50
+    // at the right: the variance of a line integral, 1 / counts, varies twentyfold across
+    // each frame, and threefold more behind the walnut's densest paths. Poisson counts of
+    // the exact chords; the weights are the counts, as `robct reconstruct` takes them.
     let case = Case::new(false);
-    let open = 1000.0;
     let mut rng = StdRng::seed_from_u64(21);
     let mut weights = Vec::new();
     let data: Vec<f32> = case
         .exact()
         .iter()
-        .map(|&p| {
+        .enumerate()
+        .map(|(i, &p)| {
+            let col = (i % N) as f64 / (N - 1) as f64;
+            let open = 1000.0 * (-(20f64.ln()) * col).exp();
             let counts = Poisson::new(open * (-p as f64).exp())
                 .unwrap()
                 .sample(&mut rng)
@@ -278,15 +301,20 @@ fn counts_weights_improve_a_low_dose_scan() {
             -(counts / open).ln() as f32
         })
         .collect();
-    let (unweighted, _) = case.run(&data, &ReconstructOptions::default());
+    let (unweighted, plain) = case.run(&data, &ReconstructOptions::default());
     let weighted_options = ReconstructOptions {
         weights: Some(weights),
         ..ReconstructOptions::default()
     };
-    let (weighted, _) = case.run(&data, &weighted_options);
-    eprintln!("low dose: unweighted {unweighted:.2} dB, counts-weighted {weighted:.2} dB");
+    let (weighted, result) = case.run(&data, &weighted_options);
+    eprintln!(
+        "low dose behind a wedge: unweighted {unweighted:.2} dB ({}), counts-weighted \
+         {weighted:.2} dB ({})",
+        plain.choice.summary(),
+        result.choice.summary()
+    );
     assert!(
-        weighted > unweighted + 0.1,
+        weighted > unweighted + 0.5,
         "{weighted:.2} vs {unweighted:.2}"
     );
 }

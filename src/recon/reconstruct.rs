@@ -47,6 +47,8 @@ impl SolverKind {
 const TV_STEPS: usize = 40;
 const TV_INNER_STEPS: usize = 4;
 const TV_MU_FACTOR: f64 = 3.0;
+const TV_NOISE_SHARE: f64 = 0.25;
+const TV_SIGNAL_FRACTION: f64 = 0.0064;
 const TV_RHO_FACTOR: f64 = 1.0;
 
 /// Options of [`reconstruct`].
@@ -207,6 +209,28 @@ fn noise_scale(
 /// integral (noise-free simulations still get a light TV weight).
 const NOISE_FLOOR: f64 = 1e-4;
 
+/// The line-integral scale of the (weighted) data: the 99th percentile of |b| (robust to a
+/// few hot pixels, and set by the densest paths through the sample), times √(mean W) when
+/// weighted so that it is in the same units as the weighted residual.
+fn signal_scale(projections: &[f32], weights: Option<&[f32]>) -> f64 {
+    // A fixed stride keeps the percentile's input to about a million values.
+    let stride = projections.len().div_ceil(1 << 20).max(1);
+    let mut values: Vec<f32> = projections
+        .iter()
+        .step_by(stride)
+        .map(|v| v.abs())
+        .collect();
+    if values.is_empty() {
+        return 0.0;
+    }
+    let at = (values.len() - 1) * 99 / 100;
+    let (_, high, _) = values.select_nth_unstable_by(at, f32::total_cmp);
+    let root_mean_weight = weights.map_or(1.0, |w| {
+        (w.iter().map(|&v| v as f64).sum::<f64>() / w.len().max(1) as f64).sqrt()
+    });
+    *high as f64 * root_mean_weight
+}
+
 /// [`reconstruct`] with a callback per iteration; also returns the history and the
 /// choice of parameters.
 pub fn reconstruct_with_progress(
@@ -323,20 +347,29 @@ fn tv_solve(
     let noise = noise_scale(geometries, projections, weights, &mut choice)?;
     let voxel_mm = grid.voxel_mm.iter().product::<f64>().cbrt();
     let curvature = curvature_per_voxel(projector, weights, voxel_mm);
+    let signal = signal_scale(projections, weights);
+    let scale =
+        noise.powf(TV_NOISE_SHARE) * (TV_SIGNAL_FRACTION * signal).powf(1.0 - TV_NOISE_SHARE);
     let tv = TvOptions {
         iterations: options.solver_options.iterations,
         inner_iterations: TV_INNER_STEPS,
-        mu: options.tv_weight * TV_MU_FACTOR * noise * curvature.sqrt(),
+        mu: options.tv_weight * TV_MU_FACTOR * scale * curvature.sqrt(),
         rho: TV_RHO_FACTOR * curvature,
     };
+    choice.set("signal", signal);
     choice.set("mu", tv.mu);
     choice.set("rho", tv.rho);
     choice.set("tv_weight", options.tv_weight);
     choice.set("iterations", tv.iterations as f64);
     choice.reasons.push(format!(
-        "TV weight: μ = {} × {TV_MU_FACTOR} × noise {noise:.3e} × √h, h = {curvature:.3e} the data \
-         term's curvature per voxel; ρ = {TV_RHO_FACTOR} h; {} CG steps, {TV_INNER_STEPS} per ADMM update",
-        options.tv_weight, tv.iterations
+        "TV weight: μ = {} × {TV_MU_FACTOR} × noise {noise:.3e}^{TV_NOISE_SHARE} × ({TV_SIGNAL_FRACTION} × \
+         signal {signal:.3e})^{} × √h, h = {curvature:.3e} the data term's curvature per voxel \
+         (the measured law: the best weight grows with the noise's fourth root, and in \
+         proportion to the data's scale); ρ = {TV_RHO_FACTOR} h; {} CG steps, {TV_INNER_STEPS} \
+         per ADMM update",
+        options.tv_weight,
+        1.0 - TV_NOISE_SHARE,
+        tv.iterations
     ));
     let start = if options.fdk_start {
         match fdk(geometries, grid, projections) {
