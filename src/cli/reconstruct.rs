@@ -47,7 +47,8 @@ pub struct ReconstructArgs {
     /// Gradient (Laplacian) Tikhonov weight γ on ‖∇x‖² (cg; RTK's gamma).
     #[arg(long, allow_negative_numbers = true)]
     pub gamma: Option<f64>,
-    /// TV weight as a multiple of the one scaled to the measured noise (tv; default 1).
+    /// TV weight as a multiple of the automatic one, chosen from the measured noise and the
+    /// data's scale (tv; default 1).
     #[arg(long, allow_negative_numbers = true)]
     pub tv_weight: Option<f64>,
     /// Statistical weights: the counts (inverse variances) or none (default: counts when
@@ -60,7 +61,7 @@ pub struct ReconstructArgs {
     /// Beam model.
     #[arg(long, value_enum, default_value_t = GeometryArg::Cone)]
     pub geometry: GeometryArg,
-    /// Solver: TV with x >= 0 and noise-scaled weight (default), CG with λ/γ Tikhonov,
+    /// Solver: TV with x >= 0 and an automatic weight (default), CG with λ/γ Tikhonov,
     /// projected gradient with x >= 0, or FDK (near-circular scans).
     #[arg(long, value_enum, default_value_t = SolverArg::Tv)]
     pub solver: SolverArg,
@@ -87,7 +88,7 @@ pub enum GeometryArg {
 /// `--solver`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum SolverArg {
-    /// Total variation with x >= 0 (ADMM), weight scaled to the noise.
+    /// Total variation with x >= 0 (ADMM), weight from the noise and the data scale.
     Tv,
     /// CGLS (Tikhonov-regularised weighted least squares).
     Cg,

@@ -3,11 +3,16 @@
 //! and the demo both use it.
 //!
 //! The default is TV-regularised non-negative weighted least squares ([`super::tv`]) whose
-//! weight μ is scaled to the noise: σ of the line integrals (estimated from the data, or
-//! 1 when the weights are the counts' inverse variances) times the square root of the
-//! data term's curvature per voxel, `h = voxel · mean(AᵀW1)` over the well-seen voxels.
-//! That is the scale at which a voxel-sized noise bump costs as much in TV as it saves in
-//! misfit, so the same factor fits any dose, voxel size, detector and frame count.
+//! weight μ follows a law measured on analytic phantoms: `μ = 3 √h · σ^¼ · (0.0064 s)^¾`,
+//! with σ the noise of the weighted data (estimated from the line integrals, or 1 when the
+//! weights are the counts' inverse variances), s the data's scale (99th percentile of the
+//! line integrals, in the weighted data's units) and `h = voxel · mean(AᵀW1)` the data
+//! term's curvature per voxel over the well-seen voxels. √h makes a voxel-sized bump cost
+//! the same in TV as in misfit at any voxel size, detector and frame count; σ and s enter
+//! with the powers that put the automatic weight within 1 dB of the best fixed one from
+//! σ 0.002 to 0.03 on near-circular and full-sphere scans (a weight in proportion to σ
+//! over-smoothed by 8 dB at σ 0.02), and μ scales with the data as the objective does.
+//! The CG-step budget is part of the regularisation: more steps fit more noise.
 
 use super::fdk::{fdk, CircleFit};
 use super::tv::{total_variation, TvOptions};
@@ -42,8 +47,10 @@ impl SolverKind {
 }
 
 /// The TV solver's default budget of CG steps, its steps per ADMM update, the factor on
-/// the noise-scaled weight μ and the penalty ρ as a multiple of the curvature h. Tuned on
-/// analytic ellipsoid phantoms (near-circular and full-sphere scans, 60-180 frames).
+/// the weight μ, the noise's share of μ's scale (its power), the fraction of the data's
+/// scale that takes the rest, and the penalty ρ as a multiple of the curvature h. Fitted on
+/// the walnut's analytic line integrals: 48³ with 60 frames at σ 0.002–0.03, checked at
+/// 128³ with 180 frames at σ 0.005 (B1), near-circular and full-sphere scans.
 const TV_STEPS: usize = 40;
 const TV_INNER_STEPS: usize = 4;
 const TV_MU_FACTOR: f64 = 3.0;
@@ -58,7 +65,7 @@ pub struct ReconstructOptions {
     pub solver: SolverKind,
     /// Iterations, tolerance, λ and γ (the volume shape is filled in from the grid).
     pub solver_options: SolverOptions,
-    /// The TV weight as a multiple of the noise-scaled one (1 = the automatic choice).
+    /// The TV weight as a multiple of the automatic one (1 = the automatic choice).
     pub tv_weight: f64,
     /// Whether the TV solver starts from an FDK volume when the scan is near-circular.
     pub fdk_start: bool,
