@@ -3,11 +3,16 @@
 //! and the demo both use it.
 //!
 //! The default is TV-regularised non-negative weighted least squares ([`super::tv`]) whose
-//! weight μ is scaled to the noise: σ of the line integrals (estimated from the data, or
-//! 1 when the weights are the counts' inverse variances) times the square root of the
-//! data term's curvature per voxel, `h = voxel · mean(AᵀW1)` over the well-seen voxels.
-//! That is the scale at which a voxel-sized noise bump costs as much in TV as it saves in
-//! misfit, so the same factor fits any dose, voxel size, detector and frame count.
+//! weight μ follows a law measured on analytic phantoms: `μ = 3 √h · σ^¼ · (0.0064 s)^¾`,
+//! with σ the noise of the weighted data (estimated from the line integrals, or 1 when the
+//! weights are the counts' inverse variances), s the data's scale (99th percentile of the
+//! line integrals, in the weighted data's units) and `h = voxel · mean(AᵀW1)` the data
+//! term's curvature per voxel over the well-seen voxels. √h makes a voxel-sized bump cost
+//! the same in TV as in misfit at any voxel size, detector and frame count; σ and s enter
+//! with the powers that put the automatic weight within 1 dB of the best fixed one from
+//! σ 0.002 to 0.03 on near-circular and full-sphere scans (a weight in proportion to σ
+//! over-smoothed by 8 dB at σ 0.02), and μ scales with the data as the objective does.
+//! The CG-step budget is part of the regularisation: more steps fit more noise.
 
 use super::fdk::{fdk, CircleFit};
 use super::tv::{total_variation, TvOptions};
@@ -42,11 +47,15 @@ impl SolverKind {
 }
 
 /// The TV solver's default budget of CG steps, its steps per ADMM update, the factor on
-/// the noise-scaled weight μ and the penalty ρ as a multiple of the curvature h. Tuned on
-/// analytic ellipsoid phantoms (near-circular and full-sphere scans, 60-180 frames).
+/// the weight μ, the noise's share of μ's scale (its power), the fraction of the data's
+/// scale that takes the rest, and the penalty ρ as a multiple of the curvature h. Fitted on
+/// the walnut's analytic line integrals: 48³ with 60 frames at σ 0.002–0.03, checked at
+/// 128³ with 180 frames at σ 0.005 (B1), near-circular and full-sphere scans.
 const TV_STEPS: usize = 40;
 const TV_INNER_STEPS: usize = 4;
 const TV_MU_FACTOR: f64 = 3.0;
+const TV_NOISE_SHARE: f64 = 0.25;
+const TV_SIGNAL_FRACTION: f64 = 0.0064;
 const TV_RHO_FACTOR: f64 = 1.0;
 
 /// Options of [`reconstruct`].
@@ -56,7 +65,7 @@ pub struct ReconstructOptions {
     pub solver: SolverKind,
     /// Iterations, tolerance, λ and γ (the volume shape is filled in from the grid).
     pub solver_options: SolverOptions,
-    /// The TV weight as a multiple of the noise-scaled one (1 = the automatic choice).
+    /// The TV weight as a multiple of the automatic one (1 = the automatic choice).
     pub tv_weight: f64,
     /// Whether the TV solver starts from an FDK volume when the scan is near-circular.
     pub fdk_start: bool,
@@ -207,6 +216,28 @@ fn noise_scale(
 /// integral (noise-free simulations still get a light TV weight).
 const NOISE_FLOOR: f64 = 1e-4;
 
+/// The line-integral scale of the (weighted) data: the 99th percentile of |b| (robust to a
+/// few hot pixels, and set by the densest paths through the sample), times √(mean W) when
+/// weighted so that it is in the same units as the weighted residual.
+fn signal_scale(projections: &[f32], weights: Option<&[f32]>) -> f64 {
+    // A fixed stride keeps the percentile's input to about a million values.
+    let stride = projections.len().div_ceil(1 << 20).max(1);
+    let mut values: Vec<f32> = projections
+        .iter()
+        .step_by(stride)
+        .map(|v| v.abs())
+        .collect();
+    if values.is_empty() {
+        return 0.0;
+    }
+    let at = (values.len() - 1) * 99 / 100;
+    let (_, high, _) = values.select_nth_unstable_by(at, f32::total_cmp);
+    let root_mean_weight = weights.map_or(1.0, |w| {
+        (w.iter().map(|&v| v as f64).sum::<f64>() / w.len().max(1) as f64).sqrt()
+    });
+    *high as f64 * root_mean_weight
+}
+
 /// [`reconstruct`] with a callback per iteration; also returns the history and the
 /// choice of parameters.
 pub fn reconstruct_with_progress(
@@ -323,20 +354,29 @@ fn tv_solve(
     let noise = noise_scale(geometries, projections, weights, &mut choice)?;
     let voxel_mm = grid.voxel_mm.iter().product::<f64>().cbrt();
     let curvature = curvature_per_voxel(projector, weights, voxel_mm);
+    let signal = signal_scale(projections, weights);
+    let scale =
+        noise.powf(TV_NOISE_SHARE) * (TV_SIGNAL_FRACTION * signal).powf(1.0 - TV_NOISE_SHARE);
     let tv = TvOptions {
         iterations: options.solver_options.iterations,
         inner_iterations: TV_INNER_STEPS,
-        mu: options.tv_weight * TV_MU_FACTOR * noise * curvature.sqrt(),
+        mu: options.tv_weight * TV_MU_FACTOR * scale * curvature.sqrt(),
         rho: TV_RHO_FACTOR * curvature,
     };
+    choice.set("signal", signal);
     choice.set("mu", tv.mu);
     choice.set("rho", tv.rho);
     choice.set("tv_weight", options.tv_weight);
     choice.set("iterations", tv.iterations as f64);
     choice.reasons.push(format!(
-        "TV weight: μ = {} × {TV_MU_FACTOR} × noise {noise:.3e} × √h, h = {curvature:.3e} the data \
-         term's curvature per voxel; ρ = {TV_RHO_FACTOR} h; {} CG steps, {TV_INNER_STEPS} per ADMM update",
-        options.tv_weight, tv.iterations
+        "TV weight: μ = {} × {TV_MU_FACTOR} × noise {noise:.3e}^{TV_NOISE_SHARE} × ({TV_SIGNAL_FRACTION} × \
+         signal {signal:.3e})^{} × √h, h = {curvature:.3e} the data term's curvature per voxel \
+         (the measured law: the best weight grows with the noise's fourth root, and in \
+         proportion to the data's scale); ρ = {TV_RHO_FACTOR} h; {} CG steps, {TV_INNER_STEPS} \
+         per ADMM update",
+        options.tv_weight,
+        1.0 - TV_NOISE_SHARE,
+        tv.iterations
     ));
     let start = if options.fdk_start {
         match fdk(geometries, grid, projections) {
