@@ -1,14 +1,24 @@
 //! assets/holder.stl, read as any mesh tool would read it (stl_io, vertices merged by
 //! their exact coordinates), is one watertight, consistently oriented solid whose stem does
-//! not reach into the sample space — checked here without robct's mesh code.
+//! not reach into the sample space — checked here without robct's mesh code; and so is the
+//! multi-grasp variant `robct holder --stl --grasps` writes, whose volume is that of the
+//! holder and its two side stems (computed from their geometry).
 
 use std::collections::HashMap;
 
+mod common;
+use common::{assert_success, robct};
+
 const STL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/holder.stl");
 
-/// Triangles as indices into vertices merged by exact f32 coordinates.
+/// Triangles of assets/holder.stl as indices into vertices merged by exact f32 coordinates.
 fn load() -> (Vec<[f32; 3]>, Vec<[usize; 3]>) {
-    let mut file = std::fs::File::open(STL).unwrap();
+    load_stl(std::path::Path::new(STL))
+}
+
+/// Triangles of an STL file as indices into vertices merged by exact f32 coordinates.
+fn load_stl(path: &std::path::Path) -> (Vec<[f32; 3]>, Vec<[usize; 3]>) {
+    let mut file = std::fs::File::open(path).unwrap();
     let mesh = stl_io::read_stl(&mut file).unwrap();
     let mut index: HashMap<[u32; 3], usize> = HashMap::new();
     let mut vertices = Vec::new();
@@ -30,10 +40,52 @@ fn load() -> (Vec<[f32; 3]>, Vec<[usize; 3]>) {
 #[test]
 fn holder_stl_is_one_watertight_outward_solid() {
     let (vertices, triangles) = load();
+    let volume = solid_volume(&vertices, &triangles);
+    assert!(
+        volume > 45_000.0 && volume < 60_000.0,
+        "volume {volume} mm³"
+    );
+}
+
+/// The multi-grasp holder as printed: one solid, its volume the holder's plus two side
+/// stems, each 15 mm high (w 16..31 mm), 20 mm wide, from the tube wall's outer surface (a
+/// 120-gon of radius 20 mm, whose 20 facets between ±30° it covers) to 139 mm out.
+#[test]
+fn multi_grasp_holder_stl_is_one_watertight_solid_of_holder_and_side_stems() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("holder_grips.stl");
+    let out = robct()
+        .args(["holder", "--stl"])
+        .arg(&path)
+        .arg("--grasps")
+        .output()
+        .unwrap();
+    assert_success(&out);
+    let (vertices, triangles) = load_stl(&path);
+    let volume = solid_volume(&vertices, &triangles);
+    let (plain_v, plain_t) = load();
+    let plain = solid_volume(&plain_v, &plain_t);
+    let (ro, half_width, far, height) = (20.0f64, 10.0f64, 139.0f64, 15.0f64);
+    let step = 3f64.to_radians();
+    // The part of the stem's footprint inside the tube's polygon: 20 facet triangles from
+    // the axis, and the two triangles between the ±30° vertices and the side planes.
+    let inside =
+        20.0 * 0.5 * ro * ro * step.sin() + 2.0 * 0.5 * half_width * ro * 30f64.to_radians().cos();
+    let stem = height * (2.0 * half_width * far - inside);
+    let expected = plain + 2.0 * stem;
+    assert!(
+        (volume - expected).abs() < 1e-4 * expected,
+        "volume {volume} mm³, expected {expected} (holder {plain} + 2 × {stem})"
+    );
+}
+
+/// Checks that the mesh is one closed, manifold, consistently oriented shell of sphere
+/// topology and returns its enclosed volume (mm³).
+fn solid_volume(vertices: &[[f32; 3]], triangles: &[[usize; 3]]) -> f64 {
     // Every directed edge once, and its reverse once: each edge has exactly two faces of
     // opposite orientation (closed, manifold, consistently oriented).
     let mut directed: HashMap<(usize, usize), usize> = HashMap::new();
-    for t in &triangles {
+    for t in triangles {
         assert!(
             t[0] != t[1] && t[1] != t[2] && t[0] != t[2],
             "degenerate {t:?}"
@@ -64,7 +116,7 @@ fn holder_stl_is_one_watertight_outward_solid() {
         }
         v
     }
-    for t in &triangles {
+    for t in triangles {
         for k in 1..3 {
             let (a, b) = (root(&mut parent, t[0]), root(&mut parent, t[k]));
             parent[a] = b;
@@ -80,7 +132,7 @@ fn holder_stl_is_one_watertight_outward_solid() {
         vertices.len() as i64 - edges as i64 + triangles.len() as i64,
         2
     );
-    // Positive enclosed volume (outward faces), about that of the tube, lid and stem.
+    // Positive enclosed volume (outward faces).
     let volume: f64 = triangles
         .iter()
         .map(|t| {
@@ -90,10 +142,8 @@ fn holder_stl_is_one_watertight_outward_solid() {
                 / 6.0
         })
         .sum();
-    assert!(
-        volume > 45_000.0 && volume < 60_000.0,
-        "volume {volume} mm³"
-    );
+    assert!(volume > 0.0, "volume {volume} mm³");
+    volume
 }
 
 #[test]

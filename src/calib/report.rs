@@ -1,7 +1,8 @@
 //! The calibration report figure (`calibration.png` beside calibration.json): per-frame RMS
 //! reprojection, matched spheres, pose standard deviations and status against the frame
 //! index, failed frames shaded in every panel and listed with their reasons, and the
-//! joint refinement's parameters when `--refine` ran.
+//! joint refinement's parameters when `--refine` ran; for a multi-grasp scan, each pass's
+//! frames, ok and failed counts and its coverage of the sphere of viewing directions.
 //!
 //! It is drawn from the calibration manifest as written, so it shows exactly what
 //! calibration.json says.
@@ -397,10 +398,103 @@ fn draw_status_strip(img: &mut RgbImage, rows: &[FrameRow], x_range: (f64, f64),
     }
 }
 
-/// The text under the plots: failed frames with their reasons, and the refinements.
+/// A view "covers" the viewing directions within this angle of its own (about the spacing
+/// of a 400-view sphere).
+pub const COVERAGE_ANGLE_DEG: f64 = 10.0;
+
+/// Probe directions over which coverage is counted.
+const COVERAGE_PROBES: usize = 2000;
+
+/// One pass of a multi-grasp scan as calibrated.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PassSummary {
+    /// Pass number (1 = the first); `None` for the total over all passes.
+    pub pass: Option<usize>,
+    /// Its grasp (`"all"` for the total).
+    pub grasp: String,
+    /// Frames in the pass.
+    pub frames: usize,
+    /// Frames with status ok.
+    pub ok: usize,
+    /// Share (0–1) of the sphere of viewing directions (holder frame) within
+    /// [`COVERAGE_ANGLE_DEG`] of an ok frame's calibrated view.
+    pub coverage: f64,
+}
+
+impl PassSummary {
+    /// One line of the report, e.g. "pass 1 (side): 238 frames, 236 ok, 2 failed; …".
+    pub fn line(&self) -> String {
+        let name = match self.pass {
+            Some(p) => format!("pass {p} ({})", self.grasp),
+            None => "all passes".to_string(),
+        };
+        format!(
+            "{name}: {} frames, {} ok, {} failed; covers {:.0} % of the viewing directions (within {COVERAGE_ANGLE_DEG}° of an ok view)",
+            self.frames,
+            self.ok,
+            self.frames - self.ok,
+            100.0 * self.coverage
+        )
+    }
+}
+
+/// The passes of a multi-grasp calibration (frames tagged `pass` / `grasp`, copied from
+/// scan.json), then the total; empty when no frame carries a pass.
+pub fn pass_summaries(frames: &[CalibFrame]) -> Vec<PassSummary> {
+    let pass_of = |f: &CalibFrame| f.extra.get("pass").and_then(|p| p.as_u64());
+    let mut passes: Vec<u64> = frames.iter().filter_map(pass_of).collect();
+    if passes.is_empty() {
+        return Vec::new();
+    }
+    passes.sort_unstable();
+    passes.dedup();
+    let probes = crate::robot::trajectory::sphere_views(COVERAGE_PROBES);
+    let cos_limit = COVERAGE_ANGLE_DEG.to_radians().cos();
+    let summary = |pass: Option<usize>, grasp: String, members: Vec<&CalibFrame>| {
+        let views: Vec<_> = members
+            .iter()
+            .filter(|f| f.is_ok())
+            .map(|f| {
+                crate::robot::coverage::view_direction(&crate::geometry::Pose::from_json(&f.pose))
+            })
+            .collect();
+        let covered = probes
+            .iter()
+            .filter(|p| views.iter().any(|v| p.dot(v) >= cos_limit))
+            .count();
+        PassSummary {
+            pass,
+            grasp,
+            frames: members.len(),
+            ok: views.len(),
+            coverage: covered as f64 / probes.len() as f64,
+        }
+    };
+    let mut out: Vec<PassSummary> = passes
+        .iter()
+        .map(|&p| {
+            let members: Vec<&CalibFrame> =
+                frames.iter().filter(|f| pass_of(f) == Some(p)).collect();
+            let grasp = members
+                .iter()
+                .find_map(|f| f.extra.get("grasp").and_then(|g| g.as_str()))
+                .unwrap_or("?")
+                .to_string();
+            summary(Some(p as usize), grasp, members)
+        })
+        .collect();
+    out.push(summary(None, "all".to_string(), frames.iter().collect()));
+    out
+}
+
+/// The text under the plots: failed frames with their reasons, the passes of a
+/// multi-grasp scan, and the refinements.
 fn notes(manifest: &CalibrationManifest, rows: &[FrameRow]) -> Vec<String> {
     const MAX_LISTED: usize = 12;
-    let mut lines = Vec::new();
+    let mut lines: Vec<String> = pass_summaries(&manifest.frames)
+        .iter()
+        .map(PassSummary::line)
+        .collect();
     let failed: Vec<(usize, &CalibFrame)> = manifest
         .frames
         .iter()

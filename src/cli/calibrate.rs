@@ -286,7 +286,12 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
     let mut frames = Vec::with_capacity(n);
     let mut failed = Vec::new();
     for (i, result) in results.iter().enumerate() {
-        let frame = calib_frame(&scan.manifest.frames[i].file, &nominals[i], result)?;
+        let tagged = &scan.manifest.frames[i];
+        let mut frame = calib_frame(&tagged.file, &nominals[i], result)?;
+        if let (Some(grasp), Some(pass)) = (&tagged.grasp, tagged.pass) {
+            frame.extra.insert("grasp".into(), grasp.as_str().into());
+            frame.extra.insert("pass".into(), pass.into());
+        }
         if frame.status != "ok" {
             failed.push(format!("{}: {}", frame.file, frame.status));
         }
@@ -373,6 +378,9 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
     );
     for f in &failed {
         eprintln!("  {f}");
+    }
+    for pass in calib::report::pass_summaries(&manifest.frames) {
+        progress::info(ctx.quiet, pass.line());
     }
     super::calibrate_holder::print_truth_score(
         ctx,
@@ -750,6 +758,8 @@ mod tests {
             file: "f.tif".into(),
             pose: Some(crate::recon::circular_pose(0.0, 400.0).to_json()),
             joints_rad: None,
+            grasp: None,
+            pass: None,
         }];
         let m = manifest(HolderRef::Path("holder.json".into()), frames);
         crate::io::write_json(&dir.path().join("scan.json"), &m).unwrap();
@@ -774,6 +784,8 @@ mod tests {
             file: file.into(),
             pose: Some(good.nominal.to_json()),
             joints_rad: None,
+            grasp: None,
+            pass: None,
         };
         let frames = ["good.tif", "missing.tif", "small.tif", "empty.tif"]
             .map(frame)

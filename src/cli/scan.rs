@@ -21,6 +21,7 @@ use crate::io::manifest::{relative_path, HolderRef, ScanFrame, ScanManifest, Val
 use crate::io::tiff::read_tiff_frame;
 use crate::io::write_json;
 use crate::progress;
+use crate::robot::multigrasp::waypoint_passes;
 use crate::robot::planner::{plan, Plan, PlanOptions};
 use crate::robot::trajectory::Trajectory;
 use crate::robot::{JointVector, RobotModel};
@@ -58,6 +59,11 @@ pub struct ScanArgs {
     /// With --import: the recorded joint angles, one reading of 7 rad per frame (CSV or JSON).
     #[arg(long, value_name = "joints.csv", requires = "import")]
     pub joints: Option<PathBuf>,
+    /// With --import: the multi-grasp plan the frames were taken with, in its waypoint
+    /// order. Each frame gets its waypoint's grasp and pass, and its nominal pose uses that
+    /// grasp's holder_in_flange.
+    #[arg(long, value_name = "plan.json", requires = "import")]
+    pub passes: Option<PathBuf>,
     /// With --import: what the frames hold.
     #[arg(
         long,
@@ -196,6 +202,7 @@ pub fn load_pose_list(path: &Path) -> anyhow::Result<Vec<NominalFrame>> {
             Ok(NominalFrame {
                 pose: Pose::from_json(&json),
                 joints_rad: e.joints_rad,
+                pass: None,
             })
         })
         .collect()
@@ -223,10 +230,10 @@ pub fn run(ctx: &Context, args: ScanArgs) -> anyhow::Result<ExitCode> {
         return run_import(ctx, &args, frames_dir, joints_path, setup, holder_ref);
     }
     let (setup, frames) = if let Some(path) = &args.plan {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("cannot read the plan {}", path.display()))?;
-        let plan: Plan = serde_json::from_str(&text)
-            .with_context(|| format!("{}: not a plan (robct plan's plan.json)", path.display()))?;
+        let plan = load_plan(path)?;
+        if !plan.passes.is_empty() && args.kinematic_error != 0.0 {
+            bail!("{}: --kinematic-error simulates one grasp's robot; it is not available for a multi-grasp plan", path.display());
+        }
         (
             given_setup.unwrap_or_else(|| plan.setup.clone()),
             frames_of_plan(&plan, path)?,
@@ -353,6 +360,7 @@ fn frames_of_plan(plan: &Plan, path: &Path) -> anyhow::Result<Vec<NominalFrame>>
     if plan.waypoints.is_empty() {
         bail!("{}: the plan has no waypoints", path.display());
     }
+    let passes = waypoint_passes(plan).with_context(|| path.display().to_string())?;
     for step in plan
         .segments
         .iter()
@@ -367,11 +375,21 @@ fn frames_of_plan(plan: &Plan, path: &Path) -> anyhow::Result<Vec<NominalFrame>>
     Ok(plan
         .waypoints
         .iter()
-        .map(|w| NominalFrame {
+        .zip(passes)
+        .map(|(w, pass)| NominalFrame {
             pose: Pose::from_json(&w.pose),
             joints_rad: Some(w.joints_rad.to_vec()),
+            pass: pass.map(|(grasp, number, _)| (grasp, number)),
         })
         .collect())
+}
+
+/// Reads a plan.json.
+fn load_plan(path: &Path) -> anyhow::Result<Plan> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read the plan {}", path.display()))?;
+    serde_json::from_str(&text)
+        .with_context(|| format!("{}: not a plan (robct plan's plan.json)", path.display()))
 }
 
 /// The holder of `--holder` (named by a path relative to the output directory), or the
@@ -456,15 +474,31 @@ pub fn poses_from_joints(
     joints: &[[f64; 7]],
     what: &str,
 ) -> anyhow::Result<Vec<Pose>> {
+    poses_from_joints_in_grasps(setup, joints, &vec![None; joints.len()], what)
+}
+
+/// [`poses_from_joints`] with reading i held at `mounts[i]` (a grasp's holder_in_flange)
+/// where given, else at the setup's.
+fn poses_from_joints_in_grasps(
+    setup: &Setup,
+    joints: &[[f64; 7]],
+    mounts: &[Option<Pose>],
+    what: &str,
+) -> anyhow::Result<Vec<Pose>> {
     let robot = setup
         .robot
         .as_ref()
         .with_context(|| format!("{what}: the setup has no \"robot\" (base_pose, holder_in_flange) for forward kinematics"))?;
-    let model = RobotModel::for_setup(robot)?;
+    let mut model = RobotModel::for_setup(robot)?;
+    let setup_mount = Pose::from_json(&robot.holder_in_flange);
     let base = Pose::from_json(&robot.base_pose);
     Ok(joints
         .iter()
-        .map(|q| base.compose(&model.holder_pose(&JointVector::from_column_slice(q))))
+        .zip(mounts)
+        .map(|(q, mount)| {
+            model.set_holder_in_flange(&mount.as_ref().unwrap_or(&setup_mount).iso);
+            base.compose(&model.holder_pose(&JointVector::from_column_slice(q)))
+        })
         .collect())
 }
 
@@ -508,6 +542,7 @@ fn scan_inputs(args: &ScanArgs) -> Vec<PathBuf> {
         &args.true_setup,
         &args.holder,
         &args.joints,
+        &args.passes,
         &args.flat,
         &args.dark,
     ]
@@ -573,7 +608,27 @@ fn run_import(
     }
     let what = joints_path.display().to_string();
     check_joint_limits(&robot_model(&setup)?, &joints, &what)?;
-    let poses = poses_from_joints(&setup, &joints, &what)?;
+    let passes = match &args.passes {
+        Some(path) => {
+            let plan = load_plan(path)?;
+            if plan.waypoints.len() != joints.len() {
+                bail!(
+                    "{} has {} waypoints but {} has {} joint readings (the frames must be the plan's waypoints, in order)",
+                    path.display(),
+                    plan.waypoints.len(),
+                    joints_path.display(),
+                    joints.len()
+                );
+            }
+            waypoint_passes(&plan).with_context(|| path.display().to_string())?
+        }
+        None => vec![None; joints.len()],
+    };
+    let mounts: Vec<Option<Pose>> = passes
+        .iter()
+        .map(|p| p.as_ref().map(|(_, _, mount)| *mount))
+        .collect();
+    let poses = poses_from_joints_in_grasps(&setup, &joints, &mounts, &what)?;
     let d = &setup.detector;
     let manifest_path = args.out.join("scan.json");
     let mut inputs = scan_inputs(args);
@@ -622,10 +677,13 @@ fn run_import(
             .iter()
             .zip(&poses)
             .zip(&joints)
-            .map(|((f, p), q)| ScanFrame {
+            .zip(&passes)
+            .map(|(((f, p), q), pass)| ScanFrame {
                 file: rel(f),
                 pose: Some(p.to_json()),
                 joints_rad: Some(q.to_vec()),
+                grasp: pass.as_ref().map(|p| p.0.clone()),
+                pass: pass.as_ref().map(|p| p.1),
             })
             .collect(),
     };

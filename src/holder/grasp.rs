@@ -163,9 +163,11 @@ pub fn validate_grasps(grasps: &[Grasp], path: &Path) -> Result<()> {
     Ok(())
 }
 
-/// The holder variant that carries every grip of `grasps`: the holder mesh (tube, lid,
-/// stem) plus one closed box per extra grip (overlapping the tube wall and the lid, which a
-/// slicer prints fused).
+/// The holder variant that carries every grip of `grasps`, as planning's collision shape:
+/// the holder mesh (tube, lid, stem) plus one closed box per extra grip, a separate shell
+/// reaching 1 mm into the tube wall. The shells' union is the printed solid
+/// ([`fused_grip_variant_mesh`]) but for the wall's facets, and each shell keeps its own
+/// tight convex hull, which the collision checks test first.
 pub fn grip_variant_mesh(holder: &Holder, grasps: &[Grasp]) -> TriMesh {
     let mut mesh = holder_mesh(holder, &GraspedBase::default());
     let mut added: Vec<GripBox> = Vec::new();
@@ -178,11 +180,242 @@ pub fn grip_variant_mesh(holder: &Holder, grasps: &[Grasp]) -> TriMesh {
     mesh
 }
 
-/// Writes [`grip_variant_mesh`] as binary STL (atomically).
+/// Writes [`fused_grip_variant_mesh`] as binary STL (atomically).
 pub fn write_grip_variant_stl(path: &Path, holder: &Holder, grasps: &[Grasp]) -> Result<TriMesh> {
-    let mesh = grip_variant_mesh(holder, grasps);
+    let mesh = fused_grip_variant_mesh(holder, grasps)?;
     crate::io::atomic_write_bytes(path, &mesh.to_stl_bytes()?)?;
     Ok(mesh)
+}
+
+/// The holder variant for printing: the holder mesh and every side stem of `grasps` as one
+/// closed, outward-oriented solid (their union, every edge shared by two faces). Each side
+/// stem leaves the tube's outer wall exactly along the wall's grid: the wall faces under
+/// its footprint and the lid's side faces there are removed, and the stem's bottom, top
+/// and end faces meet the wall's vertices, its top lying in the lid's top face. That needs
+/// a stem as [`side_grip_box`] makes them — radial, at an azimuth and a half width on the
+/// wall's 3° grid, its bottom on a 1 mm row, its top the lid's top face, its near end
+/// inside the wall; any other grip is an error naming it.
+///
+/// The stem in the solid runs from the wall's outer surface to the box's far end, so the
+/// solid is the union of the holder and the grip boxes up to the wall's facets (the box
+/// reaches into the wall; the solid fills only to the wall's polygonal surface, at most
+/// 0.2 mm of the wall's own curvature).
+pub fn fused_grip_variant_mesh(holder: &Holder, grasps: &[Grasp]) -> Result<TriMesh> {
+    let mut mesh = holder_mesh(holder, &GraspedBase::default());
+    let mut added: Vec<GripBox> = Vec::new();
+    for g in grasps {
+        let Some(grip) = g.grip else { continue };
+        if added.contains(&grip) {
+            continue;
+        }
+        let stem = SideStem::of(holder, &grip).ok_or_else(|| {
+            Error::invalid(format!(
+                "grasp {:?}: its grip is not a side stem on the tube wall's grid, which the printable variant can fuse (see holder::side_grip_box)",
+                g.name
+            ))
+        })?;
+        if added
+            .iter()
+            .filter_map(|a| SideStem::of(holder, a))
+            .any(|a| a.overlaps(&stem))
+        {
+            return Err(Error::invalid(format!(
+                "grasp {:?}: its side stem overlaps another one",
+                g.name
+            )));
+        }
+        stem.fuse_into(&mut mesh, holder)?;
+        added.push(grip);
+    }
+    Ok(mesh)
+}
+
+/// Angular step of the tube wall's grid (degrees), as `holder::stl` builds it.
+const WALL_STEP_DEG: f64 = 3.0;
+
+/// A side stem on the tube's outer wall, in the wall grid's terms.
+#[derive(Debug, Clone, Copy)]
+struct SideStem {
+    /// Azimuth of its axis, in grid steps from +u.
+    azimuth_step: i64,
+    /// Half width in grid steps (its side faces run through wall vertices).
+    half_steps: i64,
+    /// Bottom and top (w, mm).
+    w_bottom: f64,
+    w_top: f64,
+    /// Radial distance of the far end face (mm).
+    far_mm: f64,
+}
+
+impl SideStem {
+    /// The grid form of `grip`, if it is a side stem the wall's grid can take.
+    fn of(holder: &Holder, grip: &GripBox) -> Option<SideStem> {
+        let c = &holder.cylinder;
+        let (ri, ro, h) = (
+            c.inner_diameter_mm / 2.0,
+            c.outer_diameter_mm / 2.0,
+            c.height_mm,
+        );
+        let lid_top = h / 2.0 + GraspedBase::default().lid_thickness_mm;
+        let pose = Pose::from_json(&grip.pose);
+        let [hx, hy, hz] = grip.half_extents_mm;
+        let near = pose.apply(&Point3::new(0.0, 0.0, hz));
+        let axis_w = pose.apply_vector(&Vector3::x());
+        let inward = pose.apply_vector(&Vector3::z());
+        let close = |a: f64, b: f64| (a - b).abs() < 1e-6;
+        let azimuth_deg = near.y.atan2(near.x).to_degrees();
+        let azimuth_step = (azimuth_deg / WALL_STEP_DEG).round();
+        let half_steps = ((hy / ro).asin().to_degrees() / WALL_STEP_DEG).round();
+        let radial = Vector3::new(near.x, near.y, 0.0).normalize();
+        let w_bottom = near.z - hx;
+        let row_mm = h / (h.round().max(2.0));
+        let on_row = close(
+            ((w_bottom + h / 2.0) / row_mm).round() * row_mm,
+            w_bottom + h / 2.0,
+        );
+        let near_radius = near.x.hypot(near.y);
+        let fits = close(axis_w.z.abs(), 1.0)
+            && close(inward.dot(&-radial), 1.0)
+            && close(azimuth_step * WALL_STEP_DEG, azimuth_deg)
+            && half_steps >= 1.0
+            && close(ro * (half_steps * WALL_STEP_DEG).to_radians().sin(), hy)
+            && close(near.z + hx, lid_top)
+            && on_row
+            && w_bottom > -h / 2.0
+            && w_bottom < h / 2.0
+            && near_radius >= ri
+            && near_radius <= ro;
+        fits.then(|| SideStem {
+            azimuth_step: azimuth_step as i64,
+            half_steps: half_steps as i64,
+            w_bottom,
+            w_top: lid_top,
+            far_mm: near_radius + 2.0 * hz,
+        })
+    }
+
+    /// Whether two stems share wall faces.
+    fn overlaps(&self, other: &SideStem) -> bool {
+        let steps = (360.0 / WALL_STEP_DEG) as i64;
+        let gap = (self.azimuth_step - other.azimuth_step).rem_euclid(steps);
+        gap.min(steps - gap) < self.half_steps + other.half_steps
+    }
+
+    /// Angles (rad) of the wall vertices across the stem, from its −tangential side.
+    fn angles(&self) -> Vec<f64> {
+        (-self.half_steps..=self.half_steps)
+            .map(|k| ((self.azimuth_step + k) as f64 * WALL_STEP_DEG).to_radians())
+            .collect()
+    }
+
+    /// Step of the module docs: the wall and lid faces under the stem out, the stem's
+    /// faces in.
+    fn fuse_into(&self, mesh: &mut TriMesh, holder: &Holder) -> Result<()> {
+        let ro = holder.cylinder.outer_diameter_mm / 2.0;
+        let angles = self.angles();
+        let (lo, hi) = (angles[0], angles[angles.len() - 1]);
+        let eps = 1e-6;
+        let in_patch = |v: &[f64; 3]| {
+            let a = v[1].atan2(v[0]);
+            let mid = (lo + hi) / 2.0;
+            let da = (a - mid + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+                - std::f64::consts::PI;
+            (v[0].hypot(v[1]) - ro).abs() < eps
+                && da.abs() <= (hi - lo) / 2.0 + eps
+                && v[2] >= self.w_bottom - eps
+                && v[2] <= self.w_top + eps
+        };
+        let before = mesh.triangles.len();
+        let vertices = mesh.vertices_mm.clone();
+        mesh.triangles
+            .retain(|t| !t.iter().all(|&i| in_patch(&vertices[i as usize])));
+        // The wall's vertices along the stem's boundary, found by position.
+        let find = |a: f64, w: f64| -> Result<u32> {
+            let p = [ro * a.cos(), ro * a.sin(), w];
+            vertices
+                .iter()
+                .position(|v| (0..3).all(|k| (v[k] - p[k]).abs() < eps))
+                .map(|i| i as u32)
+                .ok_or_else(|| {
+                    Error::invalid(format!(
+                        "side stem at {:.0}°: the tube wall has no vertex at w = {w} mm (a sphere pocket under the stem?)",
+                        ((lo + hi) / 2.0).to_degrees()
+                    ))
+                })
+        };
+        let mut side_heights: Vec<f64> = vertices
+            .iter()
+            .filter(|v| {
+                let off = (v[1].atan2(v[0]) - lo).rem_euclid(std::f64::consts::TAU);
+                in_patch(v) && (off < eps || off > std::f64::consts::TAU - eps)
+            })
+            .map(|v| v[2])
+            .collect();
+        side_heights.sort_by(f64::total_cmp);
+        side_heights.dedup_by(|a, b| (*a - *b).abs() < eps);
+        if mesh.triangles.len() == before || side_heights.len() < 2 {
+            return Err(Error::invalid("side stem: no tube wall under it"));
+        }
+        let bottom: Vec<u32> = angles
+            .iter()
+            .map(|&a| find(a, self.w_bottom))
+            .collect::<Result<_>>()?;
+        let top: Vec<u32> = angles
+            .iter()
+            .map(|&a| find(a, self.w_top))
+            .collect::<Result<_>>()?;
+        let mid = (lo + hi) / 2.0;
+        let radial = Vector3::new(mid.cos(), mid.sin(), 0.0);
+        let tangential = Vector3::new(-mid.sin(), mid.cos(), 0.0);
+        let mut far = |a: f64, w: f64| {
+            let t = ro * (a - mid).sin();
+            let p = radial * self.far_mm + tangential * t + Vector3::new(0.0, 0.0, w);
+            mesh_push(mesh, p)
+        };
+        let far_bottom: Vec<u32> = angles.iter().map(|&a| far(a, self.w_bottom)).collect();
+        let far_top: Vec<u32> = angles.iter().map(|&a| far(a, self.w_top)).collect();
+        let z = Vector3::z();
+        for k in 0..angles.len() - 1 {
+            let bottom_quad = [bottom[k], bottom[k + 1], far_bottom[k + 1], far_bottom[k]];
+            push_facing(mesh, &bottom_quad, &-z);
+            let top_quad = [top[k], top[k + 1], far_top[k + 1], far_top[k]];
+            push_facing(mesh, &top_quad, &z);
+            let end = [far_bottom[k], far_bottom[k + 1], far_top[k + 1], far_top[k]];
+            push_facing(mesh, &end, &radial);
+        }
+        for (side, a, outward) in [(0, lo, -tangential), (angles.len() - 1, hi, tangential)] {
+            // A fan from the far bottom corner over the wall's vertical line, then the top.
+            let mut polygon = vec![far_bottom[side]];
+            for &w in &side_heights {
+                polygon.push(find(a, w)?);
+            }
+            polygon.push(far_top[side]);
+            push_facing(mesh, &polygon, &outward);
+        }
+        Ok(())
+    }
+}
+
+fn mesh_push(mesh: &mut TriMesh, p: Vector3<f64>) -> u32 {
+    mesh.vertices_mm.push([p.x, p.y, p.z]);
+    (mesh.vertices_mm.len() - 1) as u32
+}
+
+/// Adds the planar convex `polygon` as a fan from its first vertex, turned so that its
+/// normal points along `outward`.
+fn push_facing(mesh: &mut TriMesh, polygon: &[u32], outward: &Vector3<f64>) {
+    let p = |i: u32| Vector3::from(mesh.vertices_mm[i as usize]);
+    let mut normal = Vector3::zeros();
+    for k in 0..polygon.len() {
+        normal += p(polygon[k]).cross(&p(polygon[(k + 1) % polygon.len()]));
+    }
+    let mut order = polygon.to_vec();
+    if normal.dot(outward) < 0.0 {
+        order[1..].reverse();
+    }
+    for k in 1..order.len() - 1 {
+        mesh.triangles.push([order[0], order[k], order[k + 1]]);
+    }
 }
 
 fn add_grip_box(mesh: &mut TriMesh, grip: &GripBox) {
@@ -271,6 +504,19 @@ mod tests {
         twice[1].name = "stem".into();
         let err = validate_grasps(&twice, Path::new("h.json")).unwrap_err();
         assert!(err.to_string().contains("grasps[1].name"), "{err}");
+    }
+
+    #[test]
+    fn a_grip_off_the_wall_grid_is_refused_for_printing() {
+        let holder = Holder::builtin();
+        let mut grasps = builtin_grasps(&holder, &Pose::from_json(&PAPER_HOLDER_IN_FLANGE));
+        fused_grip_variant_mesh(&holder, &grasps).unwrap();
+        grasps[1].grip = Some(side_grip_box(&holder, 181.0));
+        let err = fused_grip_variant_mesh(&holder, &grasps).unwrap_err();
+        assert!(err.to_string().contains("\"side\""), "{err}");
+        grasps[1].grip = Some(side_grip_box(&holder, 117.0));
+        let err = fused_grip_variant_mesh(&holder, &grasps).unwrap_err();
+        assert!(err.to_string().contains("overlaps"), "{err}");
     }
 
     #[test]

@@ -6,8 +6,8 @@ mod model;
 mod stl;
 
 pub use grasp::{
-    builtin_grasps, grip_variant_mesh, holder_grasps, side_grip_box, write_grip_variant_stl, Grasp,
-    GripBox, SIDE_AZIMUTHS_DEG, STEM_GRASP,
+    builtin_grasps, fused_grip_variant_mesh, grip_variant_mesh, holder_grasps, side_grip_box,
+    write_grip_variant_stl, Grasp, GripBox, SIDE_AZIMUTHS_DEG, STEM_GRASP,
 };
 pub use helix::{fit_helix, Helix, HelixFit};
 pub use model::{Cylinder, Holder, HolderAttenuation};

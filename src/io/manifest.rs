@@ -88,6 +88,12 @@ pub struct ScanFrame {
     /// The robot's joint reading (rad) the frame was taken at.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub joints_rad: Option<Vec<f64>>,
+    /// Multi-grasp scans: the grasp (plan.json `grasps[].name`) the frame was taken in.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grasp: Option<String>,
+    /// Multi-grasp scans: the pass the frame belongs to (1 = the first).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pass: Option<usize>,
 }
 
 /// `scan.json`: the manifest of a scan directory.

@@ -23,15 +23,13 @@
 
 use super::occlusion::BeamCone;
 use super::planner::{
-    plan_in, start_seeds, waypoint_problem, Pass, PlacedRobot, Plan, PlanOptions, PlanSummary,
-    RegraspStep, Rejection, Segment, TimedPoint,
+    joint_path as checked_path, plan_in, start_seeds, waypoint_problem, Pass, PlacedRobot, Plan,
+    PlanOptions, PlanSummary, RegraspStep, Rejection, Segment, TimedPoint,
 };
 use super::scene::Scene;
 use super::timing::{time_path, TimingLimits};
 use super::trajectory::{upright_pose, Trajectory};
-use super::{
-    neutral_q, rrt_connect, IkOptions, IkSolver, JointVector, RrtOptions, SegmentChecker, Tip, DOF,
-};
+use super::{neutral_q, IkOptions, IkSolver, JointVector, SegmentChecker, Tip, DOF};
 use crate::error::{Error, Result};
 use crate::geometry::{Pose, Setup};
 use crate::holder::{grip_variant_mesh, Grasp, Holder};
@@ -42,6 +40,9 @@ use rayon::prelude::*;
 const ROLLS_DEG: [f64; 12] = [
     0.0, 30.0, -30.0, 60.0, -60.0, 90.0, -90.0, 120.0, -120.0, 150.0, -150.0, 180.0,
 ];
+
+/// IK restarts of the first, quick try of every roll of a view.
+const QUICK_IK_RESTARTS: usize = 3;
 
 /// Which grasps to plan with.
 #[derive(Debug, Clone, PartialEq)]
@@ -137,6 +138,17 @@ fn reach(
     options: &PlanOptions,
 ) -> Reach {
     let solver = IkSolver::new(&robot.model, Tip::Holder, IkOptions::default());
+    // Rolls are tried first with few IK restarts (a roll the previous solution's branch
+    // reaches is also the one nearest in joint space), then with the full search.
+    let quick = IkSolver::new(
+        &robot.model,
+        Tip::Holder,
+        IkOptions {
+            max_restarts: QUICK_IK_RESTARTS,
+            max_far_restarts: QUICK_IK_RESTARTS,
+            ..IkOptions::default()
+        },
+    );
     let base_inv = robot.base.inverse();
     let rigid = rigid_with_holder(robot);
     let mut seed = start_seeds()[0];
@@ -158,30 +170,42 @@ fn reach(
                 ));
             }
             let mut first_reason = None;
-            for r in roll_order(roll) {
-                let pose = rolled_about_beam(target, r);
-                let cone = match BeamCone::new(&pose, diameter / 2.0, height, setup.sdd_mm) {
-                    Ok(cone) => cone,
-                    Err(e) => return Err(e.to_string()),
+            // Rolls whose quick IK failed, for the full search.
+            let mut unsolved = Vec::new();
+            for (ik, rolls) in [(&quick, roll_order(roll)), (&solver, Vec::new())] {
+                let rolls = if rolls.is_empty() {
+                    std::mem::take(&mut unsolved)
+                } else {
+                    rolls
                 };
-                let goal = base_inv.compose(&pose).iso;
-                let solution = match solver.solve(&goal, &seed) {
-                    Ok(s) => s,
-                    Err(failure) => {
-                        first_reason.get_or_insert_with(|| format!("unreachable: {failure}"));
-                        continue;
-                    }
-                };
-                robot.link_poses_src(&solution.q, &mut buf);
-                let placed = robot.body.place(&buf);
-                match waypoint_problem(robot, scene, &cone, &placed) {
-                    Some(reason) => {
-                        first_reason.get_or_insert(reason);
-                    }
-                    None => {
-                        seed = solution.q;
-                        roll = r;
-                        return Ok(r);
+                for r in rolls {
+                    let pose = rolled_about_beam(target, r);
+                    let cone = BeamCone::new(&pose, diameter / 2.0, height, setup.sdd_mm)
+                        .map_err(|e| e.to_string())?;
+                    let goal = base_inv.compose(&pose).iso;
+                    let solution = match ik.solve(&goal, &seed) {
+                        Ok(s) => s,
+                        Err(failure) => {
+                            if std::ptr::eq(ik, &quick) {
+                                unsolved.push(r);
+                            } else {
+                                first_reason
+                                    .get_or_insert_with(|| format!("unreachable: {failure}"));
+                            }
+                            continue;
+                        }
+                    };
+                    robot.link_poses_src(&solution.q, &mut buf);
+                    let placed = robot.body.place(&buf);
+                    match waypoint_problem(robot, scene, &cone, &placed) {
+                        Some(reason) => {
+                            first_reason.get_or_insert(reason);
+                        }
+                        None => {
+                            seed = solution.q;
+                            roll = r;
+                            return Ok(r);
+                        }
                     }
                 }
             }
@@ -388,6 +412,38 @@ pub fn plan_grasps(
     )
 }
 
+/// Each waypoint's grasp, pass (1 = the first) and that grasp's `holder_in_flange`, in
+/// acquisition order: what `scan` tags each frame with. `None` throughout for a one-grasp
+/// plan; an error names a waypoint whose grasp or pass the plan does not list.
+pub fn waypoint_passes(plan: &Plan) -> Result<Vec<Option<(String, usize, Pose)>>> {
+    if plan.passes.is_empty() {
+        return Ok(vec![None; plan.waypoints.len()]);
+    }
+    plan.waypoints
+        .iter()
+        .map(|w| {
+            let missing = |what: &str| {
+                Error::invalid(format!(
+                    "waypoint {} of a multi-grasp plan: {what}",
+                    w.index
+                ))
+            };
+            let name = w.grasp.as_deref().ok_or_else(|| missing("no `grasp`"))?;
+            let pass = plan
+                .passes
+                .iter()
+                .position(|p| p.grasp == name && p.indices.contains(&w.index))
+                .ok_or_else(|| missing(&format!("no pass of grasp {name:?} lists it")))?;
+            let grasp = plan
+                .grasps
+                .iter()
+                .find(|g| g.name == name)
+                .ok_or_else(|| missing(&format!("grasp {name:?} is not in `grasps`")))?;
+            Ok(Some((name.to_string(), pass + 1, grasp.mount())))
+        })
+        .collect()
+}
+
 /// Why no grasp planned view `i`: each candidate grasp's reason.
 fn unreachable_reason(
     i: usize,
@@ -445,7 +501,8 @@ fn hand_over(
     None
 }
 
-/// A collision-checked joint path from `a` to `b` for `robot` (straight, or RRT-Connect).
+/// A collision-checked joint path from `a` to `b` for `robot` (straight, one via point,
+/// or RRT-Connect).
 fn joint_path(
     robot: &PlacedRobot,
     scene: &Scene,
@@ -461,10 +518,9 @@ fn joint_path(
             .collision(&robot.body, &robot.body.place(&buf))
             .is_none()
     };
-    if checker.segment_valid(a, b, &mut is_valid) {
-        return Some(vec![*a, *b]);
-    }
-    rrt_connect(a, b, &checker, &mut is_valid, &RrtOptions::default()).ok()
+    checked_path(&checker, a, b, &mut is_valid)
+        .ok()
+        .map(|(path, _)| path)
 }
 
 /// Appends `path`, timed for `robot`, to `points` from time `t` (skipping its first point

@@ -99,7 +99,8 @@ pub struct Segment {
     pub from_index: usize,
     /// Trajectory index of the waypoint it reaches.
     pub to_index: usize,
-    /// "direct" (the straight joint path) or "rrt" (RRT-Connect, shortcut).
+    /// "direct" (the straight joint path), "via" (two straight pieces through one via
+    /// point) or "rrt" (RRT-Connect, shortcut).
     pub kind: String,
     /// Whether the IK had to leave the previous solution's branch (see the module docs).
     pub reconfiguration: bool,
@@ -272,6 +273,138 @@ impl PlacedRobot {
     pub fn holder_pose(&self, q: &JointVector) -> Pose {
         self.base.compose(&self.model.holder_pose(q))
     }
+}
+
+/// How a joint path between two waypoints was found.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum PathKind {
+    /// The straight joint-space segment.
+    Direct,
+    /// Two straight pieces through one via point.
+    Via,
+    /// RRT-Connect, shortcut.
+    Rrt,
+}
+
+impl PathKind {
+    /// The `segments[].kind` of plan.json.
+    pub(crate) fn as_str(self) -> &'static str {
+        match self {
+            PathKind::Direct => "direct",
+            PathKind::Via => "via",
+            PathKind::Rrt => "rrt",
+        }
+    }
+}
+
+/// Offsets (rad) of the via points tried before RRT-Connect, smallest first.
+const VIA_OFFSETS_RAD: [f64; 3] = [0.3, 0.6, 1.0];
+
+/// Random via points tried per offset after the one-joint ones.
+const VIA_RANDOM_PER_OFFSET: usize = 24;
+
+/// A path `a → m → b` through one via point `m`, each piece checked as any segment: the
+/// straight line's midpoint with one joint moved by an offset, then (seeded, reproducible)
+/// points of the line's middle third moved by up to the offset in every joint. Most
+/// blocked segments between neighbouring views need only a small step aside, which this
+/// finds with a few hundred checks where RRT-Connect needs tens of thousands.
+fn via_path(
+    checker: &SegmentChecker,
+    a: &JointVector,
+    b: &JointVector,
+    is_valid: &mut impl FnMut(&JointVector) -> bool,
+) -> Option<Vec<JointVector>> {
+    use rand::{RngExt, SeedableRng};
+    let mut try_via = |m: JointVector| {
+        let path = [*a, m, *b];
+        pieces_valid(checker, &path, &mut *is_valid).then(|| path.to_vec())
+    };
+    let middle = (a + b) * 0.5;
+    for offset in VIA_OFFSETS_RAD {
+        for joint in 0..DOF {
+            for sign in [1.0, -1.0] {
+                let mut m = middle;
+                m[joint] += sign * offset;
+                if let Some(path) = try_via(m) {
+                    return Some(path);
+                }
+            }
+        }
+    }
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(0x7669_6131);
+    for offset in VIA_OFFSETS_RAD {
+        for _ in 0..VIA_RANDOM_PER_OFFSET {
+            let along = rng.random_range(1.0 / 3.0..=2.0 / 3.0);
+            let shift = JointVector::from_fn(|_, _| rng.random_range(-offset..=offset));
+            if let Some(path) = try_via(a + (b - a) * along + shift) {
+                return Some(path);
+            }
+        }
+    }
+    None
+}
+
+/// Whether every piece of the joint path `points` passes [`SegmentChecker::segment_valid`]
+/// (the same configurations are checked), taken coarse to fine across all pieces at once:
+/// a blocked candidate path fails at its coarsest blocked check, whichever piece it is in.
+fn pieces_valid(
+    checker: &SegmentChecker,
+    points: &[JointVector],
+    is_valid: &mut impl FnMut(&JointVector) -> bool,
+) -> bool {
+    if !points
+        .iter()
+        .all(|p| checker.within_limits(p) && is_valid(p))
+    {
+        return false;
+    }
+    let pieces: Vec<(JointVector, JointVector, usize)> = points
+        .windows(2)
+        .map(|w| (w[0], w[1] - w[0], checker.steps(&w[0], &w[1])))
+        .collect();
+    let mut intervals: Vec<(usize, usize, usize)> =
+        (0..pieces.len()).map(|k| (k, 0, pieces[k].2)).collect();
+    let mut next = Vec::new();
+    while !intervals.is_empty() {
+        for &(k, lo, hi) in &intervals {
+            if hi - lo < 2 {
+                continue;
+            }
+            let mid = lo + (hi - lo) / 2;
+            let (start, delta, n) = pieces[k];
+            if !is_valid(&(start + delta * (mid as f64 / n as f64))) {
+                return false;
+            }
+            next.push((k, lo, mid));
+            next.push((k, mid, hi));
+        }
+        std::mem::swap(&mut intervals, &mut next);
+        next.clear();
+    }
+    true
+}
+
+/// A checked joint path from `a` to `b`: the straight segment, else one via point, else
+/// RRT-Connect (the expensive fallback). Every piece passes `checker` with `is_valid`.
+pub(crate) fn joint_path(
+    checker: &SegmentChecker,
+    a: &JointVector,
+    b: &JointVector,
+    is_valid: &mut impl FnMut(&JointVector) -> bool,
+) -> std::result::Result<(Vec<JointVector>, PathKind), super::RrtError> {
+    if checker.segment_valid(a, b, &mut *is_valid) {
+        return Ok((vec![*a, *b], PathKind::Direct));
+    }
+    if let Some(path) = via_path(checker, a, b, is_valid) {
+        return Ok((path, PathKind::Via));
+    }
+    let path = rrt_connect(a, b, checker, &mut *is_valid, &RrtOptions::default())?;
+    let kind = if path.len() > 2 {
+        PathKind::Rrt
+    } else {
+        PathKind::Direct
+    };
+    Ok((path, kind))
 }
 
 /// What is wrong with one configuration, if anything: collision or beam occlusion.
@@ -480,7 +613,7 @@ pub fn plan_in(
 
     // Paths between consecutive solved waypoints, in parallel.
     let checker = SegmentChecker::with_max_step(&robot.model, options.check_step_mm);
-    let paths: Vec<std::result::Result<(Vec<JointVector>, bool), String>> = solved
+    let paths: Vec<std::result::Result<(Vec<JointVector>, PathKind), String>> = solved
         .par_windows(2)
         .map_init(Vec::new, |buf, w| {
             let mut is_valid = |q: &JointVector| {
@@ -488,18 +621,7 @@ pub fn plan_in(
                 let placed = robot.body.place(buf);
                 scene.collision(&robot.body, &placed).is_none()
             };
-            if checker.segment_valid(&w[0].q, &w[1].q, &mut is_valid) {
-                return Ok((vec![w[0].q, w[1].q], false));
-            }
-            rrt_connect(
-                &w[0].q,
-                &w[1].q,
-                &checker,
-                &mut is_valid,
-                &RrtOptions::default(),
-            )
-            .map(|p| (p, true))
-            .map_err(|e| e.to_string())
+            joint_path(&checker, &w[0].q, &w[1].q, &mut is_valid).map_err(|e| e.to_string())
         })
         .collect();
     // A blocked path drops the waypoint it leads to (the next path then starts earlier).
@@ -553,15 +675,12 @@ pub fn plan_in(
                     let placed = robot.body.place(&buf);
                     scene.collision(&robot.body, &placed).is_none()
                 };
-                let p = rrt_connect(&w[0].q, &w[1].q, &checker, &mut is_valid, &RrtOptions::default())
-                    .map_err(|e| {
-                        Error::invalid(format!(
-                            "no joint path from waypoint {} to {} after dropping the waypoints between: {e}",
-                            w[0].index, w[1].index
-                        ))
-                    })?;
-                let rrt = p.len() > 2;
-                (p, rrt)
+                joint_path(&checker, &w[0].q, &w[1].q, &mut is_valid).map_err(|e| {
+                    Error::invalid(format!(
+                        "no joint path from waypoint {} to {} after dropping the waypoints between: {e}",
+                        w[0].index, w[1].index
+                    ))
+                })?
             }
         };
         segment_paths.push(path);
@@ -602,7 +721,7 @@ pub fn plan_in(
     );
     let mut t = 0.0;
     let mut segments = Vec::with_capacity(segment_paths.len());
-    for (w, (path, rrt)) in kept.windows(2).zip(segment_paths) {
+    for (w, (path, kind)) in kept.windows(2).zip(segment_paths) {
         let timed = time_path(&path, &limits);
         let start_s = t;
         let mut points = vec![TimedPoint {
@@ -617,7 +736,7 @@ pub fn plan_in(
         segments.push(Segment {
             from_index: w[0].index,
             to_index: w[1].index,
-            kind: if rrt { "rrt" } else { "direct" }.to_string(),
+            kind: kind.as_str().to_string(),
             reconfiguration: w[1].reconfiguration,
             start_s,
             duration_s: t - start_s,
@@ -822,7 +941,7 @@ mod tests {
             "the wall blocks the straight path"
         );
         let detour = plan_in(&setup, &robot, &blocked_scene, &t, &options).unwrap();
-        assert_eq!(detour.segments[0].kind, "rrt");
+        assert_ne!(detour.segments[0].kind, "direct");
         let path: Vec<JointVector> = detour.segments[0]
             .points
             .iter()

@@ -83,7 +83,58 @@ struct BodyShape {
     /// Each hull contains its shell, so the nearest hull's distance is a lower bound of the
     /// mesh's: queries run on the hulls first and on the mesh only when a hull comes
     /// within the distance that matters. Empty for convex primitives.
-    envelope: Vec<SharedShape>,
+    envelope: Vec<Hull>,
+}
+
+/// One convex hull of a mesh shell, with a sphere around it (local frame) that bounds its
+/// distance to anything in O(1) before GJK runs on its many vertices.
+#[derive(Clone)]
+struct Hull {
+    shape: SharedShape,
+    centre: Vector,
+    radius_mm: f64,
+}
+
+impl Hull {
+    fn new(hull: ConvexPolyhedron) -> Hull {
+        let points = hull.points();
+        let lo = points
+            .iter()
+            .fold(Vector::splat(f64::INFINITY), |a, p| a.min(*p));
+        let hi = points
+            .iter()
+            .fold(Vector::splat(f64::NEG_INFINITY), |a, p| a.max(*p));
+        let centre = (lo + hi) * 0.5;
+        let radius_mm = points
+            .iter()
+            .map(|p| (*p - centre).length())
+            .fold(0.0, f64::max);
+        Hull {
+            shape: SharedShape::new(hull),
+            centre,
+            radius_mm,
+        }
+    }
+
+    /// Distance from the hull at `pose` to a shape whose bounding box is `other_aabb` and
+    /// that lies at `other_pose`: exact where it is below `needed` (and always for
+    /// `needed` ≤ 0, which asks for the hull's exact distance as a tight bound), else a
+    /// lower bound (the bounding sphere's distance to the box) that is ≥ `needed`.
+    fn distance_to(
+        &self,
+        pose: &PPose,
+        other: &dyn Shape,
+        other_pose: &PPose,
+        other_aabb: &Aabb,
+        needed: f64,
+    ) -> f64 {
+        let c = pose * self.centre;
+        let lower = aabb_distance(other_aabb, c.to_array(), c.to_array()) - self.radius_mm;
+        if needed > 0.0 && lower >= needed {
+            return lower;
+        }
+        shape_distance(pose, &*self.shape, other_pose, other)
+    }
 }
 
 /// The robot's collision geometry: link shapes and the shape pairs checked for
@@ -162,7 +213,7 @@ fn oriented_trimesh(
 /// Convex hulls of the connected shells of a mesh (vertices joined by triangles). A shell
 /// whose hull is degenerate (flat) is covered by no hull, and then the envelope is empty:
 /// the mesh is always queried exactly.
-fn shell_hulls(vertices_mm: &[[f64; 3]], triangles: &[[u32; 3]]) -> Vec<SharedShape> {
+fn shell_hulls(vertices_mm: &[[f64; 3]], triangles: &[[u32; 3]]) -> Vec<Hull> {
     let mut parent: Vec<usize> = (0..vertices_mm.len()).collect();
     fn root(parent: &mut [usize], mut i: usize) -> usize {
         while parent[i] != i {
@@ -197,7 +248,7 @@ fn shell_hulls(vertices_mm: &[[f64; 3]], triangles: &[[u32; 3]]) -> Vec<SharedSh
     let mut hulls = Vec::with_capacity(shells.len());
     for points in shells.values() {
         match ConvexPolyhedron::from_convex_hull(points) {
-            Some(hull) => hulls.push(SharedShape::new(hull)),
+            Some(hull) => hulls.push(Hull::new(hull)),
             None => return Vec::new(),
         }
     }
@@ -224,23 +275,32 @@ impl BodyShape {
     /// Convex parts whose union contains the shape: its hulls, or the shape itself.
     fn parts(&self) -> impl Iterator<Item = &dyn Shape> + '_ {
         let own = self.envelope.is_empty().then_some(&*self.shape);
-        self.envelope.iter().map(|h| &**h).chain(own)
+        self.envelope.iter().map(|h| &*h.shape).chain(own)
     }
 
     /// Distance (mm, 0 when overlapping) of this shape at `pose` to `other` at
     /// `other_pose`: exact when it is below `needed`, else possibly a lower bound ≥ `needed`.
-    fn distance_to(&self, pose: &PPose, other: &dyn Shape, other_pose: &PPose, needed: f64) -> f64 {
-        if !self.envelope.is_empty() {
-            let bound = self
-                .envelope
-                .iter()
-                .map(|h| shape_distance(pose, &**h, other_pose, other))
-                .fold(f64::INFINITY, f64::min);
-            if bound >= needed {
-                return bound;
-            }
+    /// (Convex primitives are always exact: [`Scene::clearance`] takes their bound as exact.)
+    fn distance_to(
+        &self,
+        pose: &PPose,
+        other: &dyn Shape,
+        other_pose: &PPose,
+        other_aabb: &Aabb,
+        needed: f64,
+    ) -> f64 {
+        if self.envelope.is_empty() {
+            return shape_distance(pose, &*self.shape, other_pose, other);
         }
-        shape_distance(pose, &*self.shape, other_pose, other)
+        let bound = self
+            .envelope
+            .iter()
+            .map(|h| h.distance_to(pose, other, other_pose, other_aabb, needed))
+            .fold(f64::INFINITY, f64::min);
+        if bound >= needed {
+            return bound;
+        }
+        shape_distance_below(pose, &*self.shape, other_pose, other, needed)
     }
 
     /// Distance (mm) of a point in the shape's local frame (0 inside): exact when below
@@ -250,7 +310,7 @@ impl BodyShape {
             let bound = self
                 .envelope
                 .iter()
-                .map(|h| h.distance_to_local_point(local, true))
+                .map(|h| h.shape.distance_to_local_point(local, true))
                 .fold(f64::INFINITY, f64::min);
             if bound >= needed {
                 return bound;
@@ -276,6 +336,29 @@ fn shape_distance(pose_a: &PPose, a: &dyn Shape, pose_b: &PPose, b: &dyn Shape) 
     query::distance(pose_a, a, pose_b, b)
         .expect("distances between primitives, convex hulls and meshes are supported")
         .distance
+}
+
+/// [`shape_distance`] where it is below `needed`, else a value ≥ `needed`. A collision check
+/// only needs that answer: for a mesh, parry then skips every part of its bounding-volume
+/// tree farther than `needed` and stops at the first overlap, instead of searching the
+/// whole mesh for its closest triangle (what made mesh checks the planner's hot spot).
+fn shape_distance_below(
+    pose_a: &PPose,
+    a: &dyn Shape,
+    pose_b: &PPose,
+    b: &dyn Shape,
+    needed: f64,
+) -> f64 {
+    if !(needed > 0.0 && needed.is_finite()) {
+        return shape_distance(pose_a, a, pose_b, b);
+    }
+    match query::closest_points(pose_a, a, pose_b, b, needed)
+        .expect("closest points between primitives, convex hulls and meshes are supported")
+    {
+        query::ClosestPoints::Intersecting => 0.0,
+        query::ClosestPoints::WithinMargin(p, q) => (p - q).length().min(needed),
+        query::ClosestPoints::Disjoint => needed,
+    }
 }
 
 /// Distances below this count as touching (a pair closer than a zero margin collides).
@@ -422,14 +505,19 @@ impl RobotBody {
         let (a, b) = (&self.shapes[i], &self.shapes[j]);
         let (pa, pb) = (&placed.poses[i], &placed.poses[j]);
         if !a.envelope.is_empty() || !b.envelope.is_empty() {
-            let bound = a
-                .parts()
-                .flat_map(|x| b.parts().map(move |y| shape_distance(pa, x, pb, y)))
-                .fold(f64::INFINITY, f64::min);
+            let bound = if b.envelope.is_empty() {
+                a.distance_to(pa, &*b.shape, pb, &placed.aabbs[j], needed)
+            } else if a.envelope.is_empty() {
+                b.distance_to(pb, &*a.shape, pa, &placed.aabbs[i], needed)
+            } else {
+                a.parts()
+                    .flat_map(|x| b.parts().map(move |y| shape_distance(pa, x, pb, y)))
+                    .fold(f64::INFINITY, f64::min)
+            };
             if bound >= needed {
                 return bound;
             }
-            return shape_distance(pa, &*a.shape, pb, &*b.shape);
+            return shape_distance_below(pa, &*a.shape, pb, &*b.shape, needed);
         }
         if let (Some((sa, ra)), Some((sb, rb))) = (&a.capsule, &b.capsule) {
             let d = query::distance(&placed.poses[i], sa, &placed.poses[j], sb)
@@ -458,14 +546,14 @@ impl RobotBody {
         let candidates = self
             .self_pairs
             .iter()
-            .map(|&(i, j)| (self.pair_distance(placed, i, j, 0.0), (i, j)))
+            .map(|&(i, j)| {
+                let exact =
+                    self.shapes[i].envelope.is_empty() && self.shapes[j].envelope.is_empty();
+                (self.pair_distance(placed, i, j, 0.0), exact, (i, j))
+            })
             .collect();
-        closest(candidates, |&(i, j), bound| {
-            if self.shapes[i].envelope.is_empty() && self.shapes[j].envelope.is_empty() {
-                bound
-            } else {
-                self.pair_distance(placed, i, j, f64::INFINITY)
-            }
+        closest(candidates, |&(i, j), below| {
+            self.pair_distance(placed, i, j, below)
         })
         .map(|(d, (i, j))| self.contact(i, &self.shapes[j].name, d))
     }
@@ -628,6 +716,7 @@ impl Scene {
                     &placed.poses[i],
                     &*solid.shape,
                     &solid.pose,
+                    &solid.aabb,
                     margin.max(TOUCH_MM),
                 );
                 if d < margin || d <= 0.0 {
@@ -667,18 +756,26 @@ impl Scene {
         for (i, s) in body.shapes.iter().enumerate() {
             for (k, solid) in self.solids.iter().enumerate() {
                 if !s.allowed_by(&solid.allowed_links) {
-                    let bound = s.distance_to(&placed.poses[i], &*solid.shape, &solid.pose, 0.0);
-                    candidates.push((bound, (i, k)));
+                    let bound = s.distance_to(
+                        &placed.poses[i],
+                        &*solid.shape,
+                        &solid.pose,
+                        &solid.aabb,
+                        0.0,
+                    );
+                    candidates.push((bound, s.envelope.is_empty(), (i, k)));
                 }
             }
         }
-        let mut best = closest(candidates, |&(i, k), bound| {
-            let (s, solid) = (&body.shapes[i], &self.solids[k]);
-            if s.envelope.is_empty() {
-                bound
-            } else {
-                s.distance_to(&placed.poses[i], &*solid.shape, &solid.pose, f64::INFINITY)
-            }
+        let mut best = closest(candidates, |&(i, k), below| {
+            let solid = &self.solids[k];
+            body.shapes[i].distance_to(
+                &placed.poses[i],
+                &*solid.shape,
+                &solid.pose,
+                &solid.aabb,
+                below,
+            )
         })
         .map(|(d, (i, k))| body.contact(i, &self.solids[k].name, d));
         for (i, s) in body.shapes.iter().enumerate() {
@@ -735,23 +832,35 @@ impl Scene {
     }
 }
 
-/// The candidate with the smallest exact distance, given a lower bound of each one's
-/// distance and the exact distance `exact(candidate, bound)`: candidates are evaluated in
-/// order of their bounds until the next bound is no smaller than the best exact distance,
-/// so a mesh is queried exactly only when its envelope could be the closest.
-fn closest<K>(mut candidates: Vec<(f64, K)>, exact: impl Fn(&K, f64) -> f64) -> Option<(f64, K)> {
+/// The candidate with the smallest exact distance, given for each one a lower bound of its
+/// distance, whether that bound is already exact, and `exact(candidate, below)`, its exact
+/// distance where it is below `below` (else any value ≥ `below`). The best exact bound is
+/// taken first; the others are evaluated in order of their bounds, each only below the
+/// best so far, until the next bound is no smaller: a mesh is queried exactly only when
+/// its envelope could be the closest, and then only as far as the best distance found.
+fn closest<K>(
+    mut candidates: Vec<(f64, bool, K)>,
+    exact: impl Fn(&K, f64) -> f64,
+) -> Option<(f64, K)> {
     candidates.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let mut best: Option<(f64, K)> = None;
-    for (bound, key) in candidates {
-        if best.as_ref().is_some_and(|b| bound >= b.0) {
+    let mut best: Option<(f64, usize)> = candidates
+        .iter()
+        .position(|c| c.1)
+        .map(|i| (candidates[i].0, i));
+    for (i, (bound, is_exact, key)) in candidates.iter().enumerate() {
+        let below = best.map_or(f64::INFINITY, |b| b.0);
+        if *bound >= below {
             break;
         }
-        let d = exact(&key, bound);
-        if best.as_ref().is_none_or(|b| d < b.0) {
-            best = Some((d, key));
+        if *is_exact {
+            continue;
+        }
+        let d = exact(key, below);
+        if d < below {
+            best = Some((d, i));
         }
     }
-    best
+    best.map(|(d, i)| (d, candidates.swap_remove(i).2))
 }
 
 /// Distance between an AABB and the box [lo, hi] (0 when they overlap).

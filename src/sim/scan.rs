@@ -63,6 +63,8 @@ pub struct NominalFrame {
     pub pose: Pose,
     /// The 7 joint angles (rad), if known.
     pub joints_rad: Option<Vec<f64>>,
+    /// In a multi-grasp scan: the frame's grasp and pass (1 = the first).
+    pub pass: Option<(String, usize)>,
 }
 
 /// What [`simulate_scan`] wrote.
@@ -271,6 +273,8 @@ pub fn simulate_scan(
                 file: frame_file_name(i),
                 pose: Some(f.pose.to_json()),
                 joints_rad: f.joints_rad.clone(),
+                grasp: f.pass.as_ref().map(|p| p.0.clone()),
+                pass: f.pass.as_ref().map(|p| p.1),
             })
             .collect(),
     };
@@ -348,6 +352,7 @@ mod tests {
                     t_mm: [0.0, 0.0, 400.0],
                 }),
                 joints_rad: (i == 1).then(|| vec![0.1, -0.2, 0.3, -1.5, 0.0, 1.6, 0.7]),
+                pass: None,
             })
             .collect()
     }
@@ -407,6 +412,7 @@ mod tests {
                     t_mm: [0.0, 0.0, 400.0],
                 }),
                 joints_rad: None,
+                pass: None,
             })
             .collect();
         simulate_scan(&spec, &nominal, &out, false, &ProgressBar::hidden()).unwrap();
