@@ -157,7 +157,7 @@ fn frames_of_several_grasps_are_tagged_calibrated_per_pass_and_imported_with_the
         }
     }
     // A plan of another length is refused, naming both files.
-    std::fs::write(&joints, &rows[..3].join("\n")).unwrap();
+    std::fs::write(&joints, rows[..3].join("\n")).unwrap();
     let out = robct()
         .args(["scan", "--import"])
         .arg(&scan_dir)

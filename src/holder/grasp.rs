@@ -285,7 +285,7 @@ impl SideStem {
             && w_bottom < h / 2.0
             && near_radius >= ri
             && near_radius <= ro;
-        fits.then(|| SideStem {
+        fits.then_some(SideStem {
             azimuth_step: azimuth_step as i64,
             half_steps: half_steps as i64,
             w_bottom,
