@@ -587,12 +587,16 @@ mod tests {
                 file,
                 pose: Some(f.nominal.to_json()),
                 joints_rad: None,
+                grasp: None,
+                pass: None,
             });
         }
         frames.push(ScanFrame {
             file: "missing.tif".into(),
             pose: Some(scene[0].nominal.to_json()),
             joints_rad: None,
+            grasp: None,
+            pass: None,
         });
         let manifest = ScanManifest {
             setup: setup.clone(),
