@@ -31,34 +31,27 @@ fn median_error_um(calibration: &Path, truth: &Path) -> f64 {
     errors[errors.len() / 2]
 }
 
-#[test]
-fn joint_sdd_refinement_recovers_a_mismeasured_detector_distance() {
-    let dir = tempfile::tempdir().unwrap();
-    let poses: Vec<String> = (0..16)
-        .map(|k| {
-            format!(
-                r#"{{"rz_ry_rx_deg": [0, {}, 90], "t_mm": [0, 0, 400]}}"#,
-                k as f64 * 22.5
-            )
-        })
-        .collect();
-    let poses_path = dir.path().join("poses.json");
+/// Simulates `poses` (robct's pose-list JSON entries) with `scan_args` on a detector at
+/// 2170 mm into `dir/scan`, then makes its scan.json say 2160 mm (a tape-measured sdd).
+fn mismeasured_scan(dir: &Path, poses: &[String], scan_args: &[&str]) -> std::path::PathBuf {
+    let poses_path = dir.join("poses.json");
     std::fs::write(
         &poses_path,
         format!(r#"{{"poses": [{}]}}"#, poses.join(",")),
     )
     .unwrap();
-    let setup = |sdd_mm: f64| {
-        format!(
-            r#"{{"sdd_mm": {sdd_mm}, "detector": {{"cols": 720, "rows": 720,
-                "pixel_mm": [0.6, 0.6], "principal_px": [359.5, 359.5]}}}}"#
-        )
-    };
-    let true_setup = dir.path().join("setup.json");
-    std::fs::write(&true_setup, setup(2170.0)).unwrap();
-    let scan = dir.path().join("scan");
+    let true_setup = dir.join("setup.json");
+    std::fs::write(
+        &true_setup,
+        r#"{"sdd_mm": 2170.0, "detector": {"cols": 720, "rows": 720,
+            "pixel_mm": [0.6, 0.6], "principal_px": [359.5, 359.5]}}"#,
+    )
+    .unwrap();
+    let scan = dir.join("scan");
     let out = robct()
-        .args(["scan", "--seed", "5", "--poses"])
+        .arg("scan")
+        .args(scan_args)
+        .arg("--poses")
         .arg(&poses_path)
         .arg("--setup")
         .arg(&true_setup)
@@ -73,6 +66,21 @@ fn joint_sdd_refinement_recovers_a_mismeasured_detector_distance() {
         serde_json::from_str(&std::fs::read_to_string(&manifest_path).unwrap()).unwrap();
     manifest["setup"]["sdd_mm"] = serde_json::json!(2160.0);
     std::fs::write(&manifest_path, serde_json::to_string(&manifest).unwrap()).unwrap();
+    scan
+}
+
+#[test]
+fn joint_sdd_refinement_recovers_a_mismeasured_detector_distance() {
+    let dir = tempfile::tempdir().unwrap();
+    let poses: Vec<String> = (0..16)
+        .map(|k| {
+            format!(
+                r#"{{"rz_ry_rx_deg": [0, {}, 90], "t_mm": [0, 0, 400]}}"#,
+                k as f64 * 22.5
+            )
+        })
+        .collect();
+    let scan = mismeasured_scan(dir.path(), &poses, &["--seed", "5"]);
 
     let calibrate = |out: &Path, extra: &[&str]| {
         let o = robct()
@@ -128,36 +136,17 @@ fn a_holder_as_built_and_a_mismeasured_sdd_are_refined_together() {
             )
         })
         .collect();
-    let poses_path = dir.path().join("poses.json");
-    std::fs::write(
-        &poses_path,
-        format!(r#"{{"poses": [{}]}}"#, poses.join(",")),
-    )
-    .unwrap();
-    let true_setup = dir.path().join("setup.json");
-    std::fs::write(
-        &true_setup,
-        r#"{"sdd_mm": 2170.0, "detector": {"cols": 720, "rows": 720,
-            "pixel_mm": [0.6, 0.6], "principal_px": [359.5, 359.5]}}"#,
-    )
-    .unwrap();
-    let scan = dir.path().join("scan");
-    let out = robct()
-        .args(["scan", "--seed", "6", "--blur-px", "0.6"])
-        .args(["--holder-error-mm", "0.06", "--holder-seed", "3", "--poses"])
-        .arg(&poses_path)
-        .arg("--setup")
-        .arg(&true_setup)
-        .arg("--out")
-        .arg(&scan)
-        .output()
-        .unwrap();
-    assert_success(&out);
-    let manifest_path = scan.join("scan.json");
-    let mut manifest: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&manifest_path).unwrap()).unwrap();
-    manifest["setup"]["sdd_mm"] = serde_json::json!(2160.0);
-    std::fs::write(&manifest_path, serde_json::to_string(&manifest).unwrap()).unwrap();
+    let scan_args = [
+        "--seed",
+        "6",
+        "--blur-px",
+        "0.6",
+        "--holder-error-mm",
+        "0.06",
+        "--holder-seed",
+        "3",
+    ];
+    let scan = mismeasured_scan(dir.path(), &poses, &scan_args);
 
     let cal_path = dir.path().join("calibration.json");
     let o = std::process::Command::new(env!("CARGO_BIN_EXE_robct"))

@@ -87,8 +87,17 @@ fn observe(spheres: &[Point3<f64>], poses: &[Pose], noise_px: f64) -> Vec<Holder
         .collect()
 }
 
-#[test]
-fn a_holder_as_built_is_recovered_in_the_cad_gauge() {
+/// A simulated scan of a holder as built: its CAD and true spheres, true poses and views.
+struct AsBuiltScan {
+    cad: Vec<Point3<f64>>,
+    built: Vec<Point3<f64>>,
+    truth: Vec<Pose>,
+    frames: Vec<HolderFrame>,
+}
+
+/// The CAD spheres, a holder as built (N(0, 0.06 mm), seed 4), the true poses of a 24-frame
+/// circle tilted ±20° and their views with 0.04 px centre noise.
+fn as_built_scan() -> AsBuiltScan {
     let cad = Holder::builtin().sphere_centres();
     let built = Holder::builtin()
         .perturbed(0.06, 4)
@@ -96,6 +105,22 @@ fn a_holder_as_built_is_recovered_in_the_cad_gauge() {
         .sphere_centres();
     let truth = circle(24, 20.0, 360.0);
     let frames = observe(&built, &truth, 0.04);
+    AsBuiltScan {
+        cad,
+        built,
+        truth,
+        frames,
+    }
+}
+
+#[test]
+fn a_holder_as_built_is_recovered_in_the_cad_gauge() {
+    let AsBuiltScan {
+        cad,
+        built,
+        truth,
+        frames,
+    } = as_built_scan();
     check_support(&frames, &HolderRefineOptions::default()).unwrap();
     let camera = Camera::new(&Setup::paper());
     let r = refine_holder(
@@ -240,25 +265,16 @@ fn short_or_alike_views_are_refused_and_a_plain_circle_is_not_degenerate() {
 fn detector_jacobian_matches_finite_differences() {
     let base = Camera::new(&Setup::paper());
     let q = Vector3::new(14.0, -9.0, 395.0);
-    let at = |g: Vector3<f64>| {
-        let camera = Camera {
-            fu_px: base.fu_px * g[2],
-            fv_px: base.fv_px * g[2],
-            cx_px: g[0],
-            cy_px: g[1],
-            ..base
-        };
-        camera.project(&q)
-    };
-    let g = Vector3::new(361.0, 357.5, 1.003);
-    let camera = Camera {
+    let camera_at = |g: Vector3<f64>| Camera {
         fu_px: base.fu_px * g[2],
         fv_px: base.fv_px * g[2],
         cx_px: g[0],
         cy_px: g[1],
         ..base
     };
-    let j = detector_jacobian(&camera, &at(g), g[2]);
+    let at = |g: Vector3<f64>| camera_at(g).project(&q);
+    let g = Vector3::new(361.0, 357.5, 1.003);
+    let j = detector_jacobian(&camera_at(g), &at(g), g[2]);
     for k in 0..3 {
         let mut d = Vector3::zeros();
         d[k] = 1e-6;
@@ -277,15 +293,11 @@ fn detector_jacobian_matches_finite_differences() {
 /// to a few px: a shift of the image is nearly a shift of every pose.)
 #[test]
 fn a_holder_and_a_detector_that_are_both_off_are_refined_together() {
-    let cad = Holder::builtin().sphere_centres();
-    let built = Holder::builtin()
-        .perturbed(0.06, 4)
-        .unwrap()
-        .sphere_centres();
-    let truth = circle(24, 20.0, 360.0);
     // The views come from the true detector (`observe` uses the paper's setup); the
     // refinement starts from a setup whose sdd is 8 mm long and principal point 1.5 px off.
-    let frames = observe(&built, &truth, 0.04);
+    let AsBuiltScan {
+        cad, built, frames, ..
+    } = as_built_scan();
     let true_camera = Camera::new(&Setup::paper());
     let mut wrong = Setup::paper();
     wrong.sdd_mm += 8.0;
