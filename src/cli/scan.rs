@@ -489,17 +489,10 @@ fn poses_from_joints_in_grasps(
         .robot
         .as_ref()
         .with_context(|| format!("{what}: the setup has no \"robot\" (base_pose, holder_in_flange) for forward kinematics"))?;
-    let mut model = RobotModel::for_setup(robot)?;
-    let setup_mount = Pose::from_json(&robot.holder_in_flange);
-    let base = Pose::from_json(&robot.base_pose);
-    Ok(joints
-        .iter()
-        .zip(mounts)
-        .map(|(q, mount)| {
-            model.set_holder_in_flange(&mount.as_ref().unwrap_or(&setup_mount).iso);
-            base.compose(&model.holder_pose(&JointVector::from_column_slice(q)))
-        })
-        .collect())
+    let readings: Vec<&[f64]> = joints.iter().map(|q| q.as_slice()).collect();
+    Ok(crate::robot::nominal::holder_poses_in_grasps(
+        robot, &readings, mounts, what,
+    )?)
 }
 
 /// How far (rad, 1°) a recorded joint may lie outside its limit — encoder noise at a

@@ -16,12 +16,25 @@ pub fn holder_poses_from_joints(
     joints: &[&[f64]],
     what: &str,
 ) -> Result<Vec<Pose>> {
-    let model = RobotModel::for_setup(robot)?;
+    holder_poses_in_grasps(robot, joints, &vec![None; joints.len()], what)
+}
+
+/// [`holder_poses_from_joints`] with reading i held at `mounts[i]` (a grasp's
+/// holder_in_flange) where given, else at the setup's.
+pub fn holder_poses_in_grasps(
+    robot: &RobotSetup,
+    joints: &[&[f64]],
+    mounts: &[Option<Pose>],
+    what: &str,
+) -> Result<Vec<Pose>> {
+    let mut model = RobotModel::for_setup(robot)?;
+    let setup_mount = Pose::from_json(&robot.holder_in_flange);
     let base = Pose::from_json(&robot.base_pose);
     joints
         .iter()
+        .zip(mounts)
         .enumerate()
-        .map(|(i, q)| {
+        .map(|(i, (q, mount))| {
             if q.len() != 7 {
                 return Err(Error::invalid(format!(
                     "{what}[{i}]: {} joint values, the Panda has 7",
@@ -33,6 +46,7 @@ pub fn holder_poses_from_joints(
                     "{what}[{i}]: a joint value is not finite"
                 )));
             }
+            model.set_holder_in_flange(&mount.as_ref().unwrap_or(&setup_mount).iso);
             Ok(base.compose(&model.holder_pose(&JointVector::from_column_slice(q))))
         })
         .collect()
