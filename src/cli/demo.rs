@@ -128,7 +128,8 @@ fn stage(
     Ok(code)
 }
 
-fn s(p: &Path) -> String {
+/// A path as a command-line argument of a demo stage.
+fn path_arg(p: &Path) -> String {
     p.display().to_string()
 }
 
@@ -181,11 +182,11 @@ pub fn run(ctx: &Context, args: DemoArgs) -> anyhow::Result<ExitCode> {
     let mut argv = vec![
         "plan".into(),
         "--trajectory".into(),
-        s(&trajectory),
+        path_arg(&trajectory),
         "--out".into(),
-        s(&plan),
+        path_arg(&plan),
     ];
-    argv.extend(["--preview".into(), s(&dir.join("plan.png"))]);
+    argv.extend(["--preview".into(), path_arg(&dir.join("plan.png"))]);
     if args.trajectory == DemoTrajectory::Sphere {
         // The full sphere needs several grasps; plan.png is then the coverage figure.
         argv.extend(["--grasps".into(), "auto".into()]);
@@ -197,9 +198,9 @@ pub fn run(ctx: &Context, args: DemoArgs) -> anyhow::Result<ExitCode> {
     let mut argv = vec![
         "scan".into(),
         "--plan".into(),
-        s(&plan),
+        path_arg(&plan),
         "--out".into(),
-        s(&scan),
+        path_arg(&scan),
     ];
     argv.extend([
         "--seed".into(),
@@ -219,10 +220,10 @@ pub fn run(ctx: &Context, args: DemoArgs) -> anyhow::Result<ExitCode> {
     let calibration_cad = dir.join("calibration_cad_holder.json");
     let mut argv = vec![
         "calibrate".into(),
-        s(&scan),
+        path_arg(&scan),
         "--no-refine-holder".into(),
         "--out".into(),
-        s(&calibration_cad),
+        path_arg(&calibration_cad),
     ];
     argv.extend(threads.iter().cloned());
     stage(ctx, &mut times, "calibrate (CAD holder)", &argv)?;
@@ -232,11 +233,11 @@ pub fn run(ctx: &Context, args: DemoArgs) -> anyhow::Result<ExitCode> {
     let overlays = dir.join("overlays");
     let mut argv = vec![
         "calibrate".into(),
-        s(&scan),
+        path_arg(&scan),
         "--out".into(),
-        s(&calibration),
+        path_arg(&calibration),
     ];
-    argv.extend(["--overlays".into(), s(&overlays)]);
+    argv.extend(["--overlays".into(), path_arg(&overlays)]);
     argv.extend(threads.iter().cloned());
     let calib_code = stage(ctx, &mut times, "calibrate", &argv)?;
     let loaded = LoadedCalibration::load(&calibration)?;
@@ -295,9 +296,9 @@ pub fn run(ctx: &Context, args: DemoArgs) -> anyhow::Result<ExitCode> {
             let mut argv = vec![
                 "reconstruct".into(),
                 "--calibration".into(),
-                s(poses),
+                path_arg(poses),
                 "--out".into(),
-                s(&out),
+                path_arg(&out),
                 "--size".into(),
                 size.clone(),
                 "--voxel-mm".into(),
@@ -499,9 +500,9 @@ fn single_grasp_comparison(
     let argv: Vec<String> = vec![
         "plan".into(),
         "--trajectory".into(),
-        s(trajectory),
+        path_arg(trajectory),
         "--out".into(),
-        s(&plan),
+        path_arg(&plan),
         "--skip-unreachable".into(),
     ];
     stage(ctx, times, "plan (single grasp)", &argv)?;
@@ -509,9 +510,9 @@ fn single_grasp_comparison(
     let mut argv: Vec<String> = vec![
         "scan".into(),
         "--plan".into(),
-        s(&plan),
+        path_arg(&plan),
         "--out".into(),
-        s(&scan),
+        path_arg(&scan),
     ];
     argv.extend([
         "--seed".into(),
@@ -526,9 +527,9 @@ fn single_grasp_comparison(
     let calibration = single.join("calibration.json");
     let mut argv: Vec<String> = vec![
         "calibrate".into(),
-        s(&scan),
+        path_arg(&scan),
         "--out".into(),
-        s(&calibration),
+        path_arg(&calibration),
     ];
     argv.extend(threads.iter().cloned());
     stage(ctx, times, "calibrate (single grasp)", &argv)?;
@@ -540,9 +541,9 @@ fn single_grasp_comparison(
     let mut argv: Vec<String> = vec![
         "reconstruct".into(),
         "--calibration".into(),
-        s(&calibration),
+        path_arg(&calibration),
         "--out".into(),
-        s(&out),
+        path_arg(&out),
     ];
     argv.extend([
         "--size".into(),

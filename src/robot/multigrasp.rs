@@ -283,7 +283,7 @@ pub fn plan_grasps(
 ) -> Result<Plan> {
     trajectory
         .validate()
-        .map_err(|m| Error::invalid(format!("trajectory: {m}")))?;
+        .map_err(|e| Error::invalid(format!("trajectory: {e}")))?;
     if grasps.is_empty() {
         return Err(Error::invalid("the holder names no grasp"));
     }

@@ -571,7 +571,7 @@ pub fn plan_in(
 ) -> Result<Plan> {
     trajectory
         .validate()
-        .map_err(|m| Error::invalid(format!("trajectory: {m}")))?;
+        .map_err(|e| Error::invalid(format!("trajectory: {e}")))?;
     for (name, x) in [
         ("velocity_scale", options.velocity_scale),
         ("acceleration_scale", options.acceleration_scale),

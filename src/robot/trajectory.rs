@@ -137,7 +137,7 @@ impl Trajectory {
     pub fn from_json_str(text: &str, path: &Path) -> Result<Trajectory> {
         let t: Trajectory = serde_json::from_str(text)
             .map_err(|e| Error::file(path, format!("not a valid trajectory: {e}")))?;
-        t.validate().map_err(|m| Error::file(path, m))?;
+        t.check().map_err(|m| Error::file(path, m))?;
         Ok(t)
     }
 
@@ -159,7 +159,12 @@ impl Trajectory {
     }
 
     /// Checks counts, angles and vectors; the message names the field.
-    pub fn validate(&self) -> std::result::Result<(), String> {
+    pub fn validate(&self) -> Result<()> {
+        self.check().map_err(Error::invalid)
+    }
+
+    /// [`Self::validate`] with the bare message.
+    fn check(&self) -> std::result::Result<(), String> {
         let count_ok = |count: usize, min: usize| -> std::result::Result<(), String> {
             if count < min || count > MAX_COUNT {
                 return Err(format!(
