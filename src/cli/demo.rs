@@ -128,6 +128,23 @@ fn stage(
     Ok(code)
 }
 
+/// The `robct scan` stage of `plan` into `scan` with the demo's seed and robot errors.
+fn scan_argv(plan: &Path, scan: &Path, seed: u64, sizes: &Sizes) -> Vec<String> {
+    vec![
+        "scan".into(),
+        "--plan".into(),
+        path_arg(plan),
+        "--out".into(),
+        path_arg(scan),
+        "--seed".into(),
+        seed.to_string(),
+        "--error-mm".into(),
+        sizes.error_mm.to_string(),
+        "--error-deg".into(),
+        sizes.error_deg.to_string(),
+    ]
+}
+
 /// A path as a command-line argument of a demo stage.
 fn path_arg(p: &Path) -> String {
     p.display().to_string()
@@ -195,20 +212,8 @@ pub fn run(ctx: &Context, args: DemoArgs) -> anyhow::Result<ExitCode> {
 
     // 3. Scan the walnut with robot placement errors.
     let scan = dir.join("scan");
-    let mut argv = vec![
-        "scan".into(),
-        "--plan".into(),
-        path_arg(&plan),
-        "--out".into(),
-        path_arg(&scan),
-    ];
+    let mut argv = scan_argv(&plan, &scan, args.seed, &sizes);
     argv.extend([
-        "--seed".into(),
-        args.seed.to_string(),
-        "--error-mm".into(),
-        sizes.error_mm.to_string(),
-        "--error-deg".into(),
-        sizes.error_deg.to_string(),
         // A lab's holder as built: its spheres sit ~0.1 mm off the CAD model.
         "--holder-error-mm".into(),
         HOLDER_ERROR_MM.to_string(),
@@ -507,21 +512,7 @@ fn single_grasp_comparison(
     ];
     stage(ctx, times, "plan (single grasp)", &argv)?;
     let scan = single.join("scan");
-    let mut argv: Vec<String> = vec![
-        "scan".into(),
-        "--plan".into(),
-        path_arg(&plan),
-        "--out".into(),
-        path_arg(&scan),
-    ];
-    argv.extend([
-        "--seed".into(),
-        args.seed.to_string(),
-        "--error-mm".into(),
-        sizes.error_mm.to_string(),
-        "--error-deg".into(),
-        sizes.error_deg.to_string(),
-    ]);
+    let mut argv = scan_argv(&plan, &scan, args.seed, sizes);
     argv.extend(threads.iter().cloned());
     stage(ctx, times, "scan (single grasp)", &argv)?;
     let calibration = single.join("calibration.json");

@@ -87,6 +87,12 @@ fn observe(spheres: &[Point3<f64>], poses: &[Pose], noise_px: f64) -> Vec<Holder
         .collect()
 }
 
+/// The default refinement of `frames` from the CAD spheres, on the paper's camera.
+fn refine_from_cad(cad: &[Point3<f64>], frames: &[HolderFrame]) -> HolderRefinement {
+    let camera = Camera::new(&Setup::paper());
+    refine_holder(&camera, cad, cad, frames, &HolderRefineOptions::default()).unwrap()
+}
+
 /// A simulated scan of a holder as built: its CAD and true spheres, true poses and views.
 struct AsBuiltScan {
     cad: Vec<Point3<f64>>,
@@ -123,14 +129,7 @@ fn a_holder_as_built_is_recovered_in_the_cad_gauge() {
     } = as_built_scan();
     check_support(&frames, &HolderRefineOptions::default()).unwrap();
     let camera = Camera::new(&Setup::paper());
-    let r = refine_holder(
-        &camera,
-        &cad,
-        &cad,
-        &frames,
-        &HolderRefineOptions::default(),
-    )
-    .unwrap();
+    let r = refine_from_cad(&cad, &frames);
     // The truth expressed in the frame the CAD model pins; the refined spheres and
     // poses must land there.
     let gauge = truth_in_cad_gauge(&cad, &built, &truth);
@@ -194,15 +193,7 @@ fn a_perfect_holder_is_left_unchanged_within_noise() {
     let cad = Holder::builtin().sphere_centres();
     let truth = circle(24, 20.0, 360.0);
     let frames = observe(&cad, &truth, 0.04);
-    let camera = Camera::new(&Setup::paper());
-    let r = refine_holder(
-        &camera,
-        &cad,
-        &cad,
-        &frames,
-        &HolderRefineOptions::default(),
-    )
-    .unwrap();
+    let r = refine_from_cad(&cad, &frames);
     let d = r.displacements_mm(&cad);
     eprintln!(
         "perfect holder: chi2/dof {:.2}, displacement median {:.2} µm, max {:.2} µm",
