@@ -615,6 +615,7 @@ fn position_mask(rel: __m256i, lanes: __m256i) -> u32 {
 /// one voxel on), or with neighbours sharing a position but no three (the even lanes and
 /// the odd lanes each spread apart).
 #[allow(clippy::large_enum_variant)] // lives in registers for one plane; boxing would cost
+#[derive(Clone, Copy)]
 enum Placement {
     Distinct([Spread; 2]),
     Split([Spread; 2], [Spread; 2]),
@@ -646,6 +647,13 @@ fn placement(rel: __m256i) -> Option<Placement> {
         pair(position_mask(rel, even)),
         pair(position_mask(rel, odd)),
     ))
+}
+
+/// Whether two lane vectors are equal in every lane.
+#[target_feature(enable = "avx2")]
+#[inline]
+fn same_lanes(x: __m256i, y: __m256i) -> bool {
+    _mm256_movemask_epi8(_mm256_cmpeq_epi32(x, y)) == -1
 }
 
 /// One row window's weights: `wa` at the lanes' positions plus `wb` one voxel on.
@@ -701,15 +709,26 @@ pub(super) unsafe fn back_rays(
     };
     // SAFETY: unaligned load from a local array of eight elements.
     let r_v = unsafe { _mm256_loadu_ps(r.as_ptr()) };
+    // The placement depends on the window positions alone, which neighbouring planes
+    // mostly share: it is rebuilt only where they change.
+    // (Lanes never sit at position -1, so the first plane always builds one.)
+    let mut cached_rel = _mm256_set1_epi32(-1);
+    let mut cached: Option<Placement> = None;
     for t in l.first..=l.last {
         if t < l.common_lo || t > l.common_hi {
             ray_by_ray(t);
             continue;
         }
         let (ia, ib, fa, fb) = coords(&l, t);
-        let Some((win, placement)) =
-            window(ia, ib, t, sd, sb).and_then(|w| placement(w.rel).map(|p| (w, p)))
-        else {
+        let Some(win) = window(ia, ib, t, sd, sb) else {
+            ray_by_ray(t);
+            continue;
+        };
+        if !same_lanes(cached_rel, win.rel) {
+            cached_rel = win.rel;
+            cached = placement(win.rel);
+        }
+        let Some(placement) = cached.as_ref() else {
             ray_by_ray(t);
             continue;
         };
@@ -728,8 +747,8 @@ pub(super) unsafe fn back_rays(
             _mm256_storeu_ps(at, _mm256_add_ps(_mm256_loadu_ps(at), v[1]));
         };
         if !win.any_up {
-            add_row(0, place(&placement, w00, w10));
-            add_row(1, place(&placement, w01, w11));
+            add_row(0, place(placement, w00, w10));
+            add_row(1, place(placement, w01, w11));
             continue;
         }
         let up = win.up;
@@ -751,7 +770,7 @@ pub(super) unsafe fn back_rays(
         );
         add_row(
             2,
-            place(&placement, _mm256_and_ps(up, w01), _mm256_and_ps(up, w11)),
+            place(placement, _mm256_and_ps(up, w01), _mm256_and_ps(up, w11)),
         );
     }
 }
