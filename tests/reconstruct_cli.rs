@@ -266,3 +266,60 @@ fn counts_scans_are_weighted_by_default_and_the_choice_is_recorded() {
         assert!((centre - 0.02).abs() < 0.004, "{weights}: centre {centre}");
     }
 }
+
+/// The default reconstruction's peak memory is what `robct reconstruct` estimates (the
+/// estimate its refusal of too-large volumes uses), and does not grow with threads.
+#[test]
+fn peak_memory_matches_the_estimate_and_not_the_thread_count() {
+    let dir = tempfile::tempdir().unwrap();
+    let calibration = write_scene(dir.path());
+    let out = dir.path().join("vol.raw");
+    let mut peaks = Vec::new();
+    for threads in ["1", "4"] {
+        // 160³ voxels: the solver's volumes (≈ 0.25 GB) dwarf the process's own memory.
+        let result = Command::new(env!("CARGO_BIN_EXE_robct"))
+            .args([
+                "reconstruct",
+                "--quiet",
+                "--iterations",
+                "2",
+                "--voxel-mm",
+                "0.2",
+            ])
+            .args(["--size", "160", "--threads", threads, "--calibration"])
+            .arg(&calibration)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&result.stderr);
+        assert!(result.status.success(), "{stderr}");
+        let sidecar: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.path().join("vol.json")).unwrap())
+                .unwrap();
+        assert_eq!(sidecar["method"], "tv", "{sidecar}");
+        let estimated = sidecar["memory_mb"]["estimated"].as_f64().unwrap();
+        let Some(peak) = sidecar["memory_mb"]["peak_resident"].as_f64() else {
+            eprintln!("SKIPPED: this system does not report peak resident memory");
+            return;
+        };
+        eprintln!("threads {threads}: estimated {estimated:.1} MB, peak {peak:.1} MB");
+        // The estimate counts the solver and projector; the process adds its code, the
+        // frames and thread stacks (a few tens of MB).
+        assert!(
+            peak <= estimated + 40.0,
+            "peak {peak} MB over estimate {estimated} MB"
+        );
+        assert!(
+            peak >= 0.8 * estimated,
+            "peak {peak} MB far under estimate {estimated} MB"
+        );
+        peaks.push(peak);
+    }
+    assert!(
+        peaks[1] <= 1.1 * peaks[0],
+        "4 threads {} MB vs 1 thread {} MB",
+        peaks[1],
+        peaks[0]
+    );
+}

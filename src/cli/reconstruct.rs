@@ -224,8 +224,14 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
     let setup = &binned_setup;
     let pixels = setup.detector.cols * setup.detector.rows;
     let rows = setup.detector.rows * frames.len();
-    let needed =
-        recon::memory_needed_bytes(&grid, pixels * frames.len(), rows, solver, use_weights);
+    let needed = recon::memory_needed_bytes(
+        &grid,
+        pixels * frames.len(),
+        rows,
+        solver,
+        use_weights,
+        solver_options.gamma > 0.0,
+    );
     if let Some(available) = crate::io::available_memory_bytes() {
         if needed > available {
             bail!(
@@ -324,7 +330,8 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
             })
             .with_context(|| format!("cannot replace {}", old.display()))?;
     }
-    let sidecar = write_choice(&args.out, &result.choice, use_weights, seconds)?;
+    let memory = (needed, crate::io::peak_resident_bytes());
+    let sidecar = write_choice(&args.out, &result.choice, use_weights, seconds, memory)?;
     crate::io::mhd::write_volume(&args.out, &result.volume)?;
     let previews = crate::io::png::write_slice_previews(&args.out, &result.volume, None)?;
     let iterations = result.history.last().map_or(0, |last| last.iteration);
@@ -557,7 +564,9 @@ fn write_choice(
     choice: &recon::Choice,
     weighted: bool,
     seconds: f64,
+    (estimated_bytes, peak_bytes): (u128, Option<u128>),
 ) -> anyhow::Result<PathBuf> {
+    let mb = |bytes: u128| bytes as f64 / (1u64 << 20) as f64;
     let path = out.with_extension("json");
     let parameters: serde_json::Map<String, serde_json::Value> = choice
         .parameters
@@ -570,6 +579,8 @@ fn write_choice(
         "weights": if weighted { "counts" } else { "none" },
         "reasons": choice.reasons,
         "seconds": seconds,
+        // What the refusal check estimated, and what the process held at its peak.
+        "memory_mb": {"estimated": mb(estimated_bytes), "peak_resident": peak_bytes.map(mb)},
     });
     crate::io::write_json(&path, &json)?;
     Ok(path)

@@ -23,3 +23,12 @@ pub fn available_memory_bytes() -> Option<u128> {
     let kb: u128 = line.split_whitespace().nth(1)?.parse().ok()?;
     Some(kb * 1024)
 }
+
+/// This process's peak resident memory so far (VmHWM in /proc/self/status), bytes; `None`
+/// where the system does not say.
+pub fn peak_resident_bytes() -> Option<u128> {
+    let text = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = text.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: u128 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}

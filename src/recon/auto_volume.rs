@@ -161,6 +161,8 @@ pub fn plan_volume(
                 request.solver,
                 // The counts' weights, which the iterative solvers use by default.
                 true,
+                // The request does not say whether CG gets a gradient term: count it.
+                true,
             ),
         })
     };

@@ -366,6 +366,7 @@ pub fn paper_estimate(measured_frames: usize, simd: Option<SimdPath>) -> Result<
             setup.detector.rows * FRAMES,
             SolverKind::ConjugateGradient,
             false,
+            false,
         ),
         peak_memory_default_bytes: memory_needed_bytes(
             &grid,
@@ -373,6 +374,7 @@ pub fn paper_estimate(measured_frames: usize, simd: Option<SimdPath>) -> Result<
             setup.detector.rows * FRAMES,
             SolverKind::default(),
             true,
+            false,
         ),
     })
 }

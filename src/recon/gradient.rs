@@ -22,26 +22,10 @@ pub fn gradient(shape: [usize; 3], x: &[f32], out: &mut [f32]) {
         .zip(gz.par_chunks_mut(slice))
         .enumerate()
         .for_each(|(k, ((gx, gy), gz))| {
-            let base = k * slice;
             for j in 0..ny {
                 for i in 0..nx {
                     let at = j * nx + i;
-                    let v = x[base + at];
-                    gx[at] = if i + 1 < nx {
-                        x[base + at + 1] - v
-                    } else {
-                        0.0
-                    };
-                    gy[at] = if j + 1 < ny {
-                        x[base + at + nx] - v
-                    } else {
-                        0.0
-                    };
-                    gz[at] = if k + 1 < nz {
-                        x[base + at + slice] - v
-                    } else {
-                        0.0
-                    };
+                    [gx[at], gy[at], gz[at]] = gradient_at(shape, x, i, j, k);
                 }
             }
         });
@@ -49,11 +33,22 @@ pub fn gradient(shape: [usize; 3], x: &[f32], out: &mut [f32]) {
 
 /// `out = Dᵀ g` for `g` laid out as [`gradient`] writes it.
 pub fn gradient_adjoint(shape: [usize; 3], g: &[f32], out: &mut [f32]) {
+    adjoint_by(shape, out, |q| g[q], |_, value, _| value);
+}
+
+/// `out[p] = finish(p, (Dᵀ g)_p, out[p])` with `g` read through `g(index)` in the layout
+/// [`gradient`] writes, so that a caller can take Dᵀ of a combination of fields, and
+/// combine the result with what `out` holds, without forming either in memory.
+pub(crate) fn adjoint_by(
+    shape: [usize; 3],
+    out: &mut [f32],
+    g: impl Fn(usize) -> f32 + Sync,
+    finish: impl Fn(usize, f32, f32) -> f32 + Sync,
+) {
     let [nx, ny, nz] = shape;
     let n = out.len();
     let slice = nx * ny;
-    let (gx, rest) = g.split_at(n);
-    let (gy, gz) = rest.split_at(n);
+    let (gx, gy, gz) = (|p| g(p), |p| g(n + p), |p| g(2 * n + p));
     out.par_chunks_mut(slice).enumerate().for_each(|(k, out)| {
         let base = k * slice;
         for j in 0..ny {
@@ -64,64 +59,96 @@ pub fn gradient_adjoint(shape: [usize; 3], g: &[f32], out: &mut [f32]) {
                 // (none leaves the volume), so any g is accepted.
                 let mut v = 0.0;
                 if i + 1 < nx {
-                    v -= gx[p];
+                    v -= gx(p);
                 }
                 if j + 1 < ny {
-                    v -= gy[p];
+                    v -= gy(p);
                 }
                 if k + 1 < nz {
-                    v -= gz[p];
+                    v -= gz(p);
                 }
                 if i > 0 {
-                    v += gx[p - 1];
+                    v += gx(p - 1);
                 }
                 if j > 0 {
-                    v += gy[p - nx];
+                    v += gy(p - nx);
                 }
                 if k > 0 {
-                    v += gz[p - slice];
+                    v += gz(p - slice);
                 }
-                out[at] = v;
+                out[at] = finish(p, v, out[at]);
             }
         }
     });
 }
 
-/// `out = DᵀD x`, the (negative, Neumann) 7-point Laplacian, without forming `D x`.
-pub fn laplacian(shape: [usize; 3], x: &[f32], out: &mut [f32]) {
+/// The forward differences of `x` at voxel (i, j, k), as [`gradient`] writes them.
+#[inline]
+pub(crate) fn gradient_at(shape: [usize; 3], x: &[f32], i: usize, j: usize, k: usize) -> [f32; 3] {
     let [nx, ny, nz] = shape;
     let slice = nx * ny;
-    out.par_chunks_mut(slice).enumerate().for_each(|(k, out)| {
-        let base = k * slice;
-        for j in 0..ny {
-            for i in 0..nx {
-                let at = j * nx + i;
-                let p = base + at;
-                let v = x[p];
-                let mut sum = 0.0;
-                let mut neighbour = |q: usize| sum += v - x[q];
-                if i > 0 {
-                    neighbour(p - 1);
+    let p = k * slice + j * nx + i;
+    let v = x[p];
+    [
+        if i + 1 < nx { x[p + 1] - v } else { 0.0 },
+        if j + 1 < ny { x[p + nx] - v } else { 0.0 },
+        if k + 1 < nz { x[p + slice] - v } else { 0.0 },
+    ]
+}
+
+/// `(DᵀD x)` at voxel (i, j, k), as [`laplacian`] computes it.
+#[inline]
+pub(crate) fn laplacian_at(shape: [usize; 3], x: &[f32], i: usize, j: usize, k: usize) -> f32 {
+    let [nx, ny, nz] = shape;
+    let slice = nx * ny;
+    let p = k * slice + j * nx + i;
+    let v = x[p];
+    let mut sum = 0.0;
+    let mut neighbour = |q: usize| sum += v - x[q];
+    if i > 0 {
+        neighbour(p - 1);
+    }
+    if i + 1 < nx {
+        neighbour(p + 1);
+    }
+    if j > 0 {
+        neighbour(p - nx);
+    }
+    if j + 1 < ny {
+        neighbour(p + nx);
+    }
+    if k > 0 {
+        neighbour(p - slice);
+    }
+    if k + 1 < nz {
+        neighbour(p + slice);
+    }
+    sum
+}
+
+/// The factor by which isotropic shrinkage by `threshold` scales the vector (a, b, c).
+#[inline]
+pub(crate) fn shrink_factor(a: f32, b: f32, c: f32, threshold: f32) -> f32 {
+    let norm = (a * a + b * b + c * c).sqrt();
+    if norm > threshold {
+        1.0 - threshold / norm
+    } else {
+        0.0
+    }
+}
+
+/// `out = DᵀD x`, the (negative, Neumann) 7-point Laplacian, without forming `D x`.
+pub fn laplacian(shape: [usize; 3], x: &[f32], out: &mut [f32]) {
+    let [nx, ny, _] = shape;
+    out.par_chunks_mut(nx * ny)
+        .enumerate()
+        .for_each(|(k, out)| {
+            for j in 0..ny {
+                for i in 0..nx {
+                    out[j * nx + i] = laplacian_at(shape, x, i, j, k);
                 }
-                if i + 1 < nx {
-                    neighbour(p + 1);
-                }
-                if j > 0 {
-                    neighbour(p - nx);
-                }
-                if j + 1 < ny {
-                    neighbour(p + nx);
-                }
-                if k > 0 {
-                    neighbour(p - slice);
-                }
-                if k + 1 < nz {
-                    neighbour(p + slice);
-                }
-                out[at] = sum;
             }
-        }
-    });
+        });
 }
 
 /// Isotropic shrinkage in place: each voxel's gradient vector `(gx, gy, gz)` is shortened
@@ -135,12 +162,7 @@ pub fn shrink_isotropic(g: &mut [f32], threshold: f32) {
         .zip(gz.par_chunks_mut(1 << 14))
         .for_each(|((gx, gy), gz)| {
             for ((a, b), c) in gx.iter_mut().zip(gy.iter_mut()).zip(gz.iter_mut()) {
-                let norm = (*a * *a + *b * *b + *c * *c).sqrt();
-                let factor = if norm > threshold {
-                    1.0 - threshold / norm
-                } else {
-                    0.0
-                };
+                let factor = shrink_factor(*a, *b, *c, threshold);
                 *a *= factor;
                 *b *= factor;
                 *c *= factor;

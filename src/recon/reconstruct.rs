@@ -421,22 +421,25 @@ fn tv_solve(
 /// of the `detector_rows` of all frames), and `k` projection-sized vectors (the data plus
 /// the solver's own, and with `weighted` the weights and their square roots):
 /// `4 · (v n_x n_y n_z + 2 (n_x + 2)(n_y + 2)(n_z + 2) + k · pixels) + 24 · rows` bytes,
-/// (v, k) = (5, 3) for CG (x, s, p and, for γ, DᵀDp, DᵀDx; the data, r, q), (3, 4)
-/// projected gradient (x, d, trial; the data, r, q, scratch), (19, 5) TV (x, AᵀWb,
-/// AᵀWAx, rhs, r, p, AᵀWAp, Hp; z, u and Dx of three components each; y, v; the data,
-/// W½b, W½Ax, q, W½Ap), (1, 2) FDK (which takes no weights); k + 2 with `weighted`.
+/// (v, k) = (3, 3) for CG (x, s, p; the data, r, q), (5, 3) with the gradient term γ
+/// (`gradient_term`: DᵀDp and DᵀDx besides), (3, 4) projected gradient (x, d, trial; the
+/// data, r, q, scratch), (14, 4) TV (x, AᵀWb, AᵀWAx, rhs, r, p, AᵀWAp; z and u of three
+/// components each; v; the data, W½Ax, q, W½Ap), (1, 2) FDK (which takes no weights);
+/// k + 2 with `weighted`.
 pub fn memory_needed_bytes(
     grid: &VolumeGrid,
     projection_values: usize,
     detector_rows: usize,
     solver: SolverKind,
     weighted: bool,
+    gradient_term: bool,
 ) -> u128 {
     let projection = projection_values as u128 * 4;
     let (volume_vectors, range_vectors) = match solver {
-        SolverKind::ConjugateGradient => (5, 3),
+        SolverKind::ConjugateGradient if gradient_term => (5, 3),
+        SolverKind::ConjugateGradient => (3, 3),
         SolverKind::NonNegative => (3, 4),
-        SolverKind::TotalVariation => (19, 5),
+        SolverKind::TotalVariation => (14, 4),
         SolverKind::Fdk => (1, 2),
     };
     let weight_vectors = if weighted && solver != SolverKind::Fdk {

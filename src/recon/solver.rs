@@ -75,30 +75,37 @@ pub struct Solution {
 pub(super) const CHUNK: usize = 1 << 15;
 
 pub(super) fn dot(a: &[f32], b: &[f32]) -> f64 {
+    assert_eq!(a.len(), b.len(), "dot: lengths");
+    dot_by(a, |i| b[i])
+}
+
+/// `Σ a_i b(i)` with the same chunks and order as [`dot`], for a `b` computed on the fly.
+pub(super) fn dot_by(a: &[f32], b: impl Fn(usize) -> f32 + Sync) -> f64 {
     let partials: Vec<f64> = a
         .par_chunks(CHUNK)
-        .zip(b.par_chunks(CHUNK))
-        .map(|(x, y)| chunk_dot(x, y))
+        .enumerate()
+        .map(|(c, x)| chunk_dot(x, |i| b(c * CHUNK + i)))
         .collect();
     partials.iter().sum()
 }
 
 /// The f64 dot product of one chunk, over eight interleaved partial sums (independent
 /// additions pipeline and vectorise; the order is fixed, so the result is too).
-fn chunk_dot(x: &[f32], y: &[f32]) -> f64 {
+fn chunk_dot(x: &[f32], y: impl Fn(usize) -> f32) -> f64 {
     let mut acc = [0.0f64; 8];
     let mut xs = x.chunks_exact(8);
-    let mut ys = y.chunks_exact(8);
-    for (x8, y8) in (&mut xs).zip(&mut ys) {
+    let mut base = 0;
+    for x8 in &mut xs {
         for i in 0..8 {
-            acc[i] += x8[i] as f64 * y8[i] as f64;
+            acc[i] += x8[i] as f64 * y(base + i) as f64;
         }
+        base += 8;
     }
     let tail: f64 = xs
         .remainder()
         .iter()
-        .zip(ys.remainder())
-        .map(|(&p, &q)| p as f64 * q as f64)
+        .enumerate()
+        .map(|(i, &p)| p as f64 * y(base + i) as f64)
         .sum();
     ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7])) + tail
 }
@@ -113,6 +120,16 @@ pub(super) fn axpy(alpha: f64, x: &[f32], y: &mut [f32]) {
     y.par_chunks_mut(CHUNK)
         .zip(x.par_chunks(CHUNK))
         .for_each(|(y, x)| y.iter_mut().zip(x).for_each(|(y, &x)| *y += alpha * x));
+}
+
+/// `y_i += alpha * x(i)`, as [`axpy`] for an `x` computed on the fly.
+pub(super) fn axpy_by(alpha: f64, x: impl Fn(usize) -> f32 + Sync, y: &mut [f32]) {
+    let alpha = alpha as f32;
+    y.par_chunks_mut(CHUNK).enumerate().for_each(|(c, y)| {
+        for (i, y) in y.iter_mut().enumerate() {
+            *y += alpha * x(c * CHUNK + i);
+        }
+    });
 }
 
 /// `y = x + beta * y`.

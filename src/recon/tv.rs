@@ -13,8 +13,8 @@
 //! forward and one back projection, like a CGLS iteration, and the data misfit is known at
 //! every step without another projection.
 
-use super::gradient::{gradient, gradient_adjoint, laplacian, shrink_isotropic};
-use super::solver::{axpy, dot, norm2, prepare, scale, xpby, CHUNK};
+use super::gradient::{adjoint_by, gradient, gradient_at, laplacian, laplacian_at, shrink_factor};
+use super::solver::{axpy, axpy_by, dot_by, norm2, prepare, scale, xpby, CHUNK};
 use super::{IterationReport, LinearOperator, Solution, SolverOptions};
 use crate::error::{Error, Result};
 use rayon::prelude::*;
@@ -49,95 +49,115 @@ fn check(options: &TvOptions) -> Result<()> {
     Ok(())
 }
 
-/// `out = max(a + b, 0)`, the projection onto the non-negative orthant.
-fn project_non_negative(a: &[f32], b: &[f32], out: &mut [f32]) {
-    out.par_chunks_mut(CHUNK)
-        .zip(a.par_chunks(CHUNK).zip(b.par_chunks(CHUNK)))
-        .for_each(|(o, (a, b))| {
-            for ((o, &a), &b) in o.iter_mut().zip(a).zip(b) {
-                *o = (a + b).max(0.0);
-            }
-        });
-}
-
-/// `out = a − b`.
-fn difference(a: &[f32], b: &[f32], out: &mut [f32]) {
-    out.par_chunks_mut(CHUNK)
-        .zip(a.par_chunks(CHUNK).zip(b.par_chunks(CHUNK)))
-        .for_each(|(o, (a, b))| {
-            for ((o, &a), &b) in o.iter_mut().zip(a).zip(b) {
-                *o = a - b;
-            }
-        });
-}
-
-/// The ADMM state besides x: the splits, their duals and scratch of the same shapes.
+/// The ADMM state besides x: the TV split z, the duals u (of z) and v (of the
+/// non-negativity split y). Neither y nor Dx is stored: each update computes them voxel by
+/// voxel and leaves `y − v` in the caller's right-hand side buffer, which is all the next
+/// x update needs of them, and the solution y is formed once at the end.
 struct Splits {
     z: Vec<f32>,
     u: Vec<f32>,
-    dx: Vec<f32>,
-    y: Vec<f32>,
     v: Vec<f32>,
 }
 
 impl Splits {
-    fn new(shape: [usize; 3], x: &[f32]) -> Splits {
+    /// z = Dx, u = v = 0, and `y − v` (with y = max(x, 0)) into `rhs`.
+    fn new(shape: [usize; 3], x: &[f32], rhs: &mut [f32]) -> Splits {
         let n = x.len();
         let mut z = vec![0.0f32; 3 * n];
         gradient(shape, x, &mut z);
-        let zeros = vec![0.0f32; n];
-        let mut y = vec![0.0f32; n];
-        project_non_negative(x, &zeros, &mut y);
+        let v = vec![0.0f32; n];
+        rhs.par_chunks_mut(CHUNK)
+            .zip(x.par_chunks(CHUNK).zip(v.par_chunks(CHUNK)))
+            .for_each(|(o, (x, v))| {
+                for ((o, &x), &v) in o.iter_mut().zip(x).zip(v) {
+                    *o = (x + v).max(0.0) - v;
+                }
+            });
         Splits {
-            dx: z.clone(),
             z,
             u: vec![0.0; 3 * n],
-            y,
-            v: zeros,
+            v,
         }
     }
 
-    /// `rhs = AᵀWb + ρ Dᵀ(z − u) + ρ (y − v)`.
-    fn right_hand_side(&mut self, shape: [usize; 3], atb: &[f32], rho: f64, rhs: &mut [f32]) {
-        difference(&self.z, &self.u, &mut self.dx);
-        gradient_adjoint(shape, &self.dx, rhs);
-        let mut yv = vec![0.0f32; rhs.len()];
-        difference(&self.y, &self.v, &mut yv);
-        axpy(1.0, &yv, rhs);
-        xpby(atb, rho, rhs);
+    /// `rhs = AᵀWb + ρ Dᵀ(z − u) + ρ (y − v)`, with `rhs` holding `y − v` on entry.
+    fn right_hand_side(&self, shape: [usize; 3], atb: &[f32], rho: f64, rhs: &mut [f32]) {
+        let rho = rho as f32;
+        let (z, u) = (&self.z, &self.u);
+        adjoint_by(
+            shape,
+            rhs,
+            |q| z[q] - u[q],
+            |p, dt, y_minus_v| atb[p] + rho * (dt + y_minus_v),
+        );
     }
 
-    /// The z, y and dual updates after an x update.
-    fn update(&mut self, shape: [usize; 3], x: &[f32], threshold: f32) {
-        gradient(shape, x, &mut self.dx);
-        // z = shrink(Dx + u); u += Dx − z.
-        self.z
-            .par_chunks_mut(CHUNK)
-            .zip(self.dx.par_chunks(CHUNK).zip(self.u.par_chunks(CHUNK)))
-            .for_each(|(z, (d, u))| {
-                for ((z, &d), &u) in z.iter_mut().zip(d).zip(u) {
-                    *z = d + u;
+    /// The z, u and v updates after an x update, voxel by voxel:
+    /// z = shrink(Dx + u), u += Dx − z; y = max(x + v, 0), v += x − y; `y − v` into `rhs`.
+    fn update(&mut self, shape: [usize; 3], x: &[f32], threshold: f32, rhs: &mut [f32]) {
+        let [nx, ny, _] = shape;
+        let n = x.len();
+        let slice = nx * ny;
+        let (zx, rest) = self.z.split_at_mut(n);
+        let (zy, zz) = rest.split_at_mut(n);
+        let (ux, rest) = self.u.split_at_mut(n);
+        let (uy, uz) = rest.split_at_mut(n);
+        let z = zx
+            .par_chunks_mut(slice)
+            .zip(zy.par_chunks_mut(slice))
+            .zip(zz.par_chunks_mut(slice));
+        let u = ux
+            .par_chunks_mut(slice)
+            .zip(uy.par_chunks_mut(slice))
+            .zip(uz.par_chunks_mut(slice));
+        z.zip(u)
+            .enumerate()
+            .for_each(|(k, (((zx, zy), zz), ((ux, uy), uz)))| {
+                for j in 0..ny {
+                    for i in 0..nx {
+                        let at = j * nx + i;
+                        let d = gradient_at(shape, x, i, j, k);
+                        let w = [d[0] + ux[at], d[1] + uy[at], d[2] + uz[at]];
+                        let factor = shrink_factor(w[0], w[1], w[2], threshold);
+                        let s = [w[0] * factor, w[1] * factor, w[2] * factor];
+                        [zx[at], zy[at], zz[at]] = s;
+                        ux[at] += d[0] - s[0];
+                        uy[at] += d[1] - s[1];
+                        uz[at] += d[2] - s[2];
+                    }
                 }
             });
-        shrink_isotropic(&mut self.z, threshold);
-        self.u
-            .par_chunks_mut(CHUNK)
-            .zip(self.dx.par_chunks(CHUNK).zip(self.z.par_chunks(CHUNK)))
-            .for_each(|(u, (d, z))| {
-                for ((u, &d), &z) in u.iter_mut().zip(d).zip(z) {
-                    *u += d - z;
-                }
-            });
-        project_non_negative(x, &self.v, &mut self.y);
-        self.v
-            .par_chunks_mut(CHUNK)
-            .zip(x.par_chunks(CHUNK).zip(self.y.par_chunks(CHUNK)))
-            .for_each(|(v, (x, y))| {
-                for ((v, &x), &y) in v.iter_mut().zip(x).zip(y) {
+        rhs.par_chunks_mut(CHUNK)
+            .zip(x.par_chunks(CHUNK).zip(self.v.par_chunks_mut(CHUNK)))
+            .for_each(|(o, (x, v))| {
+                for ((o, &x), v) in o.iter_mut().zip(x).zip(v) {
+                    let y = (x + *v).max(0.0);
                     *v += x - y;
+                    *o = y - *v;
                 }
             });
     }
+
+    /// The non-negative split y = max(x + v, 0) into `out`, as the next update would
+    /// form it: the solution.
+    fn solution(&self, x: &[f32], out: &mut [f32]) {
+        out.par_chunks_mut(CHUNK)
+            .zip(x.par_chunks(CHUNK).zip(self.v.par_chunks(CHUNK)))
+            .for_each(|(o, (x, v))| {
+                for ((o, &x), &v) in o.iter_mut().zip(x).zip(v) {
+                    *o = (x + v).max(0.0);
+                }
+            });
+    }
+}
+
+/// `(AᵀWA + ρ (DᵀD + I)) p` at voxel `index`, from `atap` = AᵀWA p, computed where it is
+/// used instead of stored (the same arithmetic as forming it whole).
+#[inline]
+fn normal_at(shape: [usize; 3], p: &[f32], atap: &[f32], rho: f32, index: usize) -> f32 {
+    let [nx, ny, _] = shape;
+    let (i, j, k) = (index % nx, (index / nx) % ny, index / (nx * ny));
+    atap[index] + rho * (laplacian_at(shape, p, i, j, k) + p[index])
 }
 
 /// TV-regularised, non-negative weighted least squares by ADMM, from `start` (x = 0 when
@@ -173,16 +193,13 @@ pub fn total_variation<A: LinearOperator>(
             x.len()
         )));
     }
-    // Weighted data w = W^½ b and the weighted projection of x, W^½ A x.
-    let mut wb = b.to_vec();
-    scale(&mut wb, root_w);
-    let b_norm = norm2(&wb).sqrt();
+    // W^½ A x, carried along the CG updates; q is the scratch of every projection.
     let mut ax = vec![0.0f32; b.len()];
-    let mut q = vec![0.0f32; b.len()];
-    let mut wap = vec![0.0f32; b.len()];
+    let mut q = b.to_vec();
+    scale(&mut q, root_w);
+    let b_norm = norm2(&q).sqrt();
     // AᵀWb and AᵀWA x.
     let mut atb = vec![0.0f32; n];
-    q.copy_from_slice(&wb);
     scale(&mut q, root_w);
     op.adjoint(&q, &mut atb);
     let mut atax = vec![0.0f32; n];
@@ -193,13 +210,15 @@ pub fn total_variation<A: LinearOperator>(
         scale(&mut q, root_w);
         op.adjoint(&q, &mut atax);
     }
+    // ‖W^½ b − W^½ A x‖, with W^½ b formed where it is read.
+    let weighted_data = |i: usize| root_w.map_or(b[i], |w| b[i] * w[i]);
     let misfit = |ax: &[f32]| {
         let mut s = 0.0;
-        for (a, b) in ax.chunks(CHUNK).zip(wb.chunks(CHUNK)) {
+        for (c, a) in ax.chunks(CHUNK).enumerate() {
             s += a
                 .iter()
-                .zip(b)
-                .map(|(&a, &b)| (b as f64 - a as f64).powi(2))
+                .enumerate()
+                .map(|(i, &a)| (weighted_data(c * CHUNK + i) as f64 - a as f64).powi(2))
                 .sum::<f64>();
         }
         s.sqrt()
@@ -217,15 +236,22 @@ pub fn total_variation<A: LinearOperator>(
     let mut history = vec![report0];
     on_iteration(&report0);
 
-    let mut splits = Splits::new(shape, &x);
-    let threshold = (options.mu / rho) as f32;
     let mut rhs = vec![0.0f32; n];
+    let mut splits = Splits::new(shape, &x, &mut rhs);
+    let threshold = (options.mu / rho) as f32;
+    let rho_f32 = rho as f32;
+    // W^½ A p, for the update of W^½ A x.
+    let mut wap = vec![0.0f32; b.len()];
     let mut r = vec![0.0f32; n];
     let mut p = vec![0.0f32; n];
     let mut atap = vec![0.0f32; n];
-    let mut hp = vec![0.0f32; n];
     let mut steps = 0;
+    let mut first = true;
     while steps < options.iterations {
+        if !first {
+            splits.update(shape, &x, threshold, &mut rhs);
+        }
+        first = false;
         splits.right_hand_side(shape, &atb, rho, &mut rhs);
         let rhs_norm = norm2(&rhs).sqrt();
         // r = rhs − (AᵀWA x + ρ (DᵀD + I) x)
@@ -245,18 +271,16 @@ pub fn total_variation<A: LinearOperator>(
             wap.copy_from_slice(&q);
             scale(&mut q, root_w);
             op.adjoint(&q, &mut atap);
-            laplacian(shape, &p, &mut hp);
-            axpy(1.0, &p, &mut hp);
-            xpby(&atap, rho, &mut hp);
-            let php = dot(&p, &hp);
+            let hp = |i: usize| normal_at(shape, &p, &atap, rho_f32, i);
+            let php = dot_by(&p, hp);
             if php <= 0.0 {
                 break;
             }
             let alpha = rr / php;
+            axpy_by(-alpha, hp, &mut r);
             axpy(alpha, &p, &mut x);
             axpy(alpha, &atap, &mut atax);
             axpy(alpha, &wap, &mut ax);
-            axpy(-alpha, &hp, &mut r);
             let rr_new = norm2(&r);
             xpby(&r, rr_new / rr, &mut p);
             rr = rr_new;
@@ -275,14 +299,15 @@ pub fn total_variation<A: LinearOperator>(
             history.push(report);
             on_iteration(&report);
         }
-        splits.update(shape, &x, threshold);
         if steps == steps_before {
             // The inner system is solved exactly (or is singular along p): nothing moves.
             break;
         }
     }
+    // The solution is the split y the update after the last x update would form.
+    splits.solution(&x, &mut p);
     Ok(Solution {
-        x: splits.y,
+        x: p,
         history,
         converged: false,
     })

@@ -755,7 +755,7 @@ pub(super) unsafe fn back_rays(
         add_row(
             0,
             place(
-                &placement,
+                placement,
                 _mm256_andnot_ps(up, w00),
                 _mm256_andnot_ps(up, w10),
             ),
@@ -763,7 +763,7 @@ pub(super) unsafe fn back_rays(
         add_row(
             1,
             place(
-                &placement,
+                placement,
                 _mm256_blendv_ps(w01, w00, up),
                 _mm256_blendv_ps(w11, w10, up),
             ),
