@@ -3,7 +3,8 @@
 //! reconstruction with the calibrated poses.
 //!
 //! Layers: [`geometry`] and `io` at the bottom; `recon`, [`robot`], [`holder`], `sim`,
-//! `calib` on top of them; [`cli`] turns command-line arguments into calls.
+//! `calib` on top of them; [`scenes`] (simulated calibration scenes for tests and benches)
+//! joins `sim` and `calib`; [`cli`] turns command-line arguments into calls.
 
 pub mod calib;
 pub mod cli;
@@ -17,6 +18,7 @@ pub mod io;
 pub mod progress;
 pub mod recon;
 pub mod robot;
+pub mod scenes;
 pub mod sim;
 
 pub use error::{Error, Result};

@@ -8,13 +8,13 @@ use super::as_built::{refine_scan_holder, AsBuilt};
 use super::frame::{detect_frame, fit_detections, FrameOptions};
 use super::holder_refine::HolderRefineOptions;
 use super::refine::ScanFrameFit;
-use super::scenes::{
-    nominal_poses, render_frame, render_frame_with, SceneFrame, SceneSpec, SceneTrajectory,
-};
 use super::score::{interior_grid, pose_error, quantile, raw_and_aligned_um, truth_in_cad_gauge};
 use super::{Camera, Cost, Detections, FrameFit, HolderModel};
 use crate::geometry::{Pose, Setup};
 use crate::holder::Holder;
+use crate::scenes::{
+    nominal_poses, render_frame, render_frame_with, SceneFrame, SceneSpec, SceneTrajectory,
+};
 use crate::sim::{AnalyticPhantom, RenderOptions, Renderer, Sample};
 use rayon::prelude::*;
 use std::time::Instant;

@@ -660,8 +660,8 @@ fn icp(
 #[cfg(test)]
 mod tests {
     use crate::calib::frame::FrameOptions;
-    use crate::calib::scenes::{run_scene, SceneResult, SceneSpec, SceneTrajectory};
     use crate::calib::Cost;
+    use crate::scenes::{run_scene, SceneResult, SceneSpec, SceneTrajectory};
 
     #[test]
     fn default_circular_scan_meets_targets() {

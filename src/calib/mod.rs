@@ -35,6 +35,5 @@ pub use refine::{
     ScanFrameFit,
 };
 pub use scan::{calibrate_scan, FittedFrame, FrameResult, ScanCalibration};
-pub mod scenes;
 #[cfg(test)]
 pub(crate) mod synthetic;

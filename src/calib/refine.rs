@@ -692,8 +692,8 @@ mod tests {
     /// says, calibrated per frame with the setup, then jointly: median pose errors (µm)
     /// per frame and after the refit, and the refined sdd.
     fn simulated_scan(sdd_error_mm: f64) -> (f64, f64, f64) {
-        use crate::calib::scenes::{nominal_poses, render_frame, SceneSpec};
         use crate::calib::{calibrate_frame, FrameOptions};
+        use crate::scenes::{nominal_poses, render_frame, SceneSpec};
         let spec = SceneSpec::default_circular(24);
         let nominal = Setup::paper();
         let truth = shifted(&nominal, [0.0, 0.0], sdd_error_mm);

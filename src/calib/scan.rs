@@ -562,9 +562,9 @@ fn report_alone(setup: &Setup, r: &Refinement, ok_frames: usize, quiet: bool) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::calib::scenes::{nominal_poses as scene_poses, render_frame, SceneSpec};
     use crate::io::manifest::{HolderRef, ScanFrame, ScanManifest};
     use crate::io::tiff::write_tiff_f32;
+    use crate::scenes::{nominal_poses as scene_poses, render_frame, SceneSpec};
 
     /// The library entry point without the CLI: three rendered frames and one missing
     /// calibrate to the truth, the missing one is kept as unreadable with its reason, and

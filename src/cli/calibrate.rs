@@ -440,11 +440,11 @@ fn write_overlay(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::calib::scenes::{nominal_poses, render_frame, SceneSpec};
     use crate::geometry::Image;
     use crate::geometry::Setup;
     use crate::io::manifest::{LoadedCalibration, ScanFrame, ScanManifest};
     use crate::io::tiff::write_tiff_f32;
+    use crate::scenes::{nominal_poses, render_frame, SceneSpec};
 
     fn args(scan: &Path, out: &Path) -> CalibrateArgs {
         CalibrateArgs {

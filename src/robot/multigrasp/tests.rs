@@ -1,5 +1,4 @@
 use super::*;
-use crate::calib::scenes::{render_frame, SceneSpec};
 use crate::calib::score::{interior_grid, pose_error};
 use crate::calib::{calibrate_frame, FrameOptions};
 use crate::calib::{Camera, HolderModel};
@@ -10,6 +9,7 @@ use crate::robot::occlusion::BeamCone;
 use crate::robot::planner::Segment;
 use crate::robot::trajectory::view_pose;
 use crate::robot::{JointVector, RobotModel};
+use crate::scenes::{render_frame, SceneSpec};
 use nalgebra::{Isometry3, Vector3};
 use std::sync::OnceLock;
 

@@ -1,10 +1,12 @@
-//! Simulated scenes for calibration tests and benchmarks: the sim renderer (holder spheres, PLA tube,
-//! walnut), Poisson counts with flat and dark, robot placement errors.
+//! Simulated calibration scenes: the scaffolding of the calibration tests and of `robct
+//! bench`, kept out of the library's layers because it joins two of them — `sim` renders
+//! the frames (holder spheres, PLA tube, walnut; Poisson counts with flat and dark; robot
+//! placement errors), `calib` calibrates and scores them. No subcommand's result but the
+//! benchmark's depends on it.
 
-use super::camera::{increment, Camera};
-use super::frame::{calibrate_frame, FrameOptions};
-use super::score::{interior_grid, pose_error, quantile};
-use super::{Detections, FrameFit, HolderModel};
+use crate::calib::camera::{increment, Camera};
+use crate::calib::score::{interior_grid, pose_error, quantile};
+use crate::calib::{calibrate_frame, Detections, FrameFit, FrameOptions, HolderModel};
 use crate::geometry::Image;
 use crate::geometry::{Pose, Setup};
 use crate::holder::Holder;
