@@ -13,7 +13,7 @@ use super::render::{RenderOptions, Renderer};
 use super::Sample;
 use crate::error::{Error, Result};
 use crate::geometry::Image;
-use crate::geometry::{Pose, Setup};
+use crate::geometry::{Detector, Pose, Setup};
 use crate::holder::Holder;
 use crate::io::manifest::{HolderRef, ScanFrame, ScanManifest, TruthHolder, TRUTH_HOLDER_KEY};
 use crate::io::staging::StagingDir;
@@ -153,41 +153,15 @@ pub fn simulate_scan(
     force: bool,
     progress: &ProgressBar,
 ) -> Result<ScanOutput> {
-    if frames.is_empty() {
-        return Err(Error::invalid("a scan needs at least one frame"));
-    }
-    spec.exposure.validate()?;
-    spec.setup.validate("setup")?;
-    if !(spec.holder_error_mm >= 0.0 && spec.holder_error_mm.is_finite()) {
-        return Err(Error::invalid(format!(
-            "holder error {} mm must be a finite value ≥ 0",
-            spec.holder_error_mm
-        )));
-    }
+    check_spec(spec, frames)?;
     let as_built = spec
         .holder
         .perturbed(spec.holder_error_mm, spec.holder_seed.unwrap_or(spec.seed))?;
     let renderer = Renderer::new(Some(&as_built), spec.sample.clone(), spec.render)?;
-    let nominal: Vec<Pose> = frames.iter().map(|f| f.pose).collect();
     let true_poses = true_poses_of(spec, frames)?;
-    for (i, (nom, tru)) in nominal.iter().zip(&true_poses).enumerate() {
-        renderer
-            .check_pose(&spec.setup, nom)
-            .map_err(|e| Error::invalid(format!("frame {i} (nominal pose): {e}")))?;
-        renderer.check_pose(&spec.setup, tru).map_err(|e| {
-            Error::invalid(format!(
-                "frame {i} (true pose, after the placement error): {e}"
-            ))
-        })?;
-    }
+    check_poses(&renderer, &spec.setup, frames, &true_poses)?;
     let detector = renderer.output_detector(&spec.setup);
-    let d = &spec.setup.detector;
-    if !d.cols.is_multiple_of(spec.render.bin) || !d.rows.is_multiple_of(spec.render.bin) {
-        return Err(Error::invalid(format!(
-            "detector {} × {} is not a multiple of the binning {}",
-            d.cols, d.rows, spec.render.bin
-        )));
-    }
+    check_binning(spec)?;
 
     let manifest_path = out.join("scan.json");
     if manifest_path.exists() && !force {
@@ -201,7 +175,81 @@ pub fn simulate_scan(
     // stays as it was; replaced, none of its frames is left behind.
     let staging = StagingDir::beside(out)?;
     let dir = staging.path();
+    write_frames(spec, &renderer, &true_poses, &detector, dir, progress)?;
+    write_json(
+        &dir.join("truth.json"),
+        &truth_record(spec, &true_poses, &as_built)?,
+    )?;
+    let manifest = manifest_of(spec, frames, detector);
+    write_json(&dir.join("scan.json"), &manifest)?;
+    let old_files = old_scan_files(out);
+    staging.finish_keeping(|name| !old_files.contains(name))?;
+    Ok(ScanOutput {
+        manifest_path,
+        manifest,
+        true_poses,
+    })
+}
 
+/// At least one frame, a valid exposure and setup, and a finite holder error ≥ 0.
+fn check_spec(spec: &ScanSpec, frames: &[NominalFrame]) -> Result<()> {
+    if frames.is_empty() {
+        return Err(Error::invalid("a scan needs at least one frame"));
+    }
+    spec.exposure.validate()?;
+    spec.setup.validate("setup")?;
+    if !(spec.holder_error_mm >= 0.0 && spec.holder_error_mm.is_finite()) {
+        return Err(Error::invalid(format!(
+            "holder error {} mm must be a finite value ≥ 0",
+            spec.holder_error_mm
+        )));
+    }
+    Ok(())
+}
+
+/// Every frame's nominal and true pose in front of the source and on the detector; the
+/// error names the frame and which pose.
+fn check_poses(
+    renderer: &Renderer,
+    setup: &Setup,
+    frames: &[NominalFrame],
+    true_poses: &[Pose],
+) -> Result<()> {
+    for (i, (frame, tru)) in frames.iter().zip(true_poses).enumerate() {
+        renderer
+            .check_pose(setup, &frame.pose)
+            .map_err(|e| Error::invalid(format!("frame {i} (nominal pose): {e}")))?;
+        renderer.check_pose(setup, tru).map_err(|e| {
+            Error::invalid(format!(
+                "frame {i} (true pose, after the placement error): {e}"
+            ))
+        })?;
+    }
+    Ok(())
+}
+
+/// The physical detector a whole number of bins across and down.
+fn check_binning(spec: &ScanSpec) -> Result<()> {
+    let d = &spec.setup.detector;
+    if !d.cols.is_multiple_of(spec.render.bin) || !d.rows.is_multiple_of(spec.render.bin) {
+        return Err(Error::invalid(format!(
+            "detector {} × {} is not a multiple of the binning {}",
+            d.cols, d.rows, spec.render.bin
+        )));
+    }
+    Ok(())
+}
+
+/// Renders and writes every frame (counts, in parallel), then the flat and the dark, as
+/// u16 TIFFs of the (binned) `detector` in `dir`.
+fn write_frames(
+    spec: &ScanSpec,
+    renderer: &Renderer,
+    true_poses: &[Pose],
+    detector: &Detector,
+    dir: &Path,
+    progress: &ProgressBar,
+) -> Result<()> {
     let as_image = |data: Vec<u16>| Image {
         cols: detector.cols,
         rows: detector.rows,
@@ -235,8 +283,16 @@ pub fn simulate_scan(
         &dir.join("dark.tif"),
         &as_image(spec.exposure.dark(detector.cols, detector.rows)),
         Some(detector.pixel_mm),
-    )?;
+    )
+}
 
+/// `truth.json`: each frame's true pose by file name, and the true robot's kinematic
+/// error and the holder as built where the scan has them.
+fn truth_record(
+    spec: &ScanSpec,
+    true_poses: &[Pose],
+    as_built: &Holder,
+) -> Result<serde_json::Map<String, serde_json::Value>> {
     let mut truth: serde_json::Map<String, serde_json::Value> = true_poses
         .iter()
         .enumerate()
@@ -256,9 +312,13 @@ pub fn simulate_scan(
         };
         truth.insert(TRUTH_HOLDER_KEY.to_string(), to_value(&holder)?);
     }
-    write_json(&dir.join("truth.json"), &truth)?;
+    Ok(truth)
+}
 
-    let manifest = ScanManifest {
+/// `scan.json`: the setup with the binned `detector`, the holder reference, the counts
+/// with flat and dark, and each frame's nominal pose, joints and pass.
+fn manifest_of(spec: &ScanSpec, frames: &[NominalFrame], detector: Detector) -> ScanManifest {
+    ScanManifest {
         setup: Setup {
             detector,
             ..spec.setup.clone()
@@ -278,15 +338,7 @@ pub fn simulate_scan(
                 pass: f.pass.as_ref().map(|p| p.1),
             })
             .collect(),
-    };
-    write_json(&dir.join("scan.json"), &manifest)?;
-    let old_files = old_scan_files(out);
-    staging.finish_keeping(|name| !old_files.contains(name))?;
-    Ok(ScanOutput {
-        manifest_path,
-        manifest,
-        true_poses,
-    })
+    }
 }
 
 /// The true pose of every frame: the true robot's forward kinematics of the joint reading
