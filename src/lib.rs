@@ -3,8 +3,9 @@
 //! reconstruction with the calibrated poses.
 //!
 //! Layers: [`geometry`] and `io` at the bottom; `recon`, [`robot`], [`holder`], `sim`,
-//! `calib` on top of them; [`cli`] turns command-line arguments into calls.
+//! `calib` on top of them; [`bench`] times them; [`cli`] turns command-line arguments into calls.
 
+pub mod bench;
 pub mod calib;
 pub mod cli;
 pub mod demo;

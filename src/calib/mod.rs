@@ -7,7 +7,6 @@
 //! the detector ([`refine`]).
 
 pub mod as_built;
-pub mod bench;
 pub mod camera;
 pub mod detect;
 pub mod fit;

@@ -128,7 +128,7 @@ enum CaseResult {
 
 /// Runs one case by name.
 fn run_case(args: &BenchArgs) -> anyhow::Result<CaseResult> {
-    use crate::recon::ProjectorCase;
+    use crate::bench::projector::ProjectorCase;
     let simd = args
         .simd
         .as_deref()
@@ -148,7 +148,7 @@ fn run_case(args: &BenchArgs) -> anyhow::Result<CaseResult> {
         "B1SQ" | "b1sq" => quality_case(true, count(args, 128, 256)?),
         "B2" | "b2" => projector_case(ProjectorCase::b2(), None, simd),
         "paper" => {
-            let estimate = crate::recon::paper_estimate(count(args, 4, 500)?, simd)?;
+            let estimate = crate::bench::projector::paper_estimate(count(args, 4, 500)?, simd)?;
             let mut value = serde_json::to_value(estimate)?;
             value["cpu_features"] = crate::recon::cpu_features().into();
             value["peak_memory_gb"] = (estimate.peak_memory_bytes as f64 / 1e9).into();
@@ -156,19 +156,19 @@ fn run_case(args: &BenchArgs) -> anyhow::Result<CaseResult> {
                 (estimate.peak_memory_default_bytes as f64 / 1e9).into();
             Ok(CaseResult::Json(value))
         }
-        "calibrate" => Ok(CaseResult::Json(crate::calib::bench::calibrate(count(
+        "calibrate" => Ok(CaseResult::Json(crate::bench::calibrate::calibrate(count(
             args, 12, 1000,
         )?))),
-        "ik" => Ok(CaseResult::Json(crate::robot::bench::ik(count(
+        "ik" => Ok(CaseResult::Json(crate::bench::robot::ik(count(
             args, 2000, 1_000_000,
         )?))),
-        "collision" => Ok(CaseResult::Json(crate::robot::bench_scene::collision(
+        "collision" => Ok(CaseResult::Json(crate::bench::robot_scene::collision(
             count(args, 360, 100_000)?,
         ))),
-        "plan" => Ok(CaseResult::Json(crate::robot::bench_scene::plan(count(
+        "plan" => Ok(CaseResult::Json(crate::bench::robot_scene::plan(count(
             args, 1000, 100_000,
         )?))),
-        "render" => Ok(CaseResult::Json(crate::sim::bench::render(count(
+        "render" => Ok(CaseResult::Json(crate::bench::render::render(count(
             args, 8, 1000,
         )?)?)),
         other => bail!(
@@ -189,7 +189,7 @@ fn count(args: &BenchArgs, default: usize, max: usize) -> anyhow::Result<usize> 
 }
 
 fn projector_case(
-    case: crate::recon::ProjectorCase,
+    case: crate::bench::projector::ProjectorCase,
     poses: Option<&[crate::geometry::Pose]>,
     simd: Option<crate::recon::SimdPath>,
 ) -> anyhow::Result<CaseResult> {
@@ -235,7 +235,7 @@ fn projector_case(
 /// B1's reconstruction quality case on the near circle or the full sphere (the nominal
 /// poses `robct plan` gives 180 sphere views), at `voxels` per axis, N(0, 0.005²) noise.
 fn quality_case(sphere: bool, voxels: usize) -> anyhow::Result<CaseResult> {
-    use crate::recon::{b1_setup, near_circle_poses, score_methods, standard_methods};
+    use crate::bench::quality::{b1_setup, near_circle_poses, score_methods, standard_methods};
     let poses = if sphere {
         crate::robot::trajectory::Trajectory::from_json_str(
             r#"{"kind": "sphere", "count": 180}"#,
@@ -246,8 +246,14 @@ fn quality_case(sphere: bool, voxels: usize) -> anyhow::Result<CaseResult> {
         near_circle_poses(180, 11)
     };
     let voxel_mm = 0.625 * 128.0 / voxels as f64;
-    let scan =
-        crate::recon::QualityScan::walnut(&b1_setup(voxels), &poses, voxels, voxel_mm, 0.005, 5)?;
+    let scan = crate::bench::quality::QualityScan::walnut(
+        &b1_setup(voxels),
+        &poses,
+        voxels,
+        voxel_mm,
+        0.005,
+        5,
+    )?;
     let scores = score_methods(&scan, &standard_methods(), &mut |s| {
         eprintln!(
             "{:<16} {:>7.2} dB {:>8.1} s ({:.1} s CPU)  {}",

@@ -4,7 +4,6 @@
 //! for near-circular scans, and the noise estimate the automatic parameters scale to.
 
 mod auto_volume;
-mod benchmark;
 mod circular;
 mod coverage;
 mod fdk;
@@ -12,7 +11,6 @@ pub mod gradient;
 mod joseph;
 mod noise;
 mod operator;
-mod quality_bench;
 mod reconstruct;
 mod solver;
 mod tv;
@@ -24,16 +22,12 @@ pub use auto_volume::{
     holder_volume_size, matched_voxel_mm, plan_volume, VolumeChoice, VolumePlan, VolumeRequest,
     TIME_TARGET_S,
 };
-pub use benchmark::{paper_estimate, PaperEstimate, ProjectorCase, ProjectorTimings};
 pub use circular::{circular_geometries, circular_pose};
 pub use coverage::{coverage, Coverage};
 pub use fdk::{fdk, CircleFit};
 pub use joseph::{cpu_features, JosephProjector, KernelCounts, RayCensus, SimdPath};
 pub use noise::{counts_weights, line_integral_sigma};
 pub use operator::LinearOperator;
-pub use quality_bench::{
-    b1_setup, near_circle_poses, score_methods, standard_methods, Method, MethodScore, QualityScan,
-};
 pub use reconstruct::{
     memory_needed_bytes, reconstruct, reconstruct_with_progress, Choice, ReconstructOptions,
     Reconstruction, SolverKind,

@@ -1,7 +1,5 @@
 //! The robot: URDF model, kinematics, collision scene, planner.
 
-pub mod bench;
-pub mod bench_scene;
 pub mod calibration;
 pub mod coverage;
 pub mod gltf;

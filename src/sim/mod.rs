@@ -5,7 +5,6 @@
 //! [`Renderer::line_integrals`]), [`Exposure::counts`] (noisy u16 counts),
 //! [`PlacementModel::true_pose`], and [`simulate_scan`] (what `robct scan` does).
 
-pub mod bench;
 pub mod chord;
 mod detector;
 pub mod kinematic_error;

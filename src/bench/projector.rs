@@ -3,13 +3,13 @@
 //! views the caller gives, e.g. a full sphere), and the paper's size extrapolated from a
 //! measured fraction of its projections.
 
-use super::SolverOptions;
-use super::{
+use crate::error::{Error, Result};
+use crate::geometry::{BeamKind, Detector, Pose, ProjectionGeometry, Setup, VolumeGrid};
+use crate::recon::SolverOptions;
+use crate::recon::{
     circular_geometries, conjugate_gradient, memory_needed_bytes, JosephProjector, KernelCounts,
     LinearOperator, RayCensus, SimdPath, SolverKind,
 };
-use crate::error::{Error, Result};
-use crate::geometry::{BeamKind, Detector, Pose, ProjectionGeometry, Setup, VolumeGrid};
 use rayon::prelude::*;
 use std::time::Instant;
 

@@ -1,7 +1,7 @@
 //! Speed benchmarks of the robot kinematics (`robct bench --case ik`).
 
-use super::ik::{neutral_q, IkOptions, IkSolver};
-use super::model::{JointVector, RobotModel, Tip};
+use crate::robot::ik::{neutral_q, IkOptions, IkSolver};
+use crate::robot::model::{JointVector, RobotModel, Tip};
 use nalgebra::{Isometry3, Translation3};
 use rand::rngs::SmallRng;
 use rand::{RngExt, SeedableRng};

@@ -1,11 +1,11 @@
 //! Speed benchmarks of the collision scene and the planner (`robct bench --case collision`
 //! and `--case plan`).
 
-use super::planner::{plan_in, PlacedRobot, PlanOptions};
-use super::scene::Scene;
-use super::trajectory::Trajectory;
-use super::JointVector;
 use crate::geometry::Setup;
+use crate::robot::planner::{plan_in, PlacedRobot, PlanOptions};
+use crate::robot::scene::Scene;
+use crate::robot::trajectory::Trajectory;
+use crate::robot::JointVector;
 use nalgebra::Point3;
 use serde_json::json;
 use std::time::Instant;

@@ -4,15 +4,17 @@
 //! calibrated with the CAD model, the holder refinement timed, and the frames scored
 //! again with the refined holder.
 
-use super::as_built::{refine_scan_holder, AsBuilt};
-use super::frame::{detect_frame, fit_detections, FrameOptions};
-use super::holder_refine::HolderRefineOptions;
-use super::refine::ScanFrameFit;
-use super::scenes::{
+use crate::calib::as_built::{refine_scan_holder, AsBuilt};
+use crate::calib::holder_refine::HolderRefineOptions;
+use crate::calib::refine::ScanFrameFit;
+use crate::calib::scenes::{
     nominal_poses, render_frame, render_frame_with, SceneFrame, SceneSpec, SceneTrajectory,
 };
-use super::score::{interior_grid, pose_error, quantile, raw_and_aligned_um, truth_in_cad_gauge};
-use super::{Camera, Cost, Detections, FrameFit, HolderModel};
+use crate::calib::score::{
+    interior_grid, pose_error, quantile, raw_and_aligned_um, truth_in_cad_gauge,
+};
+use crate::calib::{detect_frame, fit_detections, FrameOptions};
+use crate::calib::{Camera, Cost, Detections, FrameFit, HolderModel};
 use crate::geometry::{Pose, Setup};
 use crate::holder::Holder;
 use crate::sim::{AnalyticPhantom, RenderOptions, Renderer, Sample};

@@ -1,9 +1,9 @@
 //! Renderer throughput, for `robct bench --case render`.
 
-use super::{AnalyticPhantom, Exposure, NoiseStream, RenderOptions, Renderer, Sample};
 use crate::error::Result;
 use crate::geometry::{Pose, Setup};
 use crate::holder::Holder;
+use crate::sim::{AnalyticPhantom, Exposure, NoiseStream, RenderOptions, Renderer, Sample};
 use nalgebra::{UnitQuaternion, Vector3};
 use rayon::prelude::*;
 use std::time::Instant;

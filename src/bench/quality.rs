@@ -6,10 +6,10 @@
 //!
 //! PSNR = 20 log10(0.15 / RMSE) over the holder bore (u² + v² ≤ 17.5² mm², |w| ≤ 18 mm).
 
-use super::benchmark::timed;
-use super::{circular_pose, reconstruct_with_progress, ReconstructOptions, SolverKind};
+use super::projector::timed;
 use crate::error::Result;
 use crate::geometry::{BeamKind, Detector, Pose, ProjectionGeometry, Setup, VolumeGrid};
+use crate::recon::{circular_pose, reconstruct_with_progress, ReconstructOptions, SolverKind};
 use crate::sim::AnalyticPhantom;
 use nalgebra::{UnitQuaternion, Vector3};
 use rand::rngs::StdRng;
