@@ -252,3 +252,56 @@ pub fn score_methods(
         })
         .collect()
 }
+
+/// What B1Q or B1SQ measured.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct QualityReport {
+    /// The trajectory in words.
+    pub trajectory: &'static str,
+    /// Voxels per axis.
+    pub voxels: usize,
+    /// Voxel size (mm).
+    pub voxel_mm: f64,
+    /// σ of the noise added to each line integral.
+    pub noise_sigma: f64,
+    /// Each method's score, in [`standard_methods`] order.
+    pub methods: Vec<MethodScore>,
+    /// The CPU's vector features.
+    pub cpu_features: Vec<&'static str>,
+}
+
+/// σ of the noise the quality cases add to each line integral.
+const QUALITY_NOISE_SIGMA: f64 = 0.005;
+
+/// B1's reconstruction quality case on `poses` (180 views of the near circle, or of the
+/// full sphere where `sphere`), at `voxels` per axis, N(0, 0.005²) noise; `on_method`
+/// hears each score as it comes.
+pub fn quality_case(
+    sphere: bool,
+    poses: &[Pose],
+    voxels: usize,
+    on_method: &mut dyn FnMut(&MethodScore),
+) -> Result<QualityReport> {
+    let voxel_mm = 0.625 * 128.0 / voxels as f64;
+    let scan = QualityScan::walnut(
+        &b1_setup(voxels),
+        poses,
+        voxels,
+        voxel_mm,
+        QUALITY_NOISE_SIGMA,
+        5,
+    )?;
+    let methods = score_methods(&scan, &standard_methods(), on_method);
+    Ok(QualityReport {
+        trajectory: if sphere {
+            "full sphere (180 Fibonacci views)"
+        } else {
+            "near circle (180 views, 0.3 deg / 0.3 mm wobble)"
+        },
+        voxels,
+        voxel_mm,
+        noise_sigma: QUALITY_NOISE_SIGMA,
+        methods,
+        cpu_features: crate::recon::cpu_features(),
+    })
+}

@@ -8,11 +8,34 @@ use nalgebra::{UnitQuaternion, Vector3};
 use rayon::prelude::*;
 use std::time::Instant;
 
+/// What `robct bench --case render` measured.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct RenderReport {
+    /// "render".
+    pub case: &'static str,
+    /// Frames rendered.
+    pub frames: usize,
+    /// Threads of the pool.
+    pub threads: usize,
+    /// Detector columns.
+    pub cols: usize,
+    /// Detector rows.
+    pub rows: usize,
+    /// Wall seconds of all frames.
+    pub seconds: f64,
+    /// Wall seconds per frame.
+    pub seconds_per_frame: f64,
+    /// Frames per wall second.
+    pub frames_per_second: f64,
+    /// Sum of every frame's counts (the same for every run: the frames were made).
+    pub checksum: u64,
+}
+
 /// Renders `frames` noisy 720 × 720 frames (paper setup, walnut in the reference holder,
 /// default options: 3 × 3 holder supersampling) on the current rayon pool, one frame after
 /// the other with each frame's rows in parallel, and reports frames per second
 /// (`robct bench --case render --threads 2`).
-pub fn render(frames: usize) -> Result<serde_json::Value> {
+pub fn render(frames: usize) -> Result<RenderReport> {
     let frames = frames.max(1);
     let setup = Setup::paper();
     let renderer = Renderer::new(
@@ -39,15 +62,15 @@ pub fn render(frames: usize) -> Result<serde_json::Value> {
         })
         .sum::<Result<u64>>()?;
     let seconds = start.elapsed().as_secs_f64();
-    Ok(serde_json::json!({
-        "case": "render",
-        "frames": frames,
-        "threads": rayon::current_num_threads(),
-        "cols": setup.detector.cols,
-        "rows": setup.detector.rows,
-        "seconds": seconds,
-        "seconds_per_frame": seconds / frames as f64,
-        "frames_per_second": frames as f64 / seconds,
-        "checksum": checksum,
-    }))
+    Ok(RenderReport {
+        case: "render",
+        frames,
+        threads: rayon::current_num_threads(),
+        cols: setup.detector.cols,
+        rows: setup.detector.rows,
+        seconds,
+        seconds_per_frame: seconds / frames as f64,
+        frames_per_second: frames as f64 / seconds,
+        checksum,
+    })
 }

@@ -5,7 +5,6 @@ use crate::robot::model::{JointVector, RobotModel, Tip};
 use nalgebra::{Isometry3, Translation3};
 use rand::rngs::SmallRng;
 use rand::{RngExt, SeedableRng};
-use serde_json::json;
 use std::time::Instant;
 
 /// Largest joint offset (rad) of the "nearby" seeds from the true configuration: about the
@@ -15,6 +14,66 @@ const NEARBY_SEED_OFFSET_RAD: f64 = 0.05;
 /// Out-of-reach targets timed (each costs every allowed restart).
 const UNREACHABLE_POSES: usize = 20;
 
+/// What `robct bench --case ik` measured.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct IkReport {
+    /// "ik".
+    pub case: &'static str,
+    /// The robot and tip solved for.
+    pub robot: &'static str,
+    /// Reachable targets solved.
+    pub poses: usize,
+    /// The tolerances a solution meets.
+    pub tolerance: IkTolerance,
+    /// Solved from a seed near the truth (like the previous waypoint).
+    pub nearby_seed: SeedReport,
+    /// Solved from the neutral "ready" seed.
+    pub neutral_seed: SeedReport,
+    /// The cost of a "no": targets out of reach.
+    pub unreachable: UnreachableReport,
+}
+
+/// The tolerances of [`IkReport`].
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct IkTolerance {
+    /// Position, mm.
+    pub position_mm: f64,
+    /// Orientation, rad.
+    pub orientation_rad: f64,
+}
+
+/// Solves of every target from one kind of seed.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct SeedReport {
+    /// Median wall time per solve, µs.
+    pub median_us: f64,
+    /// 95th percentile, µs.
+    pub p95_us: f64,
+    /// Slowest solve, µs.
+    pub max_us: f64,
+    /// Share of targets solved.
+    pub success_rate: f64,
+    /// Mean iterations of the solved ones.
+    pub mean_iterations: f64,
+    /// Restarts over all solves.
+    pub restarts: usize,
+    /// Worst position error of a solution's own forward kinematics, mm.
+    pub worst_position_error_mm: f64,
+    /// Worst orientation error, rad.
+    pub worst_orientation_error_rad: f64,
+    /// Whether every solution is within the joint limits.
+    pub solutions_within_limits: bool,
+}
+
+/// Time to give up on targets out of reach.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct UnreachableReport {
+    /// Targets tried.
+    pub poses: usize,
+    /// Median time to give up, µs.
+    pub median_us: f64,
+}
+
 /// IK of the built-in Panda's holder pose on `poses` reachable targets (forward kinematics
 /// of uniformly random in-limit joints, fixed RNG seed), solved once from a nearby seed
 /// (truth + uniform ±0.05 rad per joint, like the previous waypoint) and once from the
@@ -22,7 +81,7 @@ const UNREACHABLE_POSES: usize = 20;
 /// at the default tolerances (1e-3 mm, 1e-6 rad), mean iterations and the worst error of
 /// the solutions' own forward kinematics against their targets; and the median time to
 /// give up on a pose out of reach.
-pub fn ik(poses: usize) -> serde_json::Value {
+pub fn ik(poses: usize) -> IkReport {
     let model = RobotModel::builtin_panda();
     let solver = IkSolver::new(&model, Tip::Holder, IkOptions::default());
     let (lo, hi) = (model.lower_rad(), model.upper_rad());
@@ -69,17 +128,17 @@ pub fn ik(poses: usize) -> serde_json::Value {
         }
         times_us.sort_by(f64::total_cmp);
         let pick = |f: f64| times_us[((times_us.len() - 1) as f64 * f).round() as usize];
-        json!({
-            "median_us": pick(0.5),
-            "p95_us": pick(0.95),
-            "max_us": pick(1.0),
-            "success_rate": ok as f64 / poses as f64,
-            "mean_iterations": iterations as f64 / ok.max(1) as f64,
-            "restarts": restarts,
-            "worst_position_error_mm": worst_position_mm,
-            "worst_orientation_error_rad": worst_orientation_rad,
-            "solutions_within_limits": all_within_limits,
-        })
+        SeedReport {
+            median_us: pick(0.5),
+            p95_us: pick(0.95),
+            max_us: pick(1.0),
+            success_rate: ok as f64 / poses as f64,
+            mean_iterations: iterations as f64 / ok.max(1) as f64,
+            restarts,
+            worst_position_error_mm: worst_position_mm,
+            worst_orientation_error_rad: worst_orientation_rad,
+            solutions_within_limits: all_within_limits,
+        }
     };
     let nearby = run(&|k| cases[k].1);
     let neutral = run(&|_| neutral_q());
@@ -102,15 +161,21 @@ pub fn ik(poses: usize) -> serde_json::Value {
         })
         .collect();
     far_us.sort_by(f64::total_cmp);
-    json!({
-        "case": "ik",
-        "robot": "built-in panda, holder tip",
-        "poses": poses,
-        "tolerance": {"position_mm": 1e-3, "orientation_rad": 1e-6},
-        "nearby_seed": nearby,
-        "neutral_seed": neutral,
-        "unreachable": {"poses": far_us.len(), "median_us": far_us[far_us.len() / 2]},
-    })
+    IkReport {
+        case: "ik",
+        robot: "built-in panda, holder tip",
+        poses,
+        tolerance: IkTolerance {
+            position_mm: 1e-3,
+            orientation_rad: 1e-6,
+        },
+        nearby_seed: nearby,
+        neutral_seed: neutral,
+        unreachable: UnreachableReport {
+            poses: far_us.len(),
+            median_us: far_us[far_us.len() / 2],
+        },
+    }
 }
 
 #[cfg(test)]
@@ -121,15 +186,17 @@ mod tests {
     fn ik_bench_solutions_reach_their_targets_within_tolerance() {
         let v = ik(20);
         let tolerance = IkOptions::default();
-        for key in ["nearby_seed", "neutral_seed"] {
-            let report = &v[key];
-            let rate = report["success_rate"].as_f64().unwrap();
+        for (key, report) in [
+            ("nearby_seed", &v.nearby_seed),
+            ("neutral_seed", &v.neutral_seed),
+        ] {
+            let rate = report.success_rate;
             assert!(rate > 0.9, "{key}: success rate {rate}");
-            assert!(report["median_us"].as_f64().unwrap() > 0.0);
+            assert!(report.median_us > 0.0);
             // What the solver calls a solution is one: its joints, put through forward
             // kinematics again, land on the target within the tolerances and the limits.
-            let position = report["worst_position_error_mm"].as_f64().unwrap();
-            let orientation = report["worst_orientation_error_rad"].as_f64().unwrap();
+            let position = report.worst_position_error_mm;
+            let orientation = report.worst_orientation_error_rad;
             assert!(
                 position <= tolerance.position_tolerance_mm * (1.0 + 1e-9),
                 "{key}: {position} mm"
@@ -138,8 +205,8 @@ mod tests {
                 orientation <= tolerance.orientation_tolerance_rad * (1.0 + 1e-6),
                 "{key}: {orientation} rad"
             );
-            assert_eq!(report["solutions_within_limits"], true, "{key}");
+            assert!(report.solutions_within_limits, "{key}");
         }
-        assert_eq!(v["unreachable"]["poses"], UNREACHABLE_POSES);
+        assert_eq!(v.unreachable.poses, UNREACHABLE_POSES);
     }
 }
