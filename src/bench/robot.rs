@@ -101,66 +101,9 @@ pub fn ik(poses: usize) -> IkReport {
         .map(|(truth, _)| model.tip_pose(truth, Tip::Holder))
         .collect();
 
-    let run = |seed_of: &dyn Fn(usize) -> JointVector| {
-        let mut times_us = Vec::with_capacity(poses);
-        let mut ok = 0usize;
-        let mut iterations = 0usize;
-        let mut restarts = 0usize;
-        // Each solution checked outside the timing by forward kinematics of its joints.
-        let (mut worst_position_mm, mut worst_orientation_rad) = (0.0f64, 0.0f64);
-        let mut all_within_limits = true;
-        for (k, target) in targets.iter().enumerate() {
-            let seed = seed_of(k);
-            let start = Instant::now();
-            let result = solver.solve(target, &seed);
-            times_us.push(start.elapsed().as_secs_f64() * 1e6);
-            if let Ok(sol) = result {
-                ok += 1;
-                iterations += sol.iterations;
-                restarts += sol.restarts;
-                let reached = model.tip_pose(&sol.q, Tip::Holder);
-                worst_position_mm = worst_position_mm
-                    .max((reached.translation.vector - target.translation.vector).norm());
-                worst_orientation_rad =
-                    worst_orientation_rad.max(reached.rotation.angle_to(&target.rotation));
-                all_within_limits &= model.within_limits(&sol.q);
-            }
-        }
-        times_us.sort_by(f64::total_cmp);
-        let pick = |f: f64| times_us[((times_us.len() - 1) as f64 * f).round() as usize];
-        SeedReport {
-            median_us: pick(0.5),
-            p95_us: pick(0.95),
-            max_us: pick(1.0),
-            success_rate: ok as f64 / poses as f64,
-            mean_iterations: iterations as f64 / ok.max(1) as f64,
-            restarts,
-            worst_position_error_mm: worst_position_mm,
-            worst_orientation_error_rad: worst_orientation_rad,
-            solutions_within_limits: all_within_limits,
-        }
-    };
-    let nearby = run(&|k| cases[k].1);
-    let neutral = run(&|_| neutral_q());
-    // Out of reach (1.5 m from the base, beyond the arm's ~1.1 m): the cost of a "no".
-    let far_targets: Vec<_> = targets
-        .iter()
-        .take(UNREACHABLE_POSES)
-        .map(|t| {
-            let direction = t.translation.vector.normalize();
-            Isometry3::from_parts(Translation3::from(direction * 1500.0), t.rotation)
-        })
-        .collect();
-    let mut far_us: Vec<f64> = far_targets
-        .iter()
-        .map(|t| {
-            let start = Instant::now();
-            let result = solver.solve(t, &neutral_q());
-            assert!(result.is_err(), "a pose 1.5 m away is out of reach");
-            start.elapsed().as_secs_f64() * 1e6
-        })
-        .collect();
-    far_us.sort_by(f64::total_cmp);
+    let nearby = solve_all(&model, &solver, &targets, &|k| cases[k].1);
+    let neutral = solve_all(&model, &solver, &targets, &|_| neutral_q());
+    let unreachable = give_up_times(&solver, &targets[..targets.len().min(UNREACHABLE_POSES)]);
     IkReport {
         case: "ik",
         robot: "built-in panda, holder tip",
@@ -171,10 +114,74 @@ pub fn ik(poses: usize) -> IkReport {
         },
         nearby_seed: nearby,
         neutral_seed: neutral,
-        unreachable: UnreachableReport {
-            poses: far_us.len(),
-            median_us: far_us[far_us.len() / 2],
-        },
+        unreachable,
+    }
+}
+
+/// Solves every target from the seed `seed_of` gives its index, timed one by one; each
+/// solution checked outside the timing by forward kinematics of its joints.
+fn solve_all(
+    model: &RobotModel,
+    solver: &IkSolver,
+    targets: &[Isometry3<f64>],
+    seed_of: &dyn Fn(usize) -> JointVector,
+) -> SeedReport {
+    let mut times_us = Vec::with_capacity(targets.len());
+    let mut ok = 0usize;
+    let mut iterations = 0usize;
+    let mut restarts = 0usize;
+    let (mut worst_position_mm, mut worst_orientation_rad) = (0.0f64, 0.0f64);
+    let mut all_within_limits = true;
+    for (k, target) in targets.iter().enumerate() {
+        let seed = seed_of(k);
+        let start = Instant::now();
+        let result = solver.solve(target, &seed);
+        times_us.push(start.elapsed().as_secs_f64() * 1e6);
+        if let Ok(sol) = result {
+            ok += 1;
+            iterations += sol.iterations;
+            restarts += sol.restarts;
+            let reached = model.tip_pose(&sol.q, Tip::Holder);
+            worst_position_mm = worst_position_mm
+                .max((reached.translation.vector - target.translation.vector).norm());
+            worst_orientation_rad =
+                worst_orientation_rad.max(reached.rotation.angle_to(&target.rotation));
+            all_within_limits &= model.within_limits(&sol.q);
+        }
+    }
+    times_us.sort_by(f64::total_cmp);
+    let pick = |f: f64| times_us[((times_us.len() - 1) as f64 * f).round() as usize];
+    SeedReport {
+        median_us: pick(0.5),
+        p95_us: pick(0.95),
+        max_us: pick(1.0),
+        success_rate: ok as f64 / targets.len() as f64,
+        mean_iterations: iterations as f64 / ok.max(1) as f64,
+        restarts,
+        worst_position_error_mm: worst_position_mm,
+        worst_orientation_error_rad: worst_orientation_rad,
+        solutions_within_limits: all_within_limits,
+    }
+}
+
+/// Time to give up on each of `targets` moved out of reach (1.5 m from the base, beyond
+/// the arm's ~1.1 m, same orientation): the cost of a "no".
+fn give_up_times(solver: &IkSolver, targets: &[Isometry3<f64>]) -> UnreachableReport {
+    let mut far_us: Vec<f64> = targets
+        .iter()
+        .map(|t| {
+            let direction = t.translation.vector.normalize();
+            let far = Isometry3::from_parts(Translation3::from(direction * 1500.0), t.rotation);
+            let start = Instant::now();
+            let result = solver.solve(&far, &neutral_q());
+            assert!(result.is_err(), "a pose 1.5 m away is out of reach");
+            start.elapsed().as_secs_f64() * 1e6
+        })
+        .collect();
+    far_us.sort_by(f64::total_cmp);
+    UnreachableReport {
+        poses: far_us.len(),
+        median_us: far_us[far_us.len() / 2],
     }
 }
 
