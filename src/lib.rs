@@ -4,8 +4,10 @@
 //!
 //! Layers: [`geometry`] and `io` at the bottom; `recon`, [`robot`], [`holder`], `sim`,
 //! `calib` on top of them; [`scenes`] (simulated calibration scenes for tests and benches)
-//! joins `sim` and `calib`; [`cli`] turns command-line arguments into calls.
+//! joins `sim` and `calib`; [`bench`] times them; [`cli`] turns command-line arguments into
+//! calls.
 
+pub mod bench;
 pub mod calib;
 pub mod cli;
 pub mod demo;
