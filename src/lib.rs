@@ -3,7 +3,7 @@
 //! reconstruction with the calibrated poses.
 //!
 //! Layers: [`geometry`] and `io` at the bottom; `recon`, [`robot`], [`holder`], `sim`,
-//! `calib` on top of them; [`cli`] turns command-line arguments into calls.
+//! `calib`, [`scan_import`] on top of them; [`cli`] turns command-line arguments into calls.
 
 pub mod calib;
 pub mod cli;
@@ -17,6 +17,7 @@ pub mod io;
 pub mod progress;
 pub mod recon;
 pub mod robot;
+pub mod scan_import;
 pub mod sim;
 
 pub use error::{Error, Result};

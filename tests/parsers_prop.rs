@@ -158,7 +158,7 @@ proptest! {
 
     #[test]
     fn joint_csv_parses_or_names_the_file(text in "[0-9eE.,;# \\-+a-z\\n\\[\\]{}:\"]{0,200}") {
-        if let Err(e) = robct::cli::scan::parse_joints(&text, Path::new("joints.csv")) {
+        if let Err(e) = robct::io::joints::parse_joints(&text, Path::new("joints.csv")) {
             let text = format!("{e:#}");
             prop_assert!(text.contains("joints.csv"), "{}", text);
         }

@@ -1,37 +1,31 @@
 //! `robct scan`: a simulated acquisition written as a scan directory, or (`--import`) a
 //! lab's own frames and recorded joint angles turned into one.
 //!
-//! Simulation takes its nominal poses from a trajectory (`--trajectory`, planned first
-//! with `robot::planner::plan`), from a plan (`--plan plan.json`, its waypoints' joints
-//! and forward-kinematics poses), or from a pose list (`--poses poses.json`):
-//! `{"poses": [{"rz_ry_rx_deg": [a, b, c], "t_mm": [x, y, z], "joints_rad": [...]}, ...]}`
-//! (holder → source poses in docs/formats.md's convention; `joints_rad` optional, copied into
-//! scan.json).
+//! Simulation ([`crate::sim::simulate_scan`]) takes its nominal poses from a trajectory
+//! (`--trajectory`, planned first with `robot::planner::plan`), from a plan (`--plan
+//! plan.json`, its waypoints' joints and forward-kinematics poses), or from a pose list
+//! (`--poses poses.json`, [`crate::io::pose_list`]; holder → source poses in
+//! docs/formats.md's convention, `joints_rad` optional, copied into scan.json).
 //!
-//! Import reads a folder of TIFF frames (sorted by file name) and one joint reading per
-//! frame (`--joints`: CSV with 7 angles in rad per row, an optional header row; or JSON,
-//! `[[q1..q7], ...]` or `{"joints_rad": [[...], ...]}`), and writes scan.json with the
-//! nominal pose of each frame from forward kinematics of the setup's robot:
-//! `base_pose ∘ FK_flange(q) ∘ holder_in_flange`.
+//! Import ([`crate::scan_import::import_scan`]) reads a folder of TIFF frames and one joint
+//! reading per frame (`--joints`, [`crate::io::joints`]) and writes scan.json with the
+//! nominal pose of each frame from forward kinematics of the setup's robot.
 
 use crate::cli::Context;
-use crate::geometry::{Pose, PoseJson, Setup};
+use crate::geometry::{Pose, Setup};
 use crate::holder::Holder;
-use crate::io::manifest::{relative_path, HolderRef, ScanFrame, ScanManifest, ValuesKind};
-use crate::io::tiff::read_tiff_frame;
-use crate::io::write_json;
+use crate::io::manifest::{relative_path, HolderRef, ValuesKind};
 use crate::progress;
 use crate::robot::multigrasp::waypoint_passes;
 use crate::robot::planner::{plan, Plan, PlanOptions};
 use crate::robot::trajectory::Trajectory;
-use crate::robot::{JointVector, RobotModel};
+use crate::scan_import::{import_scan, load_plan, ImportSpec};
 use crate::sim::{
     simulate_scan, AnalyticPhantom, Exposure, KinematicError, NominalFrame, PlacementModel,
     PoseError, RenderOptions, Sample, ScanSpec, TrueRobot,
 };
 use anyhow::{bail, Context as _};
 use nalgebra::Vector3;
-use serde::Deserialize;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -157,55 +151,16 @@ pub struct ScanArgs {
     pub force: bool,
 }
 
-/// One entry of a pose list.
-#[derive(Debug, Deserialize)]
-struct PoseEntry {
-    rz_ry_rx_deg: [f64; 3],
-    t_mm: [f64; 3],
-    #[serde(default)]
-    joints_rad: Option<Vec<f64>>,
-}
-
-#[derive(Debug, Deserialize)]
-struct PoseList {
-    poses: Vec<PoseEntry>,
-}
-
-/// Reads a pose list file into nominal frames.
-pub fn load_pose_list(path: &Path) -> anyhow::Result<Vec<NominalFrame>> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("cannot read the pose list {}", path.display()))?;
-    let list: PoseList = serde_json::from_str(&text)
-        .with_context(|| format!("{}: not a pose list ({{\"poses\": [...]}})", path.display()))?;
-    if list.poses.is_empty() {
-        bail!("{}: field \"poses\" is empty", path.display());
-    }
-    list.poses
+/// The nominal frames of a pose list.
+fn load_pose_list(path: &Path) -> anyhow::Result<Vec<NominalFrame>> {
+    Ok(crate::io::pose_list::load_pose_list(path)?
         .into_iter()
-        .enumerate()
-        .map(|(i, e)| {
-            let json = PoseJson {
-                rz_ry_rx_deg: e.rz_ry_rx_deg,
-                t_mm: e.t_mm,
-            };
-            if !json.is_finite() {
-                bail!("{}: poses[{i}] is not finite", path.display());
-            }
-            if let Some(q) = &e.joints_rad {
-                if q.len() != 7 || !q.iter().all(|x| x.is_finite()) {
-                    bail!(
-                        "{}: poses[{i}].joints_rad must be 7 finite angles",
-                        path.display()
-                    );
-                }
-            }
-            Ok(NominalFrame {
-                pose: Pose::from_json(&json),
-                joints_rad: e.joints_rad,
-                pass: None,
-            })
+        .map(|e| NominalFrame {
+            pose: e.pose,
+            joints_rad: e.joints_rad,
+            pass: None,
         })
-        .collect()
+        .collect())
 }
 
 /// The sample named by `--phantom`.
@@ -384,14 +339,6 @@ fn frames_of_plan(plan: &Plan, path: &Path) -> anyhow::Result<Vec<NominalFrame>>
         .collect())
 }
 
-/// Reads a plan.json.
-fn load_plan(path: &Path) -> anyhow::Result<Plan> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("cannot read the plan {}", path.display()))?;
-    serde_json::from_str(&text)
-        .with_context(|| format!("{}: not a plan (robct plan's plan.json)", path.display()))
-}
-
 /// The holder of `--holder` (named by a path relative to the output directory), or the
 /// built-in one (written inline).
 fn holder_of(args: &ScanArgs) -> anyhow::Result<(Holder, HolderRef)> {
@@ -405,124 +352,6 @@ fn holder_of(args: &ScanArgs) -> anyhow::Result<(Holder, HolderRef)> {
             (holder.clone(), HolderRef::Inline(Box::new(holder)))
         }
     })
-}
-
-/// Parses recorded joint angles: CSV/whitespace rows of 7 numbers (rad) with an optional
-/// header row and `#` comments, or JSON (`[[...], ...]` or `{"joints_rad": [[...], ...]}`).
-pub fn parse_joints(text: &str, path: &Path) -> anyhow::Result<Vec<[f64; 7]>> {
-    let rows: Vec<Vec<f64>> = if text.trim_start().starts_with(['[', '{']) {
-        #[derive(Deserialize)]
-        #[serde(untagged)]
-        enum JointsJson {
-            List(Vec<Vec<f64>>),
-            Object { joints_rad: Vec<Vec<f64>> },
-        }
-        match serde_json::from_str(text)
-            .with_context(|| format!("{}: not a JSON list of joint readings", path.display()))?
-        {
-            JointsJson::List(rows) | JointsJson::Object { joints_rad: rows } => rows,
-        }
-    } else {
-        let mut rows = Vec::new();
-        for (n, line) in text.lines().enumerate() {
-            let line = line.trim();
-            if line.is_empty() || line.starts_with('#') {
-                continue;
-            }
-            let fields: Vec<&str> = line
-                .split(|c: char| c == ',' || c == ';' || c.is_whitespace())
-                .filter(|f| !f.is_empty())
-                .collect();
-            match fields
-                .iter()
-                .map(|f| f.parse::<f64>())
-                .collect::<Result<Vec<f64>, _>>()
-            {
-                Ok(values) => rows.push(values),
-                Err(_) if rows.is_empty() => continue,
-                Err(e) => bail!("{} line {}: not a number ({e})", path.display(), n + 1),
-            }
-        }
-        rows
-    };
-    if rows.is_empty() {
-        bail!("{}: no joint readings", path.display());
-    }
-    rows.iter()
-        .enumerate()
-        .map(|(i, r)| {
-            let q: [f64; 7] = r.as_slice().try_into().map_err(|_| {
-                anyhow::anyhow!(
-                    "{} reading {}: {} angles, expected 7 (rad)",
-                    path.display(),
-                    i + 1,
-                    r.len()
-                )
-            })?;
-            if !q.iter().all(|x| x.is_finite()) {
-                bail!("{} reading {}: not finite", path.display(), i + 1);
-            }
-            Ok(q)
-        })
-        .collect()
-}
-
-/// The nominal holder pose of each joint reading: `base_pose ∘ FK_flange(q) ∘
-/// holder_in_flange` with the setup's robot (its URDF, or the built-in Panda).
-pub fn poses_from_joints(
-    setup: &Setup,
-    joints: &[[f64; 7]],
-    what: &str,
-) -> anyhow::Result<Vec<Pose>> {
-    poses_from_joints_in_grasps(setup, joints, &vec![None; joints.len()], what)
-}
-
-/// [`poses_from_joints`] with reading i held at `mounts[i]` (a grasp's holder_in_flange)
-/// where given, else at the setup's.
-fn poses_from_joints_in_grasps(
-    setup: &Setup,
-    joints: &[[f64; 7]],
-    mounts: &[Option<Pose>],
-    what: &str,
-) -> anyhow::Result<Vec<Pose>> {
-    let robot = setup
-        .robot
-        .as_ref()
-        .with_context(|| format!("{what}: the setup has no \"robot\" (base_pose, holder_in_flange) for forward kinematics"))?;
-    let readings: Vec<&[f64]> = joints.iter().map(|q| q.as_slice()).collect();
-    Ok(crate::robot::nominal::holder_poses_in_grasps(
-        robot, &readings, mounts, what,
-    )?)
-}
-
-/// How far (rad, 1°) a recorded joint may lie outside its limit — encoder noise at a
-/// limit — before the reading is refused as impossible for the robot.
-const JOINT_LIMIT_TOLERANCE_RAD: f64 = 0.0175;
-
-/// Warns about readings just outside the robot's joint limits and refuses readings the
-/// robot cannot have (angles in degrees, another robot's file), naming them by index.
-fn check_joint_limits(model: &RobotModel, joints: &[[f64; 7]], what: &str) -> anyhow::Result<()> {
-    let mut impossible = Vec::new();
-    for (i, q) in joints.iter().enumerate() {
-        if let Some((_, excess, text)) = model.limit_excess(&JointVector::from_column_slice(q)) {
-            if excess > JOINT_LIMIT_TOLERANCE_RAD {
-                impossible.push(format!("reading {} (frame {i}): {text}", i + 1));
-            } else {
-                eprintln!("warning: {what} reading {} (frame {i}): {text}", i + 1);
-            }
-        }
-    }
-    if !impossible.is_empty() {
-        let shown = impossible.len().min(5);
-        bail!(
-            "{what}: {} of {} readings lie outside the robot's joint limits (angles must be in rad, not degrees): {}{}",
-            impossible.len(),
-            joints.len(),
-            impossible[..shown].join("; "),
-            if impossible.len() > shown { "; ..." } else { "" }
-        );
-    }
-    Ok(())
 }
 
 /// The input files of a scan command (what its output must never replace).
@@ -550,14 +379,6 @@ fn scan_inputs(args: &ScanArgs) -> Vec<PathBuf> {
     inputs
 }
 
-/// The setup's robot model: its URDF, or the built-in Panda.
-fn robot_model(setup: &Setup) -> anyhow::Result<RobotModel> {
-    Ok(match setup.robot.as_ref() {
-        Some(robot) => RobotModel::for_setup(robot)?,
-        None => RobotModel::builtin_panda(),
-    })
-}
-
 /// `robct scan --import`: scan.json for a folder of real frames and their joint readings.
 fn run_import(
     ctx: &Context,
@@ -567,172 +388,38 @@ fn run_import(
     setup: Setup,
     holder_ref: HolderRef,
 ) -> anyhow::Result<ExitCode> {
-    let values = ValuesKind::parse(&args.values, Path::new("--values"))?;
-    let skip: Vec<PathBuf> = [&args.flat, &args.dark]
-        .into_iter()
-        .flatten()
-        .filter_map(|p| std::fs::canonicalize(p).ok())
-        .collect();
-    let mut files: Vec<PathBuf> = std::fs::read_dir(frames_dir)
-        .with_context(|| format!("cannot read the frame folder {}", frames_dir.display()))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| {
-            p.extension()
-                .and_then(|e| e.to_str())
-                .is_some_and(|e| e.eq_ignore_ascii_case("tif") || e.eq_ignore_ascii_case("tiff"))
-        })
-        .filter(|p| std::fs::canonicalize(p).map_or(true, |c| !skip.contains(&c)))
-        .collect();
-    files.sort();
-    if files.is_empty() {
-        bail!("{}: no .tif frames in this folder", frames_dir.display());
-    }
-    let text = std::fs::read_to_string(joints_path)
-        .with_context(|| format!("cannot read the joint readings {}", joints_path.display()))?;
-    let joints = parse_joints(&text, joints_path)?;
-    if joints.len() != files.len() {
-        bail!(
-            "{} has {} joint readings but {} holds {} frames (name its flat and dark frames with --flat and --dark)",
-            joints_path.display(),
-            joints.len(),
-            frames_dir.display(),
-            files.len()
-        );
-    }
-    let what = joints_path.display().to_string();
-    check_joint_limits(&robot_model(&setup)?, &joints, &what)?;
-    let passes = match &args.passes {
-        Some(path) => {
-            let plan = load_plan(path)?;
-            if plan.waypoints.len() != joints.len() {
-                bail!(
-                    "{} has {} waypoints but {} has {} joint readings (the frames must be the plan's waypoints, in order)",
-                    path.display(),
-                    plan.waypoints.len(),
-                    joints_path.display(),
-                    joints.len()
-                );
-            }
-            waypoint_passes(&plan).with_context(|| path.display().to_string())?
-        }
-        None => vec![None; joints.len()],
-    };
-    let mounts: Vec<Option<Pose>> = passes
-        .iter()
-        .map(|p| p.as_ref().map(|(_, _, mount)| *mount))
-        .collect();
-    let poses = poses_from_joints_in_grasps(&setup, &joints, &mounts, &what)?;
-    let d = &setup.detector;
-    let manifest_path = args.out.join("scan.json");
-    let mut inputs = scan_inputs(args);
-    inputs.extend(files.iter().cloned());
-    crate::io::outputs::check_not_inputs(&[(&manifest_path, "--out")], &inputs)?;
-    let bar = progress::bar(files.len() as u64, "check", ctx.quiet);
-    for f in args.flat.iter().chain(args.dark.iter()) {
-        read_tiff_frame(f, Some((d.cols, d.rows)))?;
-    }
-    // A frame that cannot be read fails only itself: it is listed (calibrate marks it
-    // failed with the reason) and named here.
-    let mut unreadable = Vec::new();
-    for (i, f) in files.iter().enumerate() {
-        if let Err(e) = read_tiff_frame(f, Some((d.cols, d.rows))) {
-            unreadable.push(format!("frame {i}: {e}"));
-        }
-        bar.inc(1);
-    }
-    bar.finish_and_clear();
-    if unreadable.len() == files.len() {
-        bail!(
-            "no frame of {} can be read: {}",
-            frames_dir.display(),
-            unreadable.join("; ")
-        );
-    }
-    for problem in &unreadable {
-        eprintln!("warning: {problem}");
-    }
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("cannot create {}", args.out.display()))?;
-    if manifest_path.exists() && !args.force {
-        bail!(
-            "{}: a scan is already here; pass --force to overwrite it",
-            manifest_path.display()
-        );
-    }
-    let rel = |p: &Path| relative_path(p, &args.out);
-    let manifest = ScanManifest {
+    let spec = ImportSpec {
+        frames_dir: frames_dir.to_path_buf(),
+        joints: joints_path.to_path_buf(),
+        passes: args.passes.clone(),
+        values: ValuesKind::parse(&args.values, Path::new("--values"))?,
+        flat: args.flat.clone(),
+        dark: args.dark.clone(),
         setup,
         holder: holder_ref,
-        values: values.as_str().to_string(),
-        flat: args.flat.as_deref().map(rel),
-        dark: args.dark.as_deref().map(rel),
-        frames: files
-            .iter()
-            .zip(&poses)
-            .zip(&joints)
-            .zip(&passes)
-            .map(|(((f, p), q), pass)| ScanFrame {
-                file: rel(f),
-                pose: Some(p.to_json()),
-                joints_rad: Some(q.to_vec()),
-                grasp: pass.as_ref().map(|p| p.0.clone()),
-                pass: pass.as_ref().map(|p| p.1),
-            })
-            .collect(),
+        out: args.out.clone(),
+        force: args.force,
+        inputs: scan_inputs(args),
     };
-    write_json(&manifest_path, &manifest)?;
+    let bar = progress::bar(0, "check", ctx.quiet);
+    let imported = import_scan(&spec, &bar);
+    bar.finish_and_clear();
+    let imported = imported?;
+    for warning in &imported.warnings {
+        eprintln!("warning: {warning}");
+    }
     progress::info(
         ctx.quiet,
         format!(
             "wrote {} for {} frames of {}",
-            manifest_path.display(),
-            files.len(),
+            imported.manifest_path.display(),
+            imported.frames,
             frames_dir.display()
         ),
     );
-    Ok(if unreadable.is_empty() {
+    Ok(if imported.unreadable.is_empty() {
         ExitCode::SUCCESS
     } else {
         super::frames_failed()
     })
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::geometry::RobotSetup;
-
-    #[test]
-    fn joint_readings_parse_from_csv_with_header_and_json() {
-        let csv = "q1,q2,q3,q4,q5,q6,q7\n0,0.1,0.2,-1.5,0,1.6,0.7\n# comment\n1 2 3 4 5 6 7\n";
-        let rows = parse_joints(csv, Path::new("j.csv")).unwrap();
-        assert_eq!(rows.len(), 2);
-        assert_eq!(rows[1], [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0]);
-        let json = r#"{"joints_rad": [[0,0,0,-1,0,1,0]]}"#;
-        assert_eq!(parse_joints(json, Path::new("j.json")).unwrap().len(), 1);
-        let bad = parse_joints("1,2,3\n", Path::new("j.csv"))
-            .unwrap_err()
-            .to_string();
-        assert!(bad.contains("j.csv") && bad.contains("expected 7"), "{bad}");
-    }
-
-    #[test]
-    fn forward_kinematics_of_zero_joints_is_the_published_flange_pose() {
-        // docs/robot.md: q = 0 puts the flange at (88, 0, 926) mm with R = diag(1, -1, -1).
-        let identity = Pose::identity().to_json();
-        let mut setup = Setup::paper();
-        setup.robot = Some(RobotSetup {
-            urdf: None,
-            base_pose: identity,
-            holder_in_flange: identity,
-            joint_corrections: Vec::new(),
-        });
-        let pose = poses_from_joints(&setup, &[[0.0; 7]], "test").unwrap()[0];
-        assert!((pose.translation_mm() - Vector3::new(88.0, 0.0, 926.0)).norm() < 1e-6);
-        let r = pose.rotation_matrix();
-        let expected = nalgebra::Matrix3::from_diagonal(&Vector3::new(1.0, -1.0, -1.0));
-        assert!((r.matrix() - expected).norm() < 1e-9);
-        setup.robot = None;
-        assert!(poses_from_joints(&setup, &[[0.0; 7]], "test").is_err());
-    }
 }

@@ -132,11 +132,6 @@ fn absolute(p: &Path) -> PathBuf {
     std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf())
 }
 
-fn parse_json<T: for<'de> Deserialize<'de>>(path: &Path, what: &str) -> Result<T> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-    serde_json::from_str(&text).map_err(|e| Error::file(path, format!("not a valid {what}: {e}")))
-}
-
 fn folder_of(path: &Path) -> PathBuf {
     match path.parent() {
         Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
@@ -158,7 +153,7 @@ impl LoadedScan {
                 "no scan manifest here (a scan directory needs scan.json)",
             ));
         }
-        let manifest: ScanManifest = parse_json(&path, "scan manifest")?;
+        let manifest: ScanManifest = super::read_json(&path, "scan manifest")?;
         let dir = folder_of(&path);
         LoadedScan::from_manifest(manifest, path, dir)
     }
@@ -318,7 +313,7 @@ pub struct LoadedCalibration {
 impl LoadedCalibration {
     /// Reads and checks a `calibration.json`.
     pub fn load(path: &Path) -> Result<LoadedCalibration> {
-        let mut manifest: CalibrationManifest = parse_json(path, "calibration file")?;
+        let mut manifest: CalibrationManifest = super::read_json(path, "calibration file")?;
         let dir = folder_of(path);
         manifest.setup.validate(&path.display().to_string())?;
         manifest.setup.resolve_paths(&dir);
@@ -363,7 +358,7 @@ pub type Truth = BTreeMap<String, PoseJson>;
 /// Reads a `truth.json`: every key whose value is a pose (has `rz_ry_rx_deg`) is a frame;
 /// other keys (a simulated robot's kinematic error, other tools' records) are skipped.
 pub fn load_truth(path: &Path) -> Result<Truth> {
-    let all: serde_json::Map<String, serde_json::Value> = parse_json(path, "truth file")?;
+    let all: serde_json::Map<String, serde_json::Value> = super::read_json(path, "truth file")?;
     let mut truth = Truth::new();
     for (key, value) in all {
         if value.get("rz_ry_rx_deg").is_none() {
@@ -392,7 +387,7 @@ pub struct TruthHolder {
 
 /// The holder as built recorded in a `truth.json`, if the scan simulated one.
 pub fn load_truth_holder(path: &Path) -> Result<Option<TruthHolder>> {
-    let mut all: BTreeMap<String, serde_json::Value> = parse_json(path, "truth file")?;
+    let mut all: BTreeMap<String, serde_json::Value> = super::read_json(path, "truth file")?;
     all.remove(TRUTH_HOLDER_KEY)
         .map(|v| {
             serde_json::from_value(v).map_err(|e| {
