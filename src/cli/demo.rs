@@ -5,17 +5,19 @@
 //! against the phantom inside the holder and write a report.
 
 use super::Context;
-use crate::calib::score::{interior_grid, pose_error, quantile};
-use crate::calib::Camera;
+use crate::demo::report::{
+    calibration_markdown, coverage_sentence, paper_estimate, table_markdown, timing_markdown,
+    write_report, Report,
+};
+use crate::demo::score::{CalibrationRow, Row, RowLabels, Scorer};
 use crate::demo::{write_side_by_side, Column, StagingDir};
-use crate::eval::{compare, cylinder_mask, Scores};
-use crate::geometry::{Pose, VolumeGrid};
-use crate::io::manifest::{load_truth, LoadedCalibration};
+use crate::geometry::{PoseJson, Volume};
+use crate::io::manifest::{load_truth, CalibFrame, LoadedCalibration, Truth};
 use crate::io::{mhd, write_json};
 use crate::progress::info;
-use crate::sim::AnalyticPhantom;
+use crate::robot::planner::Plan;
+use crate::scan_import::load_plan;
 use anyhow::{bail, Context as _};
-use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
@@ -100,32 +102,238 @@ impl Sizes {
     }
 }
 
-/// One row of the result table.
-#[derive(Debug, Clone, serde::Serialize)]
-struct Row {
-    name: &'static str,
-    method: &'static str,
-    volume_file: String,
-    poses: &'static str,
-    rmse_per_mm: f64,
-    psnr_db: f64,
-    ssim: f64,
-    pose_error_median_um: f64,
-    pose_error_p95_um: f64,
+/// σ per axis (mm) of the simulated holder as built (a 3D-printed holder with spheres
+/// pressed in by hand).
+const HOLDER_ERROR_MM: f64 = 0.06;
+
+/// One demo run: its folder, sizes and thread flags, and the time each stage took.
+struct Demo<'a> {
+    ctx: &'a Context,
+    args: &'a DemoArgs,
+    sizes: Sizes,
+    dir: PathBuf,
+    threads: Vec<String>,
+    times: Vec<(String, f64)>,
 }
 
-/// Runs one subcommand with the arguments a user would type, timing it.
-fn stage(
-    ctx: &Context,
-    times: &mut Vec<(String, f64)>,
-    name: &str,
-    argv: &[String],
-) -> anyhow::Result<ExitCode> {
-    info(ctx.quiet, format!("\n== {name}: robct {}", argv.join(" ")));
-    let start = Instant::now();
-    let code = super::dispatch(ctx, argv).with_context(|| format!("demo stage {name}"))?;
-    times.push((name.to_string(), start.elapsed().as_secs_f64()));
-    Ok(code)
+/// The two calibrations of the scan: with the CAD holder as drawn, and the default.
+struct Calibrations {
+    cad: PathBuf,
+    default: PathBuf,
+    loaded: LoadedCalibration,
+    failed: usize,
+    any_failed: bool,
+}
+
+/// A pose set reconstructed: its name, what the poses are, and its calibration file.
+type Variant = (&'static str, &'static str, PathBuf);
+
+/// A reconstruction method: the volume name's suffix, its label and its flags.
+type Method = (&'static str, &'static str, Vec<String>);
+
+impl Demo<'_> {
+    /// Runs one subcommand with the arguments a user would type, timing it.
+    fn stage(&mut self, name: &str, argv: &[String]) -> anyhow::Result<ExitCode> {
+        let ctx = self.ctx;
+        info(ctx.quiet, format!("\n== {name}: robct {}", argv.join(" ")));
+        let start = Instant::now();
+        let code = super::dispatch(ctx, argv).with_context(|| format!("demo stage {name}"))?;
+        self.times
+            .push((name.to_string(), start.elapsed().as_secs_f64()));
+        Ok(code)
+    }
+
+    /// `argv` followed by the demo's `--threads`.
+    fn with_threads(&self, mut argv: Vec<String>) -> Vec<String> {
+        argv.extend(self.threads.iter().cloned());
+        argv
+    }
+
+    /// Step 1: the trajectory, as a user would write it: its path and its JSON.
+    fn write_trajectory(&self) -> anyhow::Result<(PathBuf, serde_json::Value)> {
+        let trajectory = self.dir.join("trajectory.json");
+        let count = self.sizes.projections;
+        let spec = match self.args.trajectory {
+            DemoTrajectory::Circle => {
+                serde_json::json!({"kind": "circle", "count": count, "range_deg": 360.0})
+            }
+            DemoTrajectory::Sphere => serde_json::json!({"kind": "sphere", "count": count}),
+        };
+        write_json(&trajectory, &spec)?;
+        Ok((trajectory, spec))
+    }
+
+    /// Step 2: plans it in the default lab.
+    fn plan(&mut self, trajectory: &Path) -> anyhow::Result<PathBuf> {
+        let plan = self.dir.join("plan.json");
+        let mut argv = vec![
+            "plan".into(),
+            "--trajectory".into(),
+            path_arg(trajectory),
+            "--out".into(),
+            path_arg(&plan),
+        ];
+        argv.extend(["--preview".into(), path_arg(&self.dir.join("plan.png"))]);
+        if self.args.trajectory == DemoTrajectory::Sphere {
+            // The full sphere needs several grasps; plan.png is then the coverage figure.
+            argv.extend(["--grasps".into(), "auto".into()]);
+        }
+        self.stage("plan", &argv)?;
+        Ok(plan)
+    }
+
+    /// Step 3: scans the walnut with robot placement errors.
+    fn scan(&mut self, plan: &Path) -> anyhow::Result<PathBuf> {
+        let scan = self.dir.join("scan");
+        let mut argv = scan_argv(plan, &scan, self.args.seed, &self.sizes);
+        argv.extend([
+            // A lab's holder as built: its spheres sit ~0.1 mm off the CAD model.
+            "--holder-error-mm".into(),
+            HOLDER_ERROR_MM.to_string(),
+        ]);
+        let argv = self.with_threads(argv);
+        self.stage("scan", &argv)?;
+        Ok(scan)
+    }
+
+    /// Step 4: calibrates with the CAD holder as it is, for comparison, then by default (a
+    /// failed frame is reported and keeps its nominal pose).
+    fn calibrate(&mut self, scan: &Path) -> anyhow::Result<Calibrations> {
+        let cad = self.dir.join("calibration_cad_holder.json");
+        let argv = self.with_threads(vec![
+            "calibrate".into(),
+            path_arg(scan),
+            "--no-refine-holder".into(),
+            "--out".into(),
+            path_arg(&cad),
+        ]);
+        self.stage("calibrate (CAD holder)", &argv)?;
+        let default = self.dir.join("calibration.json");
+        let overlays = self.dir.join("overlays");
+        let mut argv = vec![
+            "calibrate".into(),
+            path_arg(scan),
+            "--out".into(),
+            path_arg(&default),
+        ];
+        argv.extend(["--overlays".into(), path_arg(&overlays)]);
+        let argv = self.with_threads(argv);
+        let code = self.stage("calibrate", &argv)?;
+        let loaded = LoadedCalibration::load(&default)?;
+        let failed = loaded.manifest.frames.iter().filter(|f| !f.is_ok()).count();
+        keep_first_overlay(&overlays)?;
+        Ok(Calibrations {
+            cad,
+            default,
+            loaded,
+            failed,
+            any_failed: code != ExitCode::SUCCESS,
+        })
+    }
+
+    /// Step 5: reconstructs every pose set by every method, in that order.
+    fn reconstruct(
+        &mut self,
+        variants: &[Variant],
+        methods: &[Method],
+    ) -> anyhow::Result<Vec<Volume>> {
+        let size = volume_size_arg(&self.sizes);
+        let mut volumes = Vec::new();
+        for (name, _, poses) in variants {
+            for (suffix, _, method_args) in methods {
+                let out = self.dir.join(format!("vol_{name}{suffix}.raw"));
+                let mut argv = vec![
+                    "reconstruct".into(),
+                    "--calibration".into(),
+                    path_arg(poses),
+                    "--out".into(),
+                    path_arg(&out),
+                    "--size".into(),
+                    size.clone(),
+                    "--voxel-mm".into(),
+                    self.sizes.voxel_mm.to_string(),
+                    "--bin".into(),
+                    self.sizes.recon_bin.to_string(),
+                ];
+                argv.extend(method_args.iter().cloned());
+                let argv = self.with_threads(argv);
+                self.stage(&format!("reconstruct ({name}{suffix})"), &argv)?;
+                volumes.push(mhd::read_volume(&out)?);
+            }
+        }
+        Ok(volumes)
+    }
+
+    /// The sphere demo's comparison: the same trajectory planned from the one stem grasp
+    /// (views the hand occludes dropped), scanned with the same seed, calibrated and
+    /// reconstructed; returns its table row and a sentence for the report.
+    fn single_grasp_comparison(
+        &mut self,
+        trajectory: &Path,
+        scorer: &Scorer,
+    ) -> anyhow::Result<(Row, String)> {
+        let single = self.dir.join("single_grasp");
+        std::fs::create_dir_all(&single)?;
+        let plan = single.join("plan.json");
+        let argv: Vec<String> = vec![
+            "plan".into(),
+            "--trajectory".into(),
+            path_arg(trajectory),
+            "--out".into(),
+            path_arg(&plan),
+            "--skip-unreachable".into(),
+        ];
+        self.stage("plan (single grasp)", &argv)?;
+        let scan = single.join("scan");
+        let argv = self.with_threads(scan_argv(&plan, &scan, self.args.seed, &self.sizes));
+        self.stage("scan (single grasp)", &argv)?;
+        let calibration = single.join("calibration.json");
+        let argv = self.with_threads(vec![
+            "calibrate".into(),
+            path_arg(&scan),
+            "--out".into(),
+            path_arg(&calibration),
+        ]);
+        self.stage("calibrate (single grasp)", &argv)?;
+        let out = single.join("vol_calibrated.raw");
+        let argv = self.with_threads(vec![
+            "reconstruct".into(),
+            "--calibration".into(),
+            path_arg(&calibration),
+            "--out".into(),
+            path_arg(&out),
+            "--size".into(),
+            volume_size_arg(&self.sizes),
+            "--voxel-mm".into(),
+            self.sizes.voxel_mm.to_string(),
+            "--iterations".into(),
+            self.sizes.iterations.to_string(),
+            "--bin".into(),
+            self.sizes.recon_bin.to_string(),
+        ]);
+        self.stage("reconstruct (single grasp)", &argv)?;
+        let volume = mhd::read_volume(&out)?;
+        let loaded = LoadedCalibration::load(&calibration)?;
+        let truth = load_truth(&scan.join("truth.json"))?;
+        let labels = RowLabels {
+            name: "single grasp",
+            method: "default (TV, automatic)",
+            poses: "calibrated poses, stem grasp only",
+        };
+        let row = scorer.row(
+            labels,
+            "single_grasp/vol_calibrated.raw".into(),
+            &volume,
+            &loaded,
+            &truth,
+        );
+        let frames = loaded.manifest.frames.len();
+        let text = format!(
+            " For comparison, the stem grasp alone reaches {frames} of the views \
+             (`single_grasp/`): the row \"single grasp\" is its calibrated reconstruction."
+        );
+        Ok((row, text))
+    }
 }
 
 /// The `robct scan` stage of `plan` into `scan` with the demo's seed and robot errors.
@@ -145,6 +353,14 @@ fn scan_argv(plan: &Path, scan: &Path, seed: u64, sizes: &Sizes) -> Vec<String> 
     ]
 }
 
+/// `--size` of the demo's reconstructions.
+fn volume_size_arg(sizes: &Sizes) -> String {
+    format!(
+        "{},{},{}",
+        sizes.volume[0], sizes.volume[1], sizes.volume[2]
+    )
+}
+
 /// A path as a command-line argument of a demo stage.
 fn path_arg(p: &Path) -> String {
     p.display().to_string()
@@ -155,7 +371,7 @@ fn path_arg(p: &Path) -> String {
 fn write_pose_variant(
     calibration: &LoadedCalibration,
     out: &Path,
-    pick: impl Fn(&crate::io::manifest::CalibFrame) -> anyhow::Result<crate::geometry::PoseJson>,
+    pick: impl Fn(&CalibFrame) -> anyhow::Result<PoseJson>,
 ) -> anyhow::Result<()> {
     let mut manifest = calibration.manifest.clone();
     for f in &mut manifest.frames {
@@ -166,91 +382,13 @@ fn write_pose_variant(
     Ok(())
 }
 
-/// Runs `robct demo`.
-pub fn run(ctx: &Context, args: DemoArgs) -> anyhow::Result<ExitCode> {
-    let sizes = Sizes::new(&args);
-    if sizes.projections < 8 {
-        bail!("--projections must be at least 8");
-    }
-    if args.size == DemoSize::Paper {
-        print_paper_estimate(&sizes);
-    }
-    let staging = StagingDir::new(&args.out, args.force)?;
-    let dir = staging.path().to_path_buf();
-    let threads: Vec<String> = args
-        .threads
-        .map(|t| vec!["--threads".to_string(), t.to_string()])
-        .unwrap_or_default();
-    let total = Instant::now();
-    let mut times = Vec::new();
-
-    // 1. The trajectory, as a user would write it.
-    let trajectory = dir.join("trajectory.json");
-    let spec = match args.trajectory {
-        DemoTrajectory::Circle => {
-            serde_json::json!({"kind": "circle", "count": sizes.projections, "range_deg": 360.0})
-        }
-        DemoTrajectory::Sphere => serde_json::json!({"kind": "sphere", "count": sizes.projections}),
-    };
-    write_json(&trajectory, &spec)?;
-
-    // 2. Plan it in the default lab.
-    let plan = dir.join("plan.json");
-    let mut argv = vec![
-        "plan".into(),
-        "--trajectory".into(),
-        path_arg(&trajectory),
-        "--out".into(),
-        path_arg(&plan),
-    ];
-    argv.extend(["--preview".into(), path_arg(&dir.join("plan.png"))]);
-    if args.trajectory == DemoTrajectory::Sphere {
-        // The full sphere needs several grasps; plan.png is then the coverage figure.
-        argv.extend(["--grasps".into(), "auto".into()]);
-    }
-    stage(ctx, &mut times, "plan", &argv)?;
-
-    // 3. Scan the walnut with robot placement errors.
-    let scan = dir.join("scan");
-    let mut argv = scan_argv(&plan, &scan, args.seed, &sizes);
-    argv.extend([
-        // A lab's holder as built: its spheres sit ~0.1 mm off the CAD model.
-        "--holder-error-mm".into(),
-        HOLDER_ERROR_MM.to_string(),
-    ]);
-    argv.extend(threads.iter().cloned());
-    stage(ctx, &mut times, "scan", &argv)?;
-
-    // 4a. Calibrate with the CAD holder as it is, for comparison.
-    let calibration_cad = dir.join("calibration_cad_holder.json");
-    let mut argv = vec![
-        "calibrate".into(),
-        path_arg(&scan),
-        "--no-refine-holder".into(),
-        "--out".into(),
-        path_arg(&calibration_cad),
-    ];
-    argv.extend(threads.iter().cloned());
-    stage(ctx, &mut times, "calibrate (CAD holder)", &argv)?;
-
-    // 4. Calibrate (a failed frame is reported and keeps its nominal pose).
-    let calibration = dir.join("calibration.json");
-    let overlays = dir.join("overlays");
-    let mut argv = vec![
-        "calibrate".into(),
-        path_arg(&scan),
-        "--out".into(),
-        path_arg(&calibration),
-    ];
-    argv.extend(["--overlays".into(), path_arg(&overlays)]);
-    argv.extend(threads.iter().cloned());
-    let calib_code = stage(ctx, &mut times, "calibrate", &argv)?;
-    let loaded = LoadedCalibration::load(&calibration)?;
-    let failed = loaded.manifest.frames.iter().filter(|f| !f.is_ok()).count();
-    keep_first_overlay(&overlays)?;
-
-    // 5. Reconstruct with true, nominal and calibrated poses.
-    let truth = load_truth(&scan.join("truth.json"))?;
+/// The three pose sets (true, nominal, calibrated), the first two written as calibration
+/// files beside the calibration.
+fn pose_variants(
+    dir: &Path,
+    calibrations: &Calibrations,
+    truth: &Truth,
+) -> anyhow::Result<[Variant; 3]> {
     let variants = [
         (
             "reference",
@@ -262,26 +400,29 @@ pub fn run(ctx: &Context, args: DemoArgs) -> anyhow::Result<ExitCode> {
             "nominal robot poses",
             dir.join("poses_nominal.json"),
         ),
-        ("calibrated", "calibrated poses", calibration.clone()),
+        (
+            "calibrated",
+            "calibrated poses",
+            calibrations.default.clone(),
+        ),
     ];
-    write_pose_variant(&loaded, &variants[0].2, |f| {
+    write_pose_variant(&calibrations.loaded, &variants[0].2, |f| {
         truth
             .get(&f.file)
             .copied()
             .with_context(|| format!("truth.json has no pose for {}", f.file))
     })?;
-    write_pose_variant(&loaded, &variants[1].2, |f| {
+    write_pose_variant(&calibrations.loaded, &variants[1].2, |f| {
         f.nominal
             .with_context(|| format!("calibration.json: {} has no nominal pose", f.file))
     })?;
-    let size = format!(
-        "{},{},{}",
-        sizes.volume[0], sizes.volume[1], sizes.volume[2]
-    );
-    // Each pose set twice: the default reconstruction (after) and the plain CG the demo
-    // ran before the automatic TV default (before), so the report shows what it gained.
-    let before_iterations = sizes.iterations.to_string();
-    let methods: [(&str, &str, Vec<String>); 2] = [
+    Ok(variants)
+}
+
+/// Each pose set twice: the default reconstruction (after) and the plain CG the demo ran
+/// before the automatic TV default (before), so the report shows what it gained.
+fn methods(sizes: &Sizes) -> [Method; 2] {
+    [
         ("", "default (TV, automatic)", Vec::new()),
         (
             "_cg",
@@ -290,100 +431,136 @@ pub fn run(ctx: &Context, args: DemoArgs) -> anyhow::Result<ExitCode> {
                 "--solver".into(),
                 "cg".into(),
                 "--iterations".into(),
-                before_iterations,
+                sizes.iterations.to_string(),
             ],
         ),
-    ];
-    let mut volumes = Vec::new();
-    for (name, _, poses) in &variants {
-        for (suffix, _, method_args) in &methods {
-            let out = dir.join(format!("vol_{name}{suffix}.raw"));
-            let mut argv = vec![
-                "reconstruct".into(),
-                "--calibration".into(),
-                path_arg(poses),
-                "--out".into(),
-                path_arg(&out),
-                "--size".into(),
-                size.clone(),
-                "--voxel-mm".into(),
-                sizes.voxel_mm.to_string(),
-                "--bin".into(),
-                sizes.recon_bin.to_string(),
-            ];
-            argv.extend(method_args.iter().cloned());
-            argv.extend(threads.iter().cloned());
-            stage(
-                ctx,
-                &mut times,
-                &format!("reconstruct ({name}{suffix})"),
-                &argv,
-            )?;
-            volumes.push(mhd::read_volume(&out)?);
-        }
-    }
+    ]
+}
 
-    // 6. Score against the phantom inside the holder.
-    let grid = VolumeGrid::centred(sizes.volume, sizes.voxel_mm, [0.0; 3])?;
-    let phantom = AnalyticPhantom::walnut().voxelise(&grid, 4);
-    mhd::write_volume(&dir.join("phantom.raw"), &phantom)?;
-    let holder = crate::holder::Holder::builtin();
-    // The interior, kept half a millimetre off the tube's inner wall so that the wall's
-    // partial-volume edge does not count as the sample.
-    let mask_radius_mm = holder.cylinder.inner_diameter_mm / 2.0 - 0.5;
-    let mask = cylinder_mask(&grid, mask_radius_mm, holder.cylinder.height_mm);
-    let camera = Camera::new(&loaded.manifest.setup);
-    let pose_grid = interior_grid();
-    let mut rows = Vec::new();
-    let runs = variants
-        .iter()
-        .flat_map(|v| methods.iter().map(move |m| (v, m.0, m.1)));
-    for (((name, label, poses), suffix, method), volume) in runs.zip(&volumes) {
-        let Scores {
-            rmse,
-            psnr_db,
-            ssim,
-        } = compare(volume, &phantom, &mask);
-        let used = LoadedCalibration::load(poses)?;
-        let errors_um = pose_errors_um(&used, &truth, &camera, &pose_grid);
-        rows.push(Row {
-            name,
-            method,
-            volume_file: format!("vol_{name}{suffix}.raw"),
-            poses: label,
-            rmse_per_mm: rmse,
-            psnr_db,
-            ssim,
-            pose_error_median_um: quantile(&errors_um, 0.5),
-            pose_error_p95_um: quantile(&errors_um, 0.95),
-        });
+/// Runs `robct demo`.
+pub fn run(ctx: &Context, args: DemoArgs) -> anyhow::Result<ExitCode> {
+    let sizes = Sizes::new(&args);
+    if sizes.projections < 8 {
+        bail!("--projections must be at least 8");
     }
+    if args.size == DemoSize::Paper {
+        eprintln!(
+            "{}",
+            paper_estimate(
+                sizes.projections,
+                sizes.volume,
+                sizes.voxel_mm,
+                sizes.iterations
+            )
+        );
+    }
+    let staging = StagingDir::new(&args.out, args.force)?;
+    let mut demo = Demo {
+        ctx,
+        args: &args,
+        sizes,
+        dir: staging.path().to_path_buf(),
+        threads: args
+            .threads
+            .map(|t| vec!["--threads".to_string(), t.to_string()])
+            .unwrap_or_default(),
+        times: Vec::new(),
+    };
+    let total = Instant::now();
+    let (trajectory, spec) = demo.write_trajectory()?;
+    let plan_path = demo.plan(&trajectory)?;
+    let scan = demo.scan(&plan_path)?;
+    let calibrations = demo.calibrate(&scan)?;
+    let truth = load_truth(&scan.join("truth.json"))?;
+    let variants = pose_variants(&demo.dir, &calibrations, &truth)?;
+    let methods = methods(&sizes);
+    let volumes = demo.reconstruct(&variants, &methods)?;
+
+    // Step 6: score against the phantom inside the holder.
+    let scorer = Scorer::new(sizes.volume, sizes.voxel_mm)?;
+    mhd::write_volume(&demo.dir.join("phantom.raw"), &scorer.phantom)?;
+    let mut rows = score_rows(&scorer, &variants, &methods, &volumes, &truth)?;
     let mut single_grasp = String::new();
     if args.trajectory == DemoTrajectory::Sphere {
-        let (row, text) = single_grasp_comparison(
-            ctx,
-            &mut times,
-            &dir,
-            &args,
-            &sizes,
-            &threads,
-            &trajectory,
-            &phantom,
-            &mask,
-        )?;
+        let (row, text) = demo.single_grasp_comparison(&trajectory, &scorer)?;
         rows.push(row);
         single_grasp = text;
     }
     let calibration_rows = [
-        ("CAD holder as drawn (--no-refine-holder)", &calibration_cad),
+        (
+            "CAD holder as drawn (--no-refine-holder)",
+            &calibrations.cad,
+        ),
         (
             "holder as built, refined across the scan (default)",
-            &calibration,
+            &calibrations.default,
         ),
     ]
     .iter()
-    .map(|(label, path)| calibration_row(label, path, &truth, &camera, &pose_grid))
-    .collect::<anyhow::Result<Vec<_>>>()?;
+    .map(|(label, path)| scorer.calibration_row(label, path, &truth))
+    .collect::<crate::Result<Vec<_>>>()?;
+    write_figure(&demo.dir, &variants, &volumes, &scorer.phantom)?;
+    demo.times
+        .push(("total".into(), total.elapsed().as_secs_f64()));
+
+    let plan = load_plan(&plan_path)?;
+    let results = Results {
+        spec,
+        plan: &plan,
+        calibrations: &calibrations,
+        rows: &rows,
+        calibration_rows: &calibration_rows,
+        scorer: &scorer,
+        single_grasp: &single_grasp,
+    };
+    let (table, timing) = write_results(&demo, &results)?;
+    let done = staging.finish()?;
+    let (frames, failed) = (
+        calibrations.loaded.manifest.frames.len(),
+        calibrations.failed,
+    );
+    println!("\n{table}\n{timing}");
+    println!(
+        "{frames} frames, {failed} failed calibration; report: {}",
+        done.join("report.md").display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The rows of the reconstructions, in the order they were made (every method of each
+/// pose set).
+fn score_rows(
+    scorer: &Scorer,
+    variants: &[Variant],
+    methods: &[Method],
+    volumes: &[Volume],
+    truth: &Truth,
+) -> anyhow::Result<Vec<Row>> {
+    let runs = variants
+        .iter()
+        .flat_map(|v| methods.iter().map(move |m| (v, m.0, m.1)));
+    runs.zip(volumes)
+        .map(|(((name, label, poses), suffix, method), volume)| {
+            let used = LoadedCalibration::load(poses)?;
+            let labels = RowLabels {
+                name,
+                method,
+                poses: label,
+            };
+            let file = format!("vol_{name}{suffix}.raw");
+            Ok(scorer.row(labels, file, volume, &used, truth))
+        })
+        .collect()
+}
+
+/// The side-by-side figure of the default reconstruction of each pose set and the
+/// phantom.
+fn write_figure(
+    dir: &Path,
+    variants: &[Variant],
+    volumes: &[Volume],
+    phantom: &Volume,
+) -> anyhow::Result<()> {
     let columns: Vec<Column> = variants
         .iter()
         // The default reconstruction of each pose set (each has a "before" run too).
@@ -396,285 +573,69 @@ pub fn run(ctx: &Context, args: DemoArgs) -> anyhow::Result<ExitCode> {
         .chain([Column {
             name: "phantom",
             detail: "the truth, voxelised",
-            volume: &phantom,
+            volume: phantom,
         }])
         .collect();
     write_side_by_side(&dir.join("figure_slices.png"), &columns, 3)?;
-    let total_s = total.elapsed().as_secs_f64();
-    times.push(("total".into(), total_s));
+    Ok(())
+}
 
-    let frames = loaded.manifest.frames.len();
-    let planned: crate::robot::planner::Plan =
-        serde_json::from_str(&std::fs::read_to_string(&plan)?)
-            .with_context(|| format!("{}: not a plan", plan.display()))?;
-    let requested = planned.summary.trajectory_waypoints;
+/// What the demo found, for metrics.json and report.md.
+struct Results<'a> {
+    spec: serde_json::Value,
+    plan: &'a Plan,
+    calibrations: &'a Calibrations,
+    rows: &'a [Row],
+    calibration_rows: &'a [CalibrationRow],
+    scorer: &'a Scorer,
+    single_grasp: &'a str,
+}
+
+/// Writes metrics.json and report.md; returns the tables and the timing as printed.
+fn write_results(demo: &Demo, results: &Results) -> anyhow::Result<(String, String)> {
+    let (args, sizes) = (demo.args, &demo.sizes);
+    let frames = results.calibrations.loaded.manifest.frames.len();
+    let failed = results.calibrations.failed;
+    let requested = results.plan.summary.trajectory_waypoints;
     write_json(
-        &dir.join("metrics.json"),
+        &demo.dir.join("metrics.json"),
         &serde_json::json!({
-            "trajectory": spec, "seed": args.seed, "requested_waypoints": requested, "frames": frames, "failed_frames": failed,
+            "trajectory": results.spec, "seed": args.seed, "requested_waypoints": requested, "frames": frames, "failed_frames": failed,
             "volume_size": sizes.volume, "voxel_mm": sizes.voxel_mm, "iterations": sizes.iterations,
             "reconstruction_bin": sizes.recon_bin, "error_mm": sizes.error_mm, "error_deg": sizes.error_deg,
-            "mask": {"radius_mm": mask_radius_mm, "height_mm": holder.cylinder.height_mm},
-            "rows": rows, "holder_error_mm": HOLDER_ERROR_MM, "calibration": calibration_rows,
+            "mask": {"radius_mm": results.scorer.mask_radius_mm, "height_mm": results.scorer.mask_height_mm},
+            "rows": results.rows, "holder_error_mm": HOLDER_ERROR_MM, "calibration": results.calibration_rows,
         }),
     )?;
     let table = format!(
         "{}\n\nCalibration (holder spheres simulated N(0, {HOLDER_ERROR_MM} mm) per axis off the CAD model; \
          pose errors over the holder interior, µm; aligned: one common rigid correction removed):\n\n{}",
-        table_markdown(&rows),
-        calibration_markdown(&calibration_rows)
+        table_markdown(results.rows),
+        calibration_markdown(results.calibration_rows)
     );
-    let timing = timing_markdown(&times);
-    let mut coverage = pass_coverage(&plan)?;
-    if requested as usize > frames {
-        let _ = write!(
-            coverage,
-            " Of {requested} requested views, {} could not be reached in any grasp \
-             (collision, or the hand in the beam); plan.json lists each with its reason.",
-            requested as usize - frames
-        );
-    }
-    coverage.push_str(&single_grasp);
-    write_report(
-        &dir,
-        &args,
-        &sizes,
+    let timing = timing_markdown(&demo.times);
+    let mut coverage = coverage_sentence(results.plan, requested, frames);
+    coverage.push_str(results.single_grasp);
+    let (trajectory, size) = (format!("{:?}", args.trajectory), format!("{:?}", args.size));
+    let report = Report {
+        trajectory: &trajectory,
+        size: &size,
+        seed: args.seed,
         frames,
         failed,
-        &table,
-        &timing,
-        calib_code != ExitCode::SUCCESS,
-        &coverage,
-    )?;
-    let done = staging.finish()?;
-    println!("\n{table}\n{timing}");
-    println!(
-        "{frames} frames, {failed} failed calibration; report: {}",
-        done.join("report.md").display()
-    );
-    Ok(ExitCode::SUCCESS)
-}
-
-/// Per-pass coverage of a multi-grasp plan, for the report ("" for one grasp).
-fn pass_coverage(plan: &Path) -> anyhow::Result<String> {
-    let plan: crate::robot::planner::Plan =
-        serde_json::from_str(&std::fs::read_to_string(plan)?)
-            .with_context(|| format!("{}: not a plan", plan.display()))?;
-    let passes: Vec<String> = plan
-        .passes
-        .iter()
-        .enumerate()
-        .map(|(k, p)| {
-            format!(
-                "pass {} ({} grasp) {} views",
-                k + 1,
-                p.grasp,
-                p.indices.len()
-            )
-        })
-        .collect();
-    Ok(if passes.is_empty() {
-        String::new()
-    } else {
-        format!(
-            " The views were planned over {} grasps with a regrasp stop between passes: {}.",
-            passes.len(),
-            passes.join(", ")
-        )
-    })
-}
-
-/// The sphere demo's comparison: the same trajectory planned from the one stem grasp
-/// (views the hand occludes dropped), scanned with the same seed, calibrated and
-/// reconstructed; returns its table row and a sentence for the report.
-#[allow(clippy::too_many_arguments)]
-fn single_grasp_comparison(
-    ctx: &Context,
-    times: &mut Vec<(String, f64)>,
-    dir: &Path,
-    args: &DemoArgs,
-    sizes: &Sizes,
-    threads: &[String],
-    trajectory: &Path,
-    phantom: &crate::geometry::Volume,
-    mask: &[bool],
-) -> anyhow::Result<(Row, String)> {
-    let single = dir.join("single_grasp");
-    std::fs::create_dir_all(&single)?;
-    let plan = single.join("plan.json");
-    let argv: Vec<String> = vec![
-        "plan".into(),
-        "--trajectory".into(),
-        path_arg(trajectory),
-        "--out".into(),
-        path_arg(&plan),
-        "--skip-unreachable".into(),
-    ];
-    stage(ctx, times, "plan (single grasp)", &argv)?;
-    let scan = single.join("scan");
-    let mut argv = scan_argv(&plan, &scan, args.seed, sizes);
-    argv.extend(threads.iter().cloned());
-    stage(ctx, times, "scan (single grasp)", &argv)?;
-    let calibration = single.join("calibration.json");
-    let mut argv: Vec<String> = vec![
-        "calibrate".into(),
-        path_arg(&scan),
-        "--out".into(),
-        path_arg(&calibration),
-    ];
-    argv.extend(threads.iter().cloned());
-    stage(ctx, times, "calibrate (single grasp)", &argv)?;
-    let out = single.join("vol_calibrated.raw");
-    let size = format!(
-        "{},{},{}",
-        sizes.volume[0], sizes.volume[1], sizes.volume[2]
-    );
-    let mut argv: Vec<String> = vec![
-        "reconstruct".into(),
-        "--calibration".into(),
-        path_arg(&calibration),
-        "--out".into(),
-        path_arg(&out),
-    ];
-    argv.extend([
-        "--size".into(),
-        size,
-        "--voxel-mm".into(),
-        sizes.voxel_mm.to_string(),
-    ]);
-    argv.extend([
-        "--iterations".into(),
-        sizes.iterations.to_string(),
-        "--bin".into(),
-        sizes.recon_bin.to_string(),
-    ]);
-    argv.extend(threads.iter().cloned());
-    stage(ctx, times, "reconstruct (single grasp)", &argv)?;
-    let volume = mhd::read_volume(&out)?;
-    let Scores {
-        rmse,
-        psnr_db,
-        ssim,
-    } = compare(&volume, phantom, mask);
-    let loaded = LoadedCalibration::load(&calibration)?;
-    let truth = load_truth(&scan.join("truth.json"))?;
-    let camera = Camera::new(&loaded.manifest.setup);
-    let pose_grid = interior_grid();
-    let errors_um = pose_errors_um(&loaded, &truth, &camera, &pose_grid);
-    let frames = loaded.manifest.frames.len();
-    let row = Row {
-        name: "single grasp",
-        method: "default (TV, automatic)",
-        volume_file: "single_grasp/vol_calibrated.raw".into(),
-        poses: "calibrated poses, stem grasp only",
-        rmse_per_mm: rmse,
-        psnr_db,
-        ssim,
-        pose_error_median_um: quantile(&errors_um, 0.5),
-        pose_error_p95_um: quantile(&errors_um, 0.95),
+        error_mm: sizes.error_mm,
+        error_deg: sizes.error_deg,
+        volume: sizes.volume,
+        voxel_mm: sizes.voxel_mm,
+        recon_bin: sizes.recon_bin,
+        iterations: sizes.iterations,
+        table: &table,
+        timing: &timing,
+        any_failed: results.calibrations.any_failed,
+        coverage: &coverage,
     };
-    let text = format!(
-        " For comparison, the stem grasp alone reaches {frames} of the views \
-         (`single_grasp/`): the row \"single grasp\" is its calibrated reconstruction."
-    );
-    Ok((row, text))
-}
-
-/// Each frame's pose error (µm, RMS displacement of the interior grid) of a calibration's
-/// poses against the truth; frames the truth does not know are left out.
-fn pose_errors_um(
-    calibration: &LoadedCalibration,
-    truth: &crate::io::manifest::Truth,
-    camera: &Camera,
-    grid: &[nalgebra::Point3<f64>],
-) -> Vec<f64> {
-    calibration
-        .manifest
-        .frames
-        .iter()
-        .filter_map(|f| {
-            let t = truth.get(&f.file)?;
-            let e = pose_error(camera, grid, &Pose::from_json(&f.pose), &Pose::from_json(t));
-            Some(e.rms_displacement_mm * 1000.0)
-        })
-        .collect()
-}
-
-/// σ per axis (mm) of the simulated holder as built (a 3D-printed holder with spheres
-/// pressed in by hand).
-const HOLDER_ERROR_MM: f64 = 0.06;
-
-/// One calibration scored against the truth.
-#[derive(Debug, Clone, serde::Serialize)]
-struct CalibrationRow {
-    holder: String,
-    frames_ok: usize,
-    frames: usize,
-    raw_median_um: f64,
-    raw_p95_um: f64,
-    aligned_median_um: f64,
-    aligned_p95_um: f64,
-}
-
-fn calibration_row(
-    label: &str,
-    path: &Path,
-    truth: &crate::io::manifest::Truth,
-    camera: &Camera,
-    grid: &[nalgebra::Point3<f64>],
-) -> anyhow::Result<CalibrationRow> {
-    let cal = LoadedCalibration::load(path)?;
-    let (calibrated, true_poses): (Vec<Pose>, Vec<Pose>) = cal
-        .manifest
-        .frames
-        .iter()
-        .filter(|f| f.is_ok())
-        .filter_map(|f| {
-            Some((
-                Pose::from_json(&f.pose),
-                Pose::from_json(truth.get(&f.file)?),
-            ))
-        })
-        .unzip();
-    let (raw, aligned) =
-        crate::calib::score::raw_and_aligned_um(camera, grid, &calibrated, &true_poses);
-    Ok(CalibrationRow {
-        holder: label.to_string(),
-        frames_ok: calibrated.len(),
-        frames: cal.manifest.frames.len(),
-        raw_median_um: quantile(&raw, 0.5),
-        raw_p95_um: quantile(&raw, 0.95),
-        aligned_median_um: quantile(&aligned, 0.5),
-        aligned_p95_um: quantile(&aligned, 0.95),
-    })
-}
-
-fn calibration_markdown(rows: &[CalibrationRow]) -> String {
-    let mut out = String::from(
-        "| holder model | frames ok | raw median | raw p95 | aligned median | aligned p95 |\n|---|---|---|---|---|---|\n",
-    );
-    // No ok frame means no score: a dash, not "NaN".
-    let um = |v: f64| {
-        if v.is_finite() {
-            format!("{v:.1}")
-        } else {
-            "—".to_string()
-        }
-    };
-    for r in rows {
-        let _ = writeln!(
-            out,
-            "| {} | {} / {} | {} | {} | {} | {} |",
-            r.holder,
-            r.frames_ok,
-            r.frames,
-            um(r.raw_median_um),
-            um(r.raw_p95_um),
-            um(r.aligned_median_um),
-            um(r.aligned_p95_um)
-        );
-    }
-    out
+    write_report(&demo.dir, &report)?;
+    Ok((table, timing))
 }
 
 /// Keeps the overlay of the first frame only (the report shows one; a folder of hundreds
@@ -690,140 +651,4 @@ fn keep_first_overlay(dir: &Path) -> anyhow::Result<()> {
         std::fs::remove_file(extra).with_context(|| format!("removing {}", extra.display()))?;
     }
     Ok(())
-}
-
-fn table_markdown(rows: &[Row]) -> String {
-    let mut t = String::from(
-        "| reconstruction | method | poses | RMSE (1/mm) | PSNR (dB) | SSIM | pose error median (µm) | p95 (µm) |\n|---|---|---|---|---|---|---|---|\n",
-    );
-    for r in rows {
-        let _ = writeln!(
-            t,
-            "| {} | {} | {} | {:.5} | {:.2} | {:.4} | {:.1} | {:.1} |",
-            r.name,
-            r.method,
-            r.poses,
-            r.rmse_per_mm,
-            r.psnr_db,
-            r.ssim,
-            r.pose_error_median_um,
-            r.pose_error_p95_um
-        );
-    }
-    t
-}
-
-fn timing_markdown(times: &[(String, f64)]) -> String {
-    let mut t = String::from("| stage | time (s) |\n|---|---|\n");
-    for (name, secs) in times {
-        let _ = writeln!(t, "| {name} | {secs:.1} |");
-    }
-    t
-}
-
-#[allow(clippy::too_many_arguments)]
-fn write_report(
-    dir: &Path,
-    args: &DemoArgs,
-    sizes: &Sizes,
-    frames: usize,
-    failed: usize,
-    table: &str,
-    timing: &str,
-    any_failed: bool,
-    coverage: &str,
-) -> anyhow::Result<()> {
-    let overlay = std::fs::read_dir(dir.join("overlays"))
-        .ok()
-        .and_then(|mut d| d.next())
-        .and_then(|e| e.ok())
-        .map(|e| format!("overlays/{}", e.file_name().to_string_lossy()));
-    let mut r = String::new();
-    let _ = writeln!(
-        r,
-        "# robct demo — {:?} trajectory, {:?} size, seed {}\n",
-        args.trajectory, args.size, args.seed
-    );
-    let _ = writeln!(
-        r,
-        "{frames} projections of the built-in walnut in the calibration holder, robot placement \
-         errors σ {} mm and {}° per axis; reconstructions of {}×{}×{} voxels of {} mm from frames \
-         binned {}×{}, each by the default (TV with its weight scaled to the measured noise) and, \
-         as before this default, by plain CG for {} iterations; scores inside the holder interior \
-         (radius 17 mm).{coverage}\n",
-        sizes.error_mm,
-        sizes.error_deg,
-        sizes.volume[0],
-        sizes.volume[1],
-        sizes.volume[2],
-        sizes.voxel_mm,
-        sizes.recon_bin,
-        sizes.recon_bin,
-        sizes.iterations
-    );
-    let _ = writeln!(r, "## Against the phantom\n\n{table}");
-    let _ =
-        writeln!(
-        r,
-        "Pose error: RMS 3-D displacement of a grid filling the holder interior between the poses \
-         used and the true poses. {failed} of {frames} frames failed calibration{}.\n",
-        if any_failed { " and kept their nominal poses" } else { "" }
-    );
-    let _ = writeln!(
-        r,
-        "## Centre slices\n\nColumns (default reconstructions): reference (true poses), uncalibrated \
-         (nominal poses), calibrated, phantom. Rows: xy, xz, yz planes through the holder centre (one gray window for all).\n\n\
-         ![centre slices](figure_slices.png)\n"
-    );
-    let _ = writeln!(
-        r,
-        "## Calibration report\n\nPer frame: RMS reprojection, matched spheres, pose standard deviations \
-         and status; failed frames are shaded and listed with their reasons.\n\n\
-         ![calibration report](calibration.png)\n"
-    );
-    if let Some(o) = overlay {
-        let _ = writeln!(
-            r,
-            "## Calibration of one frame\n\nRed crosses: detected spheres; blue: the holder's spheres \
-             projected at the nominal pose; green: at the calibrated pose.\n\n![overlay]({o})\n"
-        );
-    }
-    let _ = writeln!(
-        r,
-        "## The plan\n\n![plan](plan.png)\n\n## Time per stage\n\n{timing}"
-    );
-    let _ = writeln!(
-        r,
-        "Files: `trajectory.json` → `plan.json` → `scan/` → `calibration.json` → `vol_*.raw/.mhd`; \
-         `poses_true.json` and `poses_nominal.json` are calibration files with the true and nominal \
-         poses; `metrics.json` holds the numbers of the table; `phantom.raw` is the voxelised phantom."
-    );
-    crate::io::atomic_write_bytes(&dir.join("report.md"), r.as_bytes())?;
-    Ok(())
-}
-
-/// Prints how long the paper-size demo will take, from the benchmark throughputs of this
-/// kind of machine scaled to the paper's sizes, before anything starts.
-fn print_paper_estimate(sizes: &Sizes) {
-    let frames = sizes.projections as f64;
-    let pixels = 720.0 * 720.0;
-    let updates = frames * pixels * sizes.volume[0] as f64;
-    // Figures measured with `robct bench` on 2 cores (README "Performance").
-    let (render_s, calib_s, forward_rate, back_rate) = (0.035, 0.03, 1.7e9, 1.3e9);
-    let recon_s = sizes.iterations as f64 * (updates / forward_rate + updates / back_rate);
-    // Three pose sets, each by the default and by plain CG (about as long).
-    let total_s = frames * (render_s + calib_s) + 6.0 * recon_s;
-    let volume_gb = sizes.volume.iter().product::<usize>() as f64 * 4.0 / 1e9;
-    eprintln!(
-        "paper size: {} frames of 720 × 720, {}³ volume of {} mm ({volume_gb:.1} GB per volume).\n\
-         Estimated time on 2 cores: scan {:.0} min, calibrate {:.0} min, six reconstructions \
-         {:.1} h each — about {:.1} h in all.",
-        sizes.projections,
-        sizes.volume[0],
-        sizes.voxel_mm,
-        frames * render_s / 60.0,
-        frames * calib_s / 60.0,
-        recon_s / 3600.0,
-        total_s / 3600.0
-    );
 }
