@@ -6,11 +6,12 @@ use crate::holder::{holder_grasps, Holder};
 use crate::robot::coverage::{coverage_figure, coverage_legend};
 use crate::robot::gltf::plan_glb;
 use crate::robot::multigrasp::{plan_grasps, GraspChoice};
-use crate::robot::planner::{plan_in, PlacedRobot, PlanOptions};
+use crate::robot::planner::{plan_in, PlacedRobot, Plan, PlanOptions};
 use crate::robot::preview::plan_preview;
 use crate::robot::scene::Scene;
 use crate::robot::trajectory::Trajectory;
 use anyhow::Context as _;
+use image::RgbImage;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -59,21 +60,7 @@ pub fn run(ctx: &Context, args: PlanArgs) -> anyhow::Result<ExitCode> {
         None => Setup::paper(),
     };
     let trajectory = Trajectory::load(&args.trajectory)?;
-    // Checked before planning: a preview into a missing folder must not fail after
-    // plan.json is written, and no output may replace an input.
-    let mut inputs = vec![args.trajectory.clone()];
-    inputs.extend(args.setup.iter().cloned());
-    inputs.extend(setup.referenced_files());
-    let mut outputs = vec![(args.out.as_path(), "--out")];
-    outputs.extend(args.preview.as_deref().map(|p| (p, "--preview")));
-    outputs.extend(args.gltf.as_deref().map(|p| (p, "--gltf")));
-    outputs.extend(args.coverage.as_deref().map(|p| (p, "--coverage")));
-    crate::io::outputs::check_file_outputs(&outputs, &inputs)?;
-    for (i, (a, flag_a)) in outputs.iter().enumerate() {
-        if let Some((_, flag_b)) = outputs[i + 1..].iter().find(|(b, _)| b == a) {
-            anyhow::bail!("{flag_a} and {flag_b} name the same file {}", a.display());
-        }
-    }
+    check_outputs(&args, &setup)?;
     let options = PlanOptions {
         margin_mm: args.margin_mm,
         skip_unreachable: args.skip_unreachable,
@@ -89,66 +76,131 @@ pub fn run(ctx: &Context, args: PlanArgs) -> anyhow::Result<ExitCode> {
             trajectory.kind()
         ),
     );
-    let plan = match &args.grasps {
-        None => plan_in(&setup, &robot, &scene, &trajectory, &options),
-        Some(choice) => {
-            let holder = match &args.holder {
-                Some(path) => Holder::load(path)?,
-                None => Holder::builtin(),
-            };
-            let mount = Pose::from_json(
-                &setup
-                    .robot
-                    .as_ref()
-                    .context("the setup has no robot")?
-                    .holder_in_flange,
-            );
-            let grasps = holder_grasps(&holder, &mount);
-            plan_grasps(
-                &setup,
-                &holder,
-                &grasps,
-                &trajectory,
-                &GraspChoice::parse(choice),
-                &options,
-            )
-        }
-    }
-    .with_context(|| format!("cannot plan {}", args.trajectory.display()))?;
-    // Render before writing anything, so a failure leaves no plan.json behind. A
-    // multi-grasp plan's preview is its coverage figure (the arm differs per pass).
+    let plan = plan_trajectory(&args, &setup, &robot, &scene, &trajectory, &options)?;
+    // Render before writing anything, so a failure leaves no plan.json behind.
+    let figures = render(&args, &plan, &robot, &scene, &options)?;
+    write_outputs(&args, &plan, &figures)?;
+    print_summary(&args, &plan, &trajectory);
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Checked before planning: a preview into a missing folder must not fail after
+/// plan.json is written, no output may replace an input, and no two outputs one file.
+fn check_outputs(args: &PlanArgs, setup: &Setup) -> anyhow::Result<()> {
+    let mut inputs = vec![args.trajectory.clone()];
+    inputs.extend(args.setup.iter().cloned());
+    inputs.extend(setup.referenced_files());
+    let mut outputs = vec![(args.out.as_path(), "--out")];
+    outputs.extend(args.preview.as_deref().map(|p| (p, "--preview")));
+    outputs.extend(args.gltf.as_deref().map(|p| (p, "--gltf")));
+    outputs.extend(args.coverage.as_deref().map(|p| (p, "--coverage")));
+    crate::io::outputs::check_file_outputs(&outputs, &inputs)?;
+    crate::io::outputs::check_distinct(&outputs)?;
+    Ok(())
+}
+
+/// The plan: in the setup's one grasp, or over the holder's grasps `--grasps` chooses
+/// (a planning failure names the trajectory).
+fn plan_trajectory(
+    args: &PlanArgs,
+    setup: &Setup,
+    robot: &PlacedRobot,
+    scene: &Scene,
+    trajectory: &Trajectory,
+    options: &PlanOptions,
+) -> anyhow::Result<Plan> {
+    let cannot_plan = || format!("cannot plan {}", args.trajectory.display());
+    let Some(choice) = &args.grasps else {
+        return plan_in(setup, robot, scene, trajectory, options).with_context(cannot_plan);
+    };
+    let holder = match &args.holder {
+        Some(path) => Holder::load(path)?,
+        None => Holder::builtin(),
+    };
+    let mount = Pose::from_json(
+        &setup
+            .robot
+            .as_ref()
+            .context("the setup has no robot")?
+            .holder_in_flange,
+    );
+    let grasps = holder_grasps(&holder, &mount);
+    plan_grasps(
+        setup,
+        &holder,
+        &grasps,
+        trajectory,
+        &GraspChoice::parse(choice),
+        options,
+    )
+    .with_context(cannot_plan)
+}
+
+/// The figures asked for, rendered before anything is written.
+struct Figures {
+    /// The coverage figure (`--coverage`, and a multi-grasp plan's `--preview`).
+    coverage: Option<RgbImage>,
+    /// The one-grasp preview.
+    preview: Option<RgbImage>,
+    /// The glTF view.
+    glb: Option<Vec<u8>>,
+}
+
+/// Renders the figures. A multi-grasp plan's preview is its coverage figure (the arm
+/// differs per pass).
+fn render(
+    args: &PlanArgs,
+    plan: &Plan,
+    robot: &PlacedRobot,
+    scene: &Scene,
+    options: &PlanOptions,
+) -> anyhow::Result<Figures> {
     let coverage = (args.coverage.is_some() || (args.preview.is_some() && !plan.passes.is_empty()))
-        .then(|| coverage_figure(&plan));
+        .then(|| coverage_figure(plan));
     let preview = match &args.preview {
         Some(_) if !plan.passes.is_empty() => None,
         Some(_) => Some(plan_preview(
-            &plan,
-            &robot,
-            &scene,
+            plan,
+            robot,
+            scene,
             options.holder_cylinder_mm,
         )?),
         None => None,
     };
     let glb = match &args.gltf {
-        Some(_) => Some(plan_glb(&plan, &robot, &scene, options.holder_cylinder_mm)?),
+        Some(_) => Some(plan_glb(plan, robot, scene, options.holder_cylinder_mm)?),
         None => None,
     };
-    crate::io::write_json(&args.out, &plan)?;
-    if let (Some(path), Some(img)) = (&args.preview, &preview) {
+    Ok(Figures {
+        coverage,
+        preview,
+        glb,
+    })
+}
+
+/// Writes plan.json, then the figures.
+fn write_outputs(args: &PlanArgs, plan: &Plan, figures: &Figures) -> anyhow::Result<()> {
+    crate::io::write_json(&args.out, plan)?;
+    if let (Some(path), Some(img)) = (&args.preview, &figures.preview) {
         crate::io::png::write_rgb_png(path, img)?;
     }
-    if let (Some(path), Some(bytes)) = (&args.gltf, &glb) {
+    if let (Some(path), Some(bytes)) = (&args.gltf, &figures.glb) {
         crate::io::atomic_write_bytes(path, bytes)?;
     }
-    if let Some(img) = &coverage {
+    if let Some(img) = &figures.coverage {
         for path in args
             .coverage
             .iter()
-            .chain(args.preview.iter().filter(|_| preview.is_none()))
+            .chain(args.preview.iter().filter(|_| figures.preview.is_none()))
         {
             crate::io::png::write_rgb_png(path, img)?;
         }
     }
+    Ok(())
+}
+
+/// Prints what was planned: waypoints, dropped ones, clearance, time, passes, coverage.
+fn print_summary(args: &PlanArgs, plan: &Plan, trajectory: &Trajectory) {
     let s = &plan.summary;
     println!(
         "planned {} of {} waypoints ({}) -> {}",
@@ -185,24 +237,29 @@ pub fn run(ctx: &Context, args: PlanArgs) -> anyhow::Result<ExitCode> {
         );
     }
     if !plan.passes.is_empty() {
-        let legend = coverage_legend(&plan);
-        let why: Vec<String> = legend
-            .unreachable
-            .iter()
-            .filter(|(_, n)| *n > 0)
-            .map(|(c, n)| format!("{n} {c}"))
-            .collect();
-        println!(
-            "coverage: {} of {} views over {} grasps; unreachable: {}",
-            s.planned_waypoints,
-            s.trajectory_waypoints,
-            plan.passes.len(),
-            if why.is_empty() {
-                "none".to_string()
-            } else {
-                why.join(", ")
-            }
-        );
+        print_coverage(plan);
     }
-    Ok(ExitCode::SUCCESS)
+}
+
+/// The coverage line of a multi-grasp plan: views reached and why the others were not.
+fn print_coverage(plan: &Plan) {
+    let s = &plan.summary;
+    let legend = coverage_legend(plan);
+    let why: Vec<String> = legend
+        .unreachable
+        .iter()
+        .filter(|(_, n)| *n > 0)
+        .map(|(c, n)| format!("{n} {c}"))
+        .collect();
+    println!(
+        "coverage: {} of {} views over {} grasps; unreachable: {}",
+        s.planned_waypoints,
+        s.trajectory_waypoints,
+        plan.passes.len(),
+        if why.is_empty() {
+            "none".to_string()
+        } else {
+            why.join(", ")
+        }
+    );
 }

@@ -5,7 +5,7 @@
 //! ([`crate::recon::plan_volume`]) and the choice is printed.
 
 use super::Context;
-use crate::geometry::{BeamKind, Pose, ProjectionGeometry, VolumeGrid};
+use crate::geometry::{BeamKind, Pose, ProjectionGeometry, Setup, VolumeGrid};
 use crate::io::frames::FrameReader;
 use crate::io::manifest::{CalibFrame, LoadedCalibration, LoadedScan, ValuesKind};
 use crate::io::tiff::read_tiff;
@@ -141,38 +141,8 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
     }
     check_outputs(&args.out, &calibration, &scan)?;
     let setup = &calibration.manifest.setup;
-    let scan_detector = &scan.manifest.setup.detector;
-    if (setup.detector.cols, setup.detector.rows) != (scan_detector.cols, scan_detector.rows) {
-        bail!(
-            "{}: setup.detector is {} × {} but the scan's frames ({}) are {} × {}",
-            calibration.path.display(),
-            setup.detector.cols,
-            setup.detector.rows,
-            scan.path.display(),
-            scan_detector.cols,
-            scan_detector.rows
-        );
-    }
-    let frames: Vec<_> = calibration
-        .manifest
-        .frames
-        .iter()
-        .filter(|f| f.is_ok())
-        .collect();
-    let skipped = calibration.manifest.frames.len() - frames.len();
-    if skipped > 0 {
-        eprintln!(
-            "warning: skipping {skipped} of {} frames whose status is not \"ok\" ({})",
-            calibration.manifest.frames.len(),
-            calibration.path.display()
-        );
-    }
-    if frames.is_empty() {
-        bail!(
-            "{}: no frame has status \"ok\"; nothing to reconstruct",
-            calibration.path.display()
-        );
-    }
+    check_frame_size(&calibration, &scan)?;
+    let frames = ok_frames(&calibration)?;
     let solver = match args.solver {
         SolverArg::Tv => SolverKind::TotalVariation,
         SolverArg::Cg => SolverKind::ConjugateGradient,
@@ -180,19 +150,7 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
         SolverArg::Fdk => SolverKind::Fdk,
     };
     let solver_options = solver_options(args, solver)?;
-    let use_weights = match (args.weights, scan.values) {
-        (Some(WeightsArg::Counts), ValuesKind::Counts) if solver == SolverKind::Fdk => {
-            bail!("--weights counts: FDK takes no weights; use --solver tv or cg")
-        }
-        (Some(WeightsArg::Counts), ValuesKind::Counts) => true,
-        (Some(WeightsArg::Counts), other) => bail!(
-            "--weights counts: {} holds {} values, not counts; use --weights none",
-            scan.path.display(),
-            other.as_str()
-        ),
-        (None, ValuesKind::Counts) => solver != SolverKind::Fdk,
-        (_, _) => false,
-    };
+    let use_weights = use_weights(args, &scan, solver)?;
     let volume_plan = plan_the_volume(
         ctx,
         args,
@@ -208,19 +166,7 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
         volume_plan.choice.bin,
     );
     let grid = VolumeGrid::centred(size, voxel_mm, args.center_mm)?;
-    let mut binned_setup = setup.clone();
-    if bin > 1 {
-        let d = &setup.detector;
-        if !d.cols.is_multiple_of(bin) || !d.rows.is_multiple_of(bin) {
-            bail!(
-                "--bin {}: the detector's {} × {} pixels are not a multiple of it",
-                bin,
-                d.cols,
-                d.rows
-            );
-        }
-        binned_setup.detector = d.binned(bin);
-    }
+    let binned_setup = binned_setup(setup, bin)?;
     let setup = &binned_setup;
     let pixels = setup.detector.cols * setup.detector.rows;
     let rows = setup.detector.rows * frames.len();
@@ -244,7 +190,7 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
         GeometryArg::Cone => BeamKind::Cone,
         GeometryArg::Parallel => BeamKind::Parallel,
     };
-    let mut geometries: Vec<ProjectionGeometry> = frames
+    let geometries: Vec<ProjectionGeometry> = frames
         .iter()
         .map(|f| ProjectionGeometry::from_pose(setup, &Pose::from_json(&f.pose), kind))
         .collect();
@@ -252,7 +198,136 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
     for warning in recon::coverage(&geometries, &grid).check(&grid)? {
         eprintln!("{warning}");
     }
-    let reader = FrameReader::new(&scan)?;
+    let data = read_projections(ctx, &scan, &frames, geometries, pixels, bin, use_weights)?;
+    let options = ReconstructOptions {
+        solver,
+        solver_options,
+        tv_weight: args.tv_weight.unwrap_or(1.0),
+        weights: use_weights.then_some(data.weights),
+        ..ReconstructOptions::default()
+    };
+    let (result, seconds) = solve(ctx, &data.geometries, grid, data.projections, &options)?;
+    write_outputs(
+        ctx,
+        args,
+        &result,
+        data.geometries.len(),
+        use_weights,
+        seconds,
+    )?;
+    Ok(if data.unreadable.is_empty() {
+        ExitCode::SUCCESS
+    } else {
+        super::frames_failed()
+    })
+}
+
+/// Refuses a calibration whose detector is not the size of the scan's frames.
+fn check_frame_size(calibration: &LoadedCalibration, scan: &LoadedScan) -> anyhow::Result<()> {
+    let setup = &calibration.manifest.setup;
+    let scan_detector = &scan.manifest.setup.detector;
+    if (setup.detector.cols, setup.detector.rows) != (scan_detector.cols, scan_detector.rows) {
+        bail!(
+            "{}: setup.detector is {} × {} but the scan's frames ({}) are {} × {}",
+            calibration.path.display(),
+            setup.detector.cols,
+            setup.detector.rows,
+            scan.path.display(),
+            scan_detector.cols,
+            scan_detector.rows
+        );
+    }
+    Ok(())
+}
+
+/// The frames calibrated "ok" (the others skipped with a warning that counts them); an
+/// error when there is none.
+fn ok_frames(calibration: &LoadedCalibration) -> anyhow::Result<Vec<&CalibFrame>> {
+    let frames: Vec<_> = calibration
+        .manifest
+        .frames
+        .iter()
+        .filter(|f| f.is_ok())
+        .collect();
+    let skipped = calibration.manifest.frames.len() - frames.len();
+    if skipped > 0 {
+        eprintln!(
+            "warning: skipping {skipped} of {} frames whose status is not \"ok\" ({})",
+            calibration.manifest.frames.len(),
+            calibration.path.display()
+        );
+    }
+    if frames.is_empty() {
+        bail!(
+            "{}: no frame has status \"ok\"; nothing to reconstruct",
+            calibration.path.display()
+        );
+    }
+    Ok(frames)
+}
+
+/// Whether the least squares are weighted by the counts: `--weights`, else whenever the
+/// scan holds counts and the solver takes weights.
+fn use_weights(
+    args: &ReconstructArgs,
+    scan: &LoadedScan,
+    solver: SolverKind,
+) -> anyhow::Result<bool> {
+    Ok(match (args.weights, scan.values) {
+        (Some(WeightsArg::Counts), ValuesKind::Counts) if solver == SolverKind::Fdk => {
+            bail!("--weights counts: FDK takes no weights; use --solver tv or cg")
+        }
+        (Some(WeightsArg::Counts), ValuesKind::Counts) => true,
+        (Some(WeightsArg::Counts), other) => bail!(
+            "--weights counts: {} holds {} values, not counts; use --weights none",
+            scan.path.display(),
+            other.as_str()
+        ),
+        (None, ValuesKind::Counts) => solver != SolverKind::Fdk,
+        (_, _) => false,
+    })
+}
+
+/// The setup with its detector binned `bin` × `bin`; refused when the pixels do not divide.
+fn binned_setup(setup: &Setup, bin: usize) -> anyhow::Result<Setup> {
+    let mut binned_setup = setup.clone();
+    if bin > 1 {
+        let d = &setup.detector;
+        if !d.cols.is_multiple_of(bin) || !d.rows.is_multiple_of(bin) {
+            bail!(
+                "--bin {}: the detector's {} × {} pixels are not a multiple of it",
+                bin,
+                d.cols,
+                d.rows
+            );
+        }
+        binned_setup.detector = d.binned(bin);
+    }
+    Ok(binned_setup)
+}
+
+/// The binned line integrals of the frames that could be read, their geometries and
+/// statistical weights, and why the others could not be used.
+struct Projections {
+    projections: Vec<f32>,
+    geometries: Vec<ProjectionGeometry>,
+    weights: Vec<f32>,
+    unreadable: Vec<String>,
+}
+
+/// Reads every frame's line integrals (binned `bin` × `bin`, `pixels` each) and, with
+/// `use_weights`, its counts weights, in parallel; a frame that cannot be read fails only
+/// itself (warned about and dropped with its geometry).
+fn read_projections(
+    ctx: &Context,
+    scan: &LoadedScan,
+    frames: &[&CalibFrame],
+    mut geometries: Vec<ProjectionGeometry>,
+    pixels: usize,
+    bin: usize,
+    use_weights: bool,
+) -> anyhow::Result<Projections> {
+    let reader = FrameReader::new(scan)?;
     let dark = match (&scan.manifest.dark, use_weights) {
         (Some(name), true) => Some(read_tiff(&scan.dir.join(name))?),
         _ => None,
@@ -287,26 +362,34 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
     for problem in &unreadable {
         eprintln!("warning: skipping a frame that cannot be used: {problem}");
     }
+    Ok(Projections {
+        projections,
+        geometries,
+        weights,
+        unreadable,
+    })
+}
 
-    let options = ReconstructOptions {
-        solver,
-        solver_options,
-        tv_weight: args.tv_weight.unwrap_or(1.0),
-        weights: use_weights.then_some(weights),
-        ..ReconstructOptions::default()
-    };
-    let bar = crate::progress::bar(solver_options.iterations as u64, "reconstruct", ctx.quiet);
+/// Runs the solver with a progress bar (its residual as the message) and times it; the
+/// projections are freed when it returns. Prints the warnings among the choice's reasons.
+fn solve(
+    ctx: &Context,
+    geometries: &[ProjectionGeometry],
+    grid: VolumeGrid,
+    projections: Vec<f32>,
+    options: &ReconstructOptions,
+) -> anyhow::Result<(recon::Reconstruction, f64)> {
+    let bar = crate::progress::bar(
+        options.solver_options.iterations as u64,
+        "reconstruct",
+        ctx.quiet,
+    );
     let started = std::time::Instant::now();
-    let result = recon::reconstruct_with_progress(
-        &geometries,
-        grid,
-        &projections,
-        &options,
-        &mut |report| {
+    let result =
+        recon::reconstruct_with_progress(geometries, grid, &projections, options, &mut |report| {
             bar.set_position(report.iteration as u64);
             bar.set_message(format!("residual {:.4e}", report.relative_residual));
-        },
-    )?;
+        })?;
     bar.finish_and_clear();
     let seconds = started.elapsed().as_secs_f64();
     drop(projections);
@@ -315,7 +398,19 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
             eprintln!("warning: {warning}");
         }
     }
-    // Old previews go first: killed after the volume, none is left showing the old one.
+    Ok((result, seconds))
+}
+
+/// Writes vol.json, the volume and its slice previews (old previews removed first: killed
+/// after the volume, none is left showing the old one) and prints the summary.
+fn write_outputs(
+    ctx: &Context,
+    args: &ReconstructArgs,
+    result: &recon::Reconstruction,
+    frames: usize,
+    use_weights: bool,
+    seconds: f64,
+) -> anyhow::Result<()> {
     for old in crate::io::png::slice_preview_paths(&args.out) {
         std::fs::remove_file(&old)
             .or_else(|e| match e.kind() {
@@ -332,8 +427,7 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
         format!(": relative residual {:.4e}", last.relative_residual)
     });
     let mut summary = format!(
-        "reconstructed {} frames in {iterations} iterations, {seconds:.1} s{residual}; method {}",
-        geometries.len(),
+        "reconstructed {frames} frames in {iterations} iterations, {seconds:.1} s{residual}; method {}",
         result.choice.summary()
     );
     for reason in &result.choice.reasons {
@@ -346,11 +440,7 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
         previews.len()
     ));
     crate::progress::info(ctx.quiet, summary);
-    Ok(if unreadable.is_empty() {
-        ExitCode::SUCCESS
-    } else {
-        super::frames_failed()
-    })
+    Ok(())
 }
 
 /// Refuses outputs that are folders, in missing folders, or inputs (calibration.json,

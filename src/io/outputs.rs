@@ -68,9 +68,33 @@ pub fn check_not_inputs(outputs: &[(&Path, &str)], inputs: &[PathBuf]) -> Result
     Ok(())
 }
 
+/// Refuses two outputs of one command that name the same file (the second would
+/// replace the first), naming both flags.
+pub fn check_distinct(outputs: &[(&Path, &str)]) -> Result<()> {
+    for (i, (a, flag_a)) in outputs.iter().enumerate() {
+        if let Some((_, flag_b)) = outputs[i + 1..].iter().find(|(b, _)| b == a) {
+            return Err(Error::invalid(format!(
+                "{flag_a} and {flag_b} name the same file {}",
+                a.display()
+            )));
+        }
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn two_outputs_naming_one_file_are_refused_naming_both_flags() {
+        let (a, b) = (Path::new("plan.png"), Path::new("cover.png"));
+        assert!(check_distinct(&[(a, "--preview"), (b, "--coverage")]).is_ok());
+        let e = check_distinct(&[(a, "--out"), (b, "--coverage"), (a, "--preview")])
+            .unwrap_err()
+            .to_string();
+        assert_eq!(e, "--out and --preview name the same file plan.png");
+    }
 
     #[test]
     fn an_output_equal_to_an_input_in_another_spelling_is_refused() {
