@@ -82,20 +82,48 @@ pub enum CostArg {
     Helix,
 }
 
+/// The KIND of `--export KIND PATH`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ExportKind {
+    /// RTK's ThreeDCircularProjectionGeometry XML.
+    Rtk,
+    /// The same in RTK's world (u, w, −v), for RTK's FDK.
+    RtkFdk,
+    /// ASTRA `cone_vec` rows.
+    Astra,
+}
+
+/// The (kind, path) pairs of `--export`, each kind parsed as [`ExportKind`]; a bad kind is
+/// refused naming the flag and the kinds accepted.
+fn export_pairs(export: &[String]) -> anyhow::Result<Vec<(ExportKind, &Path)>> {
+    use clap::ValueEnum as _;
+    if !export.len().is_multiple_of(2) {
+        bail!("--export takes a kind and a path, e.g. --export rtk geometry.xml");
+    }
+    export
+        .chunks(2)
+        .map(|pair| match ExportKind::from_str(&pair[0], false) {
+            Ok(kind) => Ok((kind, Path::new(&pair[1]))),
+            Err(_) => {
+                let names: Vec<String> = ExportKind::value_variants()
+                    .iter()
+                    .filter_map(|v| v.to_possible_value().map(|p| p.get_name().to_string()))
+                    .collect();
+                let (last, rest) = names.split_last().expect("three kinds");
+                bail!(
+                    "--export {}: unknown kind (expected {} or {last})",
+                    pair[0],
+                    rest.join(", ")
+                )
+            }
+        })
+        .collect()
+}
+
 /// Runs `robct calibrate`.
 pub fn run(ctx: &Context, args: CalibrateArgs) -> anyhow::Result<ExitCode> {
     let (pool, _) = super::thread_pool(args.threads)?;
-    if !args.export.len().is_multiple_of(2) {
-        bail!("--export takes a kind and a path, e.g. --export rtk geometry.xml");
-    }
-    for pair in args.export.chunks(2) {
-        if !["rtk", "rtk-fdk", "astra"].contains(&pair[0].as_str()) {
-            bail!(
-                "--export {}: unknown kind (expected rtk, rtk-fdk or astra)",
-                pair[0]
-            );
-        }
-    }
+    export_pairs(&args.export)?;
     pool.install(|| calibrate(ctx, &args))
 }
 
@@ -252,16 +280,15 @@ fn write_outputs(
         .map(|f| Pose::from_json(&f.pose))
         .collect();
     let setup = &manifest.setup;
-    let exports: Vec<(&Path, String)> = args
-        .export
-        .chunks(2)
-        .map(|pair| {
-            let text = match pair[0].as_str() {
-                "rtk" => export::rtk_xml(setup, &poses),
-                "rtk-fdk" => export::rtk_xml_in(setup, &poses, export::RtkFrame::AxisY),
-                _ => export::astra_text(setup, &poses),
+    let exports: Vec<(&Path, String)> = export_pairs(&args.export)?
+        .into_iter()
+        .map(|(kind, path)| {
+            let text = match kind {
+                ExportKind::Rtk => export::rtk_xml(setup, &poses),
+                ExportKind::RtkFdk => export::rtk_xml_in(setup, &poses, export::RtkFrame::AxisY),
+                ExportKind::Astra => export::astra_text(setup, &poses),
             };
-            (Path::new(&pair[1]), text)
+            (path, text)
         })
         .collect();
     crate::io::png::write_rgb_png(&report, &figure)?;
@@ -315,9 +342,9 @@ fn check_outputs(args: &CalibrateArgs, scan: &LoadedScan) -> anyhow::Result<()> 
     ];
     outputs.extend(args.holder_out.as_deref().map(|p| (p, "--holder-out")));
     outputs.extend(
-        args.export
-            .chunks(2)
-            .map(|pair| (Path::new(&pair[1]), "--export")),
+        export_pairs(&args.export)?
+            .into_iter()
+            .map(|(_, path)| (path, "--export")),
     );
     let inputs = scan.input_files();
     if let Some(dir) = &args.overlays {
@@ -471,6 +498,22 @@ mod tests {
             dark: None,
             frames,
         }
+    }
+
+    #[test]
+    fn export_kinds_keep_their_spellings_and_a_bad_kind_names_the_kinds() {
+        let given: Vec<String> = ["rtk-fdk", "a.xml", "astra", "v.txt"]
+            .map(String::from)
+            .to_vec();
+        let pairs = export_pairs(&given).unwrap();
+        assert_eq!(pairs[0], (ExportKind::RtkFdk, Path::new("a.xml")));
+        assert_eq!(pairs[1], (ExportKind::Astra, Path::new("v.txt")));
+        let bad = ["vtk", "a.xml"].map(String::from).to_vec();
+        let e = export_pairs(&bad).unwrap_err().to_string();
+        assert_eq!(
+            e,
+            "--export vtk: unknown kind (expected rtk, rtk-fdk or astra)"
+        );
     }
 
     #[test]

@@ -59,13 +59,8 @@ pub struct ScanArgs {
     #[arg(long, value_name = "plan.json", requires = "import")]
     pub passes: Option<PathBuf>,
     /// With --import: what the frames hold.
-    #[arg(
-        long,
-        default_value = "counts",
-        value_name = "counts|transmission|line_integral",
-        requires = "import"
-    )]
-    pub values: String,
+    #[arg(long, value_enum, default_value_t = ValuesArg::Counts, requires = "import")]
+    pub values: ValuesArg,
     /// With --import: the open-beam (flat) frame.
     #[arg(long, value_name = "flat.tif", requires = "import")]
     pub flat: Option<PathBuf>,
@@ -84,8 +79,8 @@ pub struct ScanArgs {
     pub holder: Option<PathBuf>,
     /// The sample: "walnut" (analytic), "none", or a MetaImage volume (.mhd, attenuation
     /// per mm, placed in the holder frame by its Offset).
-    #[arg(long, default_value = "walnut", value_name = "walnut|none|vol.mhd")]
-    pub phantom: String,
+    #[arg(long, default_value = "walnut", value_name = "walnut|none|vol.mhd", value_parser = parse_phantom)]
+    pub phantom: PhantomArg,
     /// Open-beam counts per pixel above dark (the dose).
     #[arg(long, default_value_t = 20000.0)]
     pub dose: f64,
@@ -163,12 +158,74 @@ fn load_pose_list(path: &Path) -> anyhow::Result<Vec<NominalFrame>> {
         .collect())
 }
 
+/// `--values`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ValuesArg {
+    /// Detector counts (with --flat and --dark).
+    Counts,
+    /// Transmission I / I0.
+    Transmission,
+    /// Line integrals already.
+    #[value(name = "line_integral")]
+    LineIntegral,
+}
+
+impl From<ValuesArg> for ValuesKind {
+    fn from(values: ValuesArg) -> ValuesKind {
+        match values {
+            ValuesArg::Counts => ValuesKind::Counts,
+            ValuesArg::Transmission => ValuesKind::Transmission,
+            ValuesArg::LineIntegral => ValuesKind::LineIntegral,
+        }
+    }
+}
+
+/// The built-in samples of `--phantom`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum BuiltinPhantom {
+    /// The analytic walnut (exact ellipsoid chords).
+    Walnut,
+    /// No sample: the holder alone.
+    None,
+}
+
+/// `--phantom`: a built-in sample or a MetaImage volume.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum PhantomArg {
+    /// `walnut` or `none`.
+    Builtin(BuiltinPhantom),
+    /// Any other value: the path of a `.mhd` (or its `.raw`) or `.mha` volume.
+    Volume(PathBuf),
+}
+
+impl std::fmt::Display for PhantomArg {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            PhantomArg::Builtin(BuiltinPhantom::Walnut) => f.write_str("walnut"),
+            PhantomArg::Builtin(BuiltinPhantom::None) => f.write_str("none"),
+            PhantomArg::Volume(path) => write!(f, "{}", path.display()),
+        }
+    }
+}
+
+/// Parses `--phantom`: a built-in name, else a volume's path.
+fn parse_phantom(text: &str) -> Result<PhantomArg, String> {
+    use clap::ValueEnum as _;
+    if text.is_empty() {
+        return Err("expected walnut, none or a MetaImage volume (.mhd, .mha)".into());
+    }
+    Ok(match BuiltinPhantom::from_str(text, false) {
+        Ok(builtin) => PhantomArg::Builtin(builtin),
+        Err(_) => PhantomArg::Volume(PathBuf::from(text)),
+    })
+}
+
 /// The sample named by `--phantom`.
-pub fn load_phantom(name: &str) -> anyhow::Result<Sample> {
-    Ok(match name {
-        "walnut" => Sample::Analytic(AnalyticPhantom::walnut()),
-        "none" => Sample::Empty,
-        path => Sample::Voxels(crate::io::mhd::read_volume(Path::new(path))?),
+fn load_phantom(phantom: &PhantomArg) -> anyhow::Result<Sample> {
+    Ok(match phantom {
+        PhantomArg::Builtin(BuiltinPhantom::Walnut) => Sample::Analytic(AnalyticPhantom::walnut()),
+        PhantomArg::Builtin(BuiltinPhantom::None) => Sample::Empty,
+        PhantomArg::Volume(path) => Sample::Voxels(crate::io::mhd::read_volume(path)?),
     })
 }
 
@@ -372,8 +429,8 @@ fn scan_inputs(args: &ScanArgs) -> Vec<PathBuf> {
     .flatten()
     .cloned()
     .collect();
-    if !matches!(args.phantom.as_str(), "walnut" | "none") {
-        let (mhd, raw) = crate::io::mhd::volume_paths(Path::new(&args.phantom));
+    if let PhantomArg::Volume(path) = &args.phantom {
+        let (mhd, raw) = crate::io::mhd::volume_paths(path);
         inputs.extend([mhd, raw]);
     }
     inputs
@@ -392,7 +449,7 @@ fn run_import(
         frames_dir: frames_dir.to_path_buf(),
         joints: joints_path.to_path_buf(),
         passes: args.passes.clone(),
-        values: ValuesKind::parse(&args.values, Path::new("--values"))?,
+        values: args.values.into(),
         flat: args.flat.clone(),
         dark: args.dark.clone(),
         setup,
@@ -422,4 +479,46 @@ fn run_import(
     } else {
         super::frames_failed()
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cli::{Cli, Command};
+    use clap::Parser;
+
+    fn scan_args(extra: &[&str]) -> Result<ScanArgs, String> {
+        let argv = ["robct", "scan", "--import", "raw", "--joints", "j.csv"];
+        match Cli::try_parse_from(argv.iter().chain(extra)) {
+            Ok(Cli {
+                command: Command::Scan(args),
+                ..
+            }) => Ok(*args),
+            Ok(_) => Err("not scan".into()),
+            Err(e) => Err(e.to_string()),
+        }
+    }
+
+    #[test]
+    fn values_and_phantom_take_todays_spellings_and_a_bad_value_names_the_choices() {
+        assert_eq!(scan_args(&[]).unwrap().values, ValuesArg::Counts);
+        let line = scan_args(&["--values", "line_integral"]).unwrap().values;
+        assert_eq!(ValuesKind::from(line), ValuesKind::LineIntegral);
+        let e = scan_args(&["--values", "line-integrals"]).unwrap_err();
+        assert!(
+            e.contains("--values") && e.contains("counts, transmission, line_integral"),
+            "{e}"
+        );
+        let phantom = |v: &str| scan_args(&["--phantom", v]).unwrap().phantom;
+        assert_eq!(phantom("none"), PhantomArg::Builtin(BuiltinPhantom::None));
+        assert_eq!(
+            scan_args(&[]).unwrap().phantom,
+            PhantomArg::Builtin(BuiltinPhantom::Walnut)
+        );
+        assert_eq!(phantom("vol.mhd"), PhantomArg::Volume("vol.mhd".into()));
+        assert_eq!(phantom("vol.mhd").to_string(), "vol.mhd");
+        assert_eq!(phantom("walnut").to_string(), "walnut");
+        let e = scan_args(&["--phantom", ""]).unwrap_err();
+        assert!(e.contains("--phantom") && e.contains("walnut, none"), "{e}");
+    }
 }
