@@ -133,46 +133,7 @@ pub fn read_volume(path: &Path) -> Result<Volume> {
     let mhd = header_path(path);
     let header_bytes = std::fs::read(&mhd).map_err(|e| Error::io(&mhd, e))?;
     let (fields, data_start) = parse_header(&mhd, &header_bytes)?;
-    let get = |key: &str| {
-        fields
-            .get(key)
-            .map(String::as_str)
-            .ok_or_else(|| Error::file(&mhd, format!("MetaImage header lacks {key}")))
-    };
-    if get("NDims")? != "3" {
-        return Err(Error::file(&mhd, "NDims must be 3"));
-    }
-    let size: Vec<usize> = numbers(&mhd, "DimSize", get("DimSize")?, 3)?;
-    let spacing: Vec<f64> = match fields.get("ElementSpacing").or(fields.get("ElementSize")) {
-        Some(v) => numbers(&mhd, "ElementSpacing", v, 3)?,
-        None => vec![1.0; 3],
-    };
-    let offset: Vec<f64> = match fields.get("Offset").or(fields.get("Position")) {
-        Some(v) => numbers(&mhd, "Offset", v, 3)?,
-        None => vec![0.0; 3],
-    };
-    if size.contains(&0) {
-        return Err(Error::file(
-            &mhd,
-            format!("DimSize {size:?} has an empty axis"),
-        ));
-    }
-    if !spacing
-        .iter()
-        .all(|s| (MIN_VOXEL_MM..=MAX_VOXEL_MM).contains(s))
-    {
-        return Err(Error::file(
-            &mhd,
-            format!("ElementSpacing {spacing:?} must be {MIN_VOXEL_MM} to {MAX_VOXEL_MM} mm along every axis"),
-        ));
-    }
-    if !offset.iter().all(|o| o.is_finite()) {
-        return Err(Error::file(
-            &mhd,
-            format!("Offset {offset:?} is not finite"),
-        ));
-    }
-    check_orientation(&mhd, &fields)?;
+    let grid = grid_of(&mhd, &fields)?;
     if fields
         .get("CompressedData")
         .is_some_and(|v| v.eq_ignore_ascii_case("true"))
@@ -183,20 +144,9 @@ pub fn read_volume(path: &Path) -> Result<Volume> {
         .get("BinaryDataByteOrderMSB")
         .or(fields.get("ElementByteOrderMSB"))
         .is_some_and(|v| v.eq_ignore_ascii_case("true"));
-    let element = get("ElementType")?;
-    let width = match element {
-        "MET_FLOAT" => 4,
-        "MET_DOUBLE" => 8,
-        "MET_USHORT" | "MET_SHORT" => 2,
-        "MET_UCHAR" => 1,
-        other => {
-            return Err(Error::file(
-                &mhd,
-                format!("ElementType {other} is not supported (MET_FLOAT, MET_DOUBLE, MET_USHORT, MET_SHORT, MET_UCHAR)"),
-            ))
-        }
-    };
-    let data_file = get("ElementDataFile")?;
+    let element = field(&mhd, &fields, "ElementType")?;
+    let width = element_width(&mhd, element)?;
+    let data_file = field(&mhd, &fields, "ElementDataFile")?;
     let local = data_file.eq_ignore_ascii_case("LOCAL");
     let raw_path = if local {
         mhd.clone()
@@ -205,7 +155,7 @@ pub fn read_volume(path: &Path) -> Result<Volume> {
     };
     // Compared with the data's length before reading it, in u128: a header cannot make
     // robct allocate more than the file holds.
-    let count: u128 = size.iter().map(|&n| n as u128).product();
+    let count: u128 = grid.size.iter().map(|&n| n as u128).product();
     let needed = count * width as u128;
     let length = if local {
         (header_bytes.len() - data_start) as u128
@@ -217,17 +167,87 @@ pub fn read_volume(path: &Path) -> Result<Volume> {
     if length != needed {
         return Err(Error::file(
             &raw_path,
-            format!("holds {length} bytes; DimSize {size:?} of {element} needs {needed}"),
+            format!(
+                "holds {length} bytes; DimSize {:?} of {element} needs {needed}",
+                grid.size
+            ),
         ));
     }
-    let external;
-    let bytes: &[u8] = if local {
-        &header_bytes[data_start..]
+    let data = if local {
+        decode(&header_bytes[data_start..], element, width, msb)
     } else {
-        external = std::fs::read(&raw_path).map_err(|e| Error::io(&raw_path, e))?;
-        &external
+        let external = std::fs::read(&raw_path).map_err(|e| Error::io(&raw_path, e))?;
+        decode(&external, element, width, msb)
     };
-    let data: Vec<f32> = bytes
+    Ok(Volume { grid, data })
+}
+
+/// The header field `key`, or an error naming the header.
+fn field<'a>(mhd: &Path, fields: &'a HashMap<String, String>, key: &str) -> Result<&'a str> {
+    fields
+        .get(key)
+        .map(String::as_str)
+        .ok_or_else(|| Error::file(mhd, format!("MetaImage header lacks {key}")))
+}
+
+/// The voxel grid a header describes (DimSize, ElementSpacing, Offset), checked, with an
+/// identity orientation.
+fn grid_of(mhd: &Path, fields: &HashMap<String, String>) -> Result<VolumeGrid> {
+    if field(mhd, fields, "NDims")? != "3" {
+        return Err(Error::file(mhd, "NDims must be 3"));
+    }
+    let size: Vec<usize> = numbers(mhd, "DimSize", field(mhd, fields, "DimSize")?, 3)?;
+    let spacing: Vec<f64> = match fields.get("ElementSpacing").or(fields.get("ElementSize")) {
+        Some(v) => numbers(mhd, "ElementSpacing", v, 3)?,
+        None => vec![1.0; 3],
+    };
+    let offset: Vec<f64> = match fields.get("Offset").or(fields.get("Position")) {
+        Some(v) => numbers(mhd, "Offset", v, 3)?,
+        None => vec![0.0; 3],
+    };
+    if size.contains(&0) {
+        return Err(Error::file(
+            mhd,
+            format!("DimSize {size:?} has an empty axis"),
+        ));
+    }
+    if !spacing
+        .iter()
+        .all(|s| (MIN_VOXEL_MM..=MAX_VOXEL_MM).contains(s))
+    {
+        return Err(Error::file(
+            mhd,
+            format!("ElementSpacing {spacing:?} must be {MIN_VOXEL_MM} to {MAX_VOXEL_MM} mm along every axis"),
+        ));
+    }
+    if !offset.iter().all(|o| o.is_finite()) {
+        return Err(Error::file(mhd, format!("Offset {offset:?} is not finite")));
+    }
+    check_orientation(mhd, fields)?;
+    Ok(VolumeGrid {
+        size: [size[0], size[1], size[2]],
+        voxel_mm: [spacing[0], spacing[1], spacing[2]],
+        origin_mm: [offset[0], offset[1], offset[2]],
+    })
+}
+
+/// Bytes per element of the MetaImage element types robct reads.
+fn element_width(mhd: &Path, element: &str) -> Result<usize> {
+    match element {
+        "MET_FLOAT" => Ok(4),
+        "MET_DOUBLE" => Ok(8),
+        "MET_USHORT" | "MET_SHORT" => Ok(2),
+        "MET_UCHAR" => Ok(1),
+        other => Err(Error::file(
+            mhd,
+            format!("ElementType {other} is not supported (MET_FLOAT, MET_DOUBLE, MET_USHORT, MET_SHORT, MET_UCHAR)"),
+        )),
+    }
+}
+
+/// The elements of `bytes` (`width` bytes of `element` each, big-endian when `msb`) as f32.
+fn decode(bytes: &[u8], element: &str, width: usize, msb: bool) -> Vec<f32> {
+    bytes
         .chunks_exact(width)
         .map(|c| {
             let mut b = [0u8; 8];
@@ -243,13 +263,7 @@ pub fn read_volume(path: &Path) -> Result<Volume> {
                 _ => b[0] as f32,
             }
         })
-        .collect();
-    let grid = VolumeGrid {
-        size: [size[0], size[1], size[2]],
-        voxel_mm: [spacing[0], spacing[1], spacing[2]],
-        origin_mm: [offset[0], offset[1], offset[2]],
-    };
-    Ok(Volume { grid, data })
+        .collect()
 }
 
 #[cfg(test)]

@@ -126,12 +126,40 @@ pub fn parse_ply(bytes: &[u8], path: &Path) -> Result<Vec<Point3<f64>>> {
     ply_points(bytes).map_err(|m| Error::file(path, m))
 }
 
+/// A PLY header: binary (little-endian) or ascii, and its elements in file order.
+struct PlyHeader {
+    binary: bool,
+    elements: Vec<PlyElement>,
+}
+
+/// Where the vertices are: their element's index and the x, y, z property indices.
+struct VertexLayout {
+    index: usize,
+    xyz: [usize; 3],
+}
+
 /// The vertices of PLY bytes, or what is wrong with them.
 fn ply_points(bytes: &[u8]) -> std::result::Result<Vec<Point3<f64>>, String> {
     let header_end = find_header_end(bytes)
         .ok_or("not a PLY file: no `end_header` line within the first 64 kB")?;
     let header = std::str::from_utf8(&bytes[..header_end.0])
         .map_err(|_| "PLY header is not ASCII text".to_string())?;
+    let header = parse_header(header)?;
+    let layout = vertex_layout(&header.elements)?;
+    let body = &bytes[header_end.1..];
+    let skip_rows = header.elements[..layout.index]
+        .iter()
+        .try_fold(0usize, |sum, e| sum.checked_add(e.count))
+        .ok_or("PLY element counts overflow")?;
+    if header.binary {
+        binary_vertices(body, &header.elements, &layout)
+    } else {
+        ascii_vertices(body, &header.elements[layout.index], skip_rows, &layout)
+    }
+}
+
+/// The format and elements of the header text.
+fn parse_header(header: &str) -> std::result::Result<PlyHeader, String> {
     let mut lines = header.lines().map(str::trim);
     if lines.next() != Some("ply") {
         return Err("not a PLY file: the first line is not `ply`".into());
@@ -173,11 +201,16 @@ fn ply_points(bytes: &[u8]) -> std::result::Result<Vec<Point3<f64>>, String> {
         }
     }
     let binary = binary.ok_or("PLY header has no `format` line")?;
-    let vertex_index = elements
+    Ok(PlyHeader { binary, elements })
+}
+
+/// The vertex element and its x, y, z; refuses list properties up to and in it.
+fn vertex_layout(elements: &[PlyElement]) -> std::result::Result<VertexLayout, String> {
+    let index = elements
         .iter()
         .position(|e| e.name == "vertex")
         .ok_or("PLY file has no `element vertex`")?;
-    if let Some(e) = elements[..vertex_index]
+    if let Some(e) = elements[..index]
         .iter()
         .find(|e| e.properties.iter().any(|p| p.1.is_none()))
     {
@@ -186,7 +219,7 @@ fn ply_points(bytes: &[u8]) -> std::result::Result<Vec<Point3<f64>>, String> {
             e.name
         ));
     }
-    let vertex = &elements[vertex_index];
+    let vertex = &elements[index];
     if vertex.properties.iter().any(|p| p.1.is_none()) {
         return Err("PLY vertex element has a list property (not supported)".into());
     }
@@ -197,81 +230,97 @@ fn ply_points(bytes: &[u8]) -> std::result::Result<Vec<Point3<f64>>, String> {
             .position(|p| p.0 == n)
             .ok_or_else(|| format!("PLY vertex element has no property `{n}`"))
     };
-    let xyz_index = [axis("x")?, axis("y")?, axis("z")?];
-    let body = &bytes[header_end.1..];
-    let skip_rows = elements[..vertex_index]
+    Ok(VertexLayout {
+        index,
+        xyz: [axis("x")?, axis("y")?, axis("z")?],
+    })
+}
+
+/// The vertices of a binary little-endian body.
+fn binary_vertices(
+    body: &[u8],
+    elements: &[PlyElement],
+    layout: &VertexLayout,
+) -> std::result::Result<Vec<Point3<f64>>, String> {
+    let vertex = &elements[layout.index];
+    let row_size = |e: &PlyElement| -> usize {
+        e.properties
+            .iter()
+            .map(|p| p.1.map_or(0, PlyType::size))
+            .sum()
+    };
+    let overflow = || "PLY element sizes overflow".to_string();
+    let skip = elements[..layout.index]
         .iter()
-        .try_fold(0usize, |sum, e| sum.checked_add(e.count))
-        .ok_or("PLY element counts overflow")?;
+        .try_fold(0usize, |sum, e| {
+            sum.checked_add(e.count.checked_mul(row_size(e))?)
+        })
+        .ok_or_else(overflow)?;
+    let stride = row_size(vertex);
+    let mut offsets = Vec::with_capacity(vertex.properties.len());
+    let mut o = 0;
+    for p in &vertex.properties {
+        offsets.push(o);
+        o += p.1.map_or(0, PlyType::size);
+    }
+    let need = vertex
+        .count
+        .checked_mul(stride)
+        .and_then(|n| n.checked_add(skip))
+        .ok_or_else(overflow)?;
+    if body.len() < need {
+        return Err(format!(
+            "PLY body is truncated: {} vertices need {need} bytes, found {}",
+            vertex.count,
+            body.len()
+        ));
+    }
     // A header's count is only a claim: reserve no more than the body could hold.
     let mut points = Vec::with_capacity(vertex.count.min(body.len() / 3));
-    if binary {
-        let row_size = |e: &PlyElement| -> usize {
-            e.properties
-                .iter()
-                .map(|p| p.1.map_or(0, PlyType::size))
-                .sum()
-        };
-        let overflow = || "PLY element sizes overflow".to_string();
-        let skip = elements[..vertex_index]
-            .iter()
-            .try_fold(0usize, |sum, e| {
-                sum.checked_add(e.count.checked_mul(row_size(e))?)
-            })
-            .ok_or_else(overflow)?;
-        let stride = row_size(vertex);
-        let mut offsets = Vec::with_capacity(vertex.properties.len());
-        let mut o = 0;
-        for p in &vertex.properties {
-            offsets.push(o);
-            o += p.1.map_or(0, PlyType::size);
+    for i in 0..vertex.count {
+        let row = &body[skip + i * stride..skip + (i + 1) * stride];
+        let mut xyz = [0.0; 3];
+        for (k, &pi) in layout.xyz.iter().enumerate() {
+            let ty = vertex.properties[pi].1.expect("scalar property");
+            xyz[k] = ty.read_le(&row[offsets[pi]..]);
         }
-        let need = vertex
-            .count
-            .checked_mul(stride)
-            .and_then(|n| n.checked_add(skip))
-            .ok_or_else(overflow)?;
-        if body.len() < need {
-            return Err(format!(
-                "PLY body is truncated: {} vertices need {need} bytes, found {}",
-                vertex.count,
-                body.len()
-            ));
+        if !xyz.iter().all(|v| v.is_finite()) {
+            return Err(format!("PLY vertex {i} is not finite"));
         }
-        for i in 0..vertex.count {
-            let row = &body[skip + i * stride..skip + (i + 1) * stride];
-            let mut xyz = [0.0; 3];
-            for (k, &pi) in xyz_index.iter().enumerate() {
-                let ty = vertex.properties[pi].1.expect("scalar property");
-                xyz[k] = ty.read_le(&row[offsets[pi]..]);
-            }
-            if !xyz.iter().all(|v| v.is_finite()) {
-                return Err(format!("PLY vertex {i} is not finite"));
-            }
-            points.push(Point3::from(xyz));
+        points.push(Point3::from(xyz));
+    }
+    Ok(points)
+}
+
+/// The vertices of an ascii body: one row per element item, the vertices' after the
+/// `skip_rows` rows of the elements before them.
+fn ascii_vertices(
+    body: &[u8],
+    vertex: &PlyElement,
+    skip_rows: usize,
+    layout: &VertexLayout,
+) -> std::result::Result<Vec<Point3<f64>>, String> {
+    let text = std::str::from_utf8(body).map_err(|_| "PLY ascii body is not text".to_string())?;
+    let mut rows = text.lines().map(str::trim).filter(|l| !l.is_empty());
+    if skip_rows > 0 {
+        rows.nth(skip_rows - 1);
+    }
+    // A header's count is only a claim: reserve no more than the body could hold.
+    let mut points = Vec::with_capacity(vertex.count.min(body.len() / 3));
+    for i in 0..vertex.count {
+        let row = rows
+            .next()
+            .ok_or_else(|| format!("PLY body ends after {i} of {} vertices", vertex.count))?;
+        let values: Vec<&str> = row.split_whitespace().collect();
+        let mut xyz = [0.0; 3];
+        for (k, &pi) in layout.xyz.iter().enumerate() {
+            xyz[k] = values
+                .get(pi)
+                .and_then(|v| v.parse::<f64>().ok())
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| format!("PLY vertex {i}: bad or missing value"))?;
         }
-    } else {
-        let text =
-            std::str::from_utf8(body).map_err(|_| "PLY ascii body is not text".to_string())?;
-        let mut rows = text.lines().map(str::trim).filter(|l| !l.is_empty());
-        if skip_rows > 0 {
-            rows.nth(skip_rows - 1);
-        }
-        for i in 0..vertex.count {
-            let row = rows
-                .next()
-                .ok_or_else(|| format!("PLY body ends after {i} of {} vertices", vertex.count))?;
-            let values: Vec<&str> = row.split_whitespace().collect();
-            let mut xyz = [0.0; 3];
-            for (k, &pi) in xyz_index.iter().enumerate() {
-                xyz[k] = values
-                    .get(pi)
-                    .and_then(|v| v.parse::<f64>().ok())
-                    .filter(|v| v.is_finite())
-                    .ok_or_else(|| format!("PLY vertex {i}: bad or missing value"))?;
-            }
-            points.push(Point3::from(xyz));
-        }
+        points.push(Point3::from(xyz));
     }
     Ok(points)
 }
