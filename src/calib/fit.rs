@@ -15,6 +15,7 @@
 use super::camera::{increment, left_jacobian, Camera};
 use super::detect::Detection;
 use super::helix_cost;
+use super::robust::huber_sqrt_weight;
 use crate::geometry::Pose;
 use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
 use nalgebra::{
@@ -456,15 +457,6 @@ fn failed(nominal: &Pose, fitted: Pose, detections: usize, reason: String) -> Fr
         rms_reprojection_px: f64::NAN,
         pose_std: None,
         matches: Vec::new(),
-    }
-}
-
-/// Huber weight √w for residual `r` with threshold `k`.
-fn huber_sqrt_weight(r: f64, k: f64) -> f64 {
-    if r <= k {
-        1.0
-    } else {
-        (k / r).sqrt()
     }
 }
 

@@ -18,6 +18,7 @@ pub mod overlay;
 pub mod preprocess;
 pub mod refine;
 pub mod report;
+pub mod robust;
 pub mod scan;
 pub mod score;
 pub mod sphere_model;

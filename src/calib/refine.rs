@@ -18,6 +18,7 @@
 
 use super::camera::{increment, Camera};
 use super::fit::{fit_spheres, Cost, FitOptions, FrameFit, HolderModel};
+use super::robust::{huber_cost, huber_weight};
 use super::Detection;
 use crate::error::{Error, Result};
 use crate::geometry::{Pose, Setup};
@@ -130,14 +131,6 @@ pub(crate) fn residual_and_jacobians(
     (uv - o.uv_px, jp, jg)
 }
 
-fn huber_weight(r: f64, k: f64) -> f64 {
-    if r <= k {
-        1.0
-    } else {
-        k / r
-    }
-}
-
 /// Reprojection error (px) of every observation, frame by frame.
 fn residual_norms(
     setup: &Setup,
@@ -156,20 +149,6 @@ fn residual_norms(
             })
         })
         .collect()
-}
-
-/// Huber cost (px²) of reprojection errors with threshold `k`.
-fn huber_cost(norms: &[f64], k: f64) -> f64 {
-    norms
-        .iter()
-        .map(|&r| {
-            if r <= k {
-                0.5 * r * r
-            } else {
-                k * r - 0.5 * k * k
-            }
-        })
-        .sum()
 }
 
 fn rms(norms: &[f64]) -> f64 {

@@ -30,6 +30,7 @@
 //! detection (the radius is one of its free parameters).
 
 use super::camera::{increment, Camera};
+use super::robust::{huber_cost, huber_weight};
 use crate::error::{Error, Result};
 use crate::geometry::Pose;
 use nalgebra::{DMatrix, DVector, Matrix3, Matrix6, Point3, SMatrix, Vector2, Vector3, Vector6};
@@ -213,27 +214,6 @@ pub(crate) fn detector_jacobian(
         1.0,
         (uv.y - camera.cy_px) / magnification,
     )
-}
-
-fn huber_weight(r: f64, k: f64) -> f64 {
-    if r <= k {
-        1.0
-    } else {
-        k / r
-    }
-}
-
-fn huber_cost(norms: &[f64], k: f64) -> f64 {
-    norms
-        .iter()
-        .map(|&r| {
-            if r <= k {
-                0.5 * r * r
-            } else {
-                k * r - 0.5 * k * k
-            }
-        })
-        .sum()
 }
 
 /// Reprojection error (px) of every observation.
