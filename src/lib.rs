@@ -3,9 +3,9 @@
 //! reconstruction with the calibrated poses.
 //!
 //! Layers: [`geometry`] and `io` at the bottom; `recon`, [`robot`], [`holder`], `sim`,
-//! `calib` on top of them; [`scenes`] (simulated calibration scenes for tests and benches)
-//! joins `sim` and `calib`; [`bench`] times them; [`cli`] turns command-line arguments into
-//! calls.
+//! `calib`, [`scan_import`] on top of them; [`scenes`] (simulated calibration scenes for
+//! tests and benches) joins `sim` and `calib`; [`bench`] times them; [`cli`] turns
+//! command-line arguments into calls.
 
 pub mod bench;
 pub mod calib;
@@ -20,6 +20,7 @@ pub mod io;
 pub mod progress;
 pub mod recon;
 pub mod robot;
+pub mod scan_import;
 pub mod scenes;
 pub mod sim;
 
