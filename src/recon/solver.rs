@@ -333,6 +333,42 @@ pub fn conjugate_gradient<A: LinearOperator>(
     })
 }
 
+/// `d -= λ x`, then zero where x sits on the bound and d points below it: the descent
+/// direction restricted to the free variables.
+fn restrict_to_free(d: &mut [f32], x: &[f32], lam: f32) {
+    d.par_chunks_mut(CHUNK)
+        .zip(x.par_chunks(CHUNK))
+        .for_each(|(d, x)| {
+            for (d, &x) in d.iter_mut().zip(x) {
+                *d -= lam * x;
+                if x <= 0.0 && *d < 0.0 {
+                    *d = 0.0;
+                }
+            }
+        });
+}
+
+/// `trial = max(x + α d, 0)`; returns how many entries were clamped.
+fn clamped_step(trial: &mut [f32], x: &[f32], d: &[f32], a32: f32) -> usize {
+    trial
+        .par_chunks_mut(CHUNK)
+        .zip(x.par_chunks(CHUNK).zip(d.par_chunks(CHUNK)))
+        .map(|(t, (x, d))| {
+            let mut count = 0;
+            for ((t, &x), &d) in t.iter_mut().zip(x).zip(d) {
+                let v = x + a32 * d;
+                *t = if v < 0.0 {
+                    count += 1;
+                    0.0
+                } else {
+                    v
+                };
+            }
+            count
+        })
+        .sum()
+}
+
 /// Projected steepest descent for `min ‖W^½ (A x − b)‖² + λ ‖x‖²` subject to `x >= 0`,
 /// from x = 0.
 ///
@@ -374,17 +410,7 @@ pub fn projected_gradient<A: LinearOperator>(
         scratch.copy_from_slice(&r);
         scale(&mut scratch, root_w);
         op.adjoint(&scratch, &mut d);
-        let lam = lambda as f32;
-        d.par_chunks_mut(CHUNK)
-            .zip(x.par_chunks(CHUNK))
-            .for_each(|(d, x)| {
-                for (d, &x) in d.iter_mut().zip(x) {
-                    *d -= lam * x;
-                    if x <= 0.0 && *d < 0.0 {
-                        *d = 0.0;
-                    }
-                }
-            });
+        restrict_to_free(&mut d, &x, lambda as f32);
         let d_norm2 = norm2(&d);
         if iteration == 0 {
             gradient0 = d_norm2.sqrt();
@@ -420,24 +446,7 @@ pub fn projected_gradient<A: LinearOperator>(
             break;
         }
         let alpha = d_norm2 / delta;
-        let a32 = alpha as f32;
-        let clamped: usize = trial
-            .par_chunks_mut(CHUNK)
-            .zip(x.par_chunks(CHUNK).zip(d.par_chunks(CHUNK)))
-            .map(|(t, (x, d))| {
-                let mut count = 0;
-                for ((t, &x), &d) in t.iter_mut().zip(x).zip(d) {
-                    let v = x + a32 * d;
-                    *t = if v < 0.0 {
-                        count += 1;
-                        0.0
-                    } else {
-                        v
-                    };
-                }
-                count
-            })
-            .sum();
+        let clamped = clamped_step(&mut trial, &x, &d, alpha as f32);
         if clamped == 0 {
             std::mem::swap(&mut x, &mut trial);
             axpy(-alpha, &q, &mut r);

@@ -160,6 +160,74 @@ fn normal_at(shape: [usize; 3], p: &[f32], atap: &[f32], rho: f32, index: usize)
     atap[index] + rho * (laplacian_at(shape, p, i, j, k) + p[index])
 }
 
+/// The products the ADMM starts from: W^½ A x (carried along the CG updates), the
+/// projection scratch q, ‖W^½ b‖, AᵀWb and AᵀWA x.
+struct DataProducts {
+    ax: Vec<f32>,
+    q: Vec<f32>,
+    b_norm: f64,
+    atb: Vec<f32>,
+    atax: Vec<f32>,
+}
+
+fn data_products<A: LinearOperator>(
+    op: &A,
+    b: &[f32],
+    root_w: Option<&[f32]>,
+    x: &[f32],
+) -> DataProducts {
+    let n = op.domain_len();
+    let mut ax = vec![0.0f32; b.len()];
+    let mut q = b.to_vec();
+    scale(&mut q, root_w);
+    let b_norm = norm2(&q).sqrt();
+    let mut atb = vec![0.0f32; n];
+    scale(&mut q, root_w);
+    op.adjoint(&q, &mut atb);
+    let mut atax = vec![0.0f32; n];
+    if x.iter().any(|&v| v != 0.0) {
+        op.forward(x, &mut ax);
+        scale(&mut ax, root_w);
+        q.copy_from_slice(&ax);
+        scale(&mut q, root_w);
+        op.adjoint(&q, &mut atax);
+    }
+    DataProducts {
+        ax,
+        q,
+        b_norm,
+        atb,
+        atax,
+    }
+}
+
+/// The start volume (zeros where none is given), checked against the shape and the
+/// operator's `n` unknowns.
+fn start_volume(shape: [usize; 3], n: usize, start: Option<Vec<f32>>) -> Result<Vec<f32>> {
+    if shape.iter().product::<usize>() != n {
+        return Err(Error::invalid(format!(
+            "TV solver: volume shape {shape:?} does not hold the operator's {n} unknowns"
+        )));
+    }
+    let x = start.unwrap_or_else(|| vec![0.0; n]);
+    if x.len() != n {
+        return Err(Error::invalid(format!(
+            "TV solver: the start volume has {} voxels, the operator {n}",
+            x.len()
+        )));
+    }
+    Ok(x)
+}
+
+/// `value / reference`, 0 where the reference is 0.
+fn ratio(value: f64, reference: f64) -> f64 {
+    if reference > 0.0 {
+        value / reference
+    } else {
+        0.0
+    }
+}
+
 /// TV-regularised, non-negative weighted least squares by ADMM, from `start` (x = 0 when
 /// `None`, e.g. an FDK volume otherwise).
 ///
@@ -178,38 +246,17 @@ pub fn total_variation<A: LinearOperator>(
 ) -> Result<Solution> {
     check(options)?;
     let n = op.domain_len();
-    if shape.iter().product::<usize>() != n {
-        return Err(Error::invalid(format!(
-            "TV solver: volume shape {shape:?} does not hold the operator's {n} unknowns"
-        )));
-    }
+    let mut x = start_volume(shape, n, start)?;
     let root_w = prepare(op, b, weights, &SolverOptions::default())?;
     let root_w = root_w.as_deref();
     let rho = options.rho;
-    let mut x = start.unwrap_or_else(|| vec![0.0; n]);
-    if x.len() != n {
-        return Err(Error::invalid(format!(
-            "TV solver: the start volume has {} voxels, the operator {n}",
-            x.len()
-        )));
-    }
-    // W^½ A x, carried along the CG updates; q is the scratch of every projection.
-    let mut ax = vec![0.0f32; b.len()];
-    let mut q = b.to_vec();
-    scale(&mut q, root_w);
-    let b_norm = norm2(&q).sqrt();
-    // AᵀWb and AᵀWA x.
-    let mut atb = vec![0.0f32; n];
-    scale(&mut q, root_w);
-    op.adjoint(&q, &mut atb);
-    let mut atax = vec![0.0f32; n];
-    if x.iter().any(|&v| v != 0.0) {
-        op.forward(&x, &mut ax);
-        scale(&mut ax, root_w);
-        q.copy_from_slice(&ax);
-        scale(&mut q, root_w);
-        op.adjoint(&q, &mut atax);
-    }
+    let DataProducts {
+        mut ax,
+        mut q,
+        b_norm,
+        atb,
+        mut atax,
+    } = data_products(op, b, root_w, &x);
     // ‖W^½ b − W^½ A x‖, with W^½ b formed where it is read.
     let weighted_data = |i: usize| root_w.map_or(b[i], |w| b[i] * w[i]);
     let misfit = |ax: &[f32]| {
@@ -226,11 +273,7 @@ pub fn total_variation<A: LinearOperator>(
     let report0 = IterationReport {
         iteration: 0,
         residual_norm: misfit(&ax),
-        relative_residual: if b_norm > 0.0 {
-            misfit(&ax) / b_norm
-        } else {
-            0.0
-        },
+        relative_residual: ratio(misfit(&ax), b_norm),
         relative_gradient: 1.0,
     };
     let mut history = vec![report0];
@@ -285,16 +328,11 @@ pub fn total_variation<A: LinearOperator>(
             xpby(&r, rr_new / rr, &mut p);
             rr = rr_new;
             steps += 1;
-            let residual = misfit(&ax);
             let report = IterationReport {
                 iteration: steps,
-                residual_norm: residual,
-                relative_residual: if b_norm > 0.0 { residual / b_norm } else { 0.0 },
-                relative_gradient: if rhs_norm > 0.0 {
-                    rr.sqrt() / rhs_norm
-                } else {
-                    0.0
-                },
+                residual_norm: misfit(&ax),
+                relative_residual: ratio(misfit(&ax), b_norm),
+                relative_gradient: ratio(rr.sqrt(), rhs_norm),
             };
             history.push(report);
             on_iteration(&report);
