@@ -163,6 +163,12 @@ fn a_holder_as_built_is_refined_by_default_and_reused_on_a_short_scan() {
         serde_json::from_str(&std::fs::read_to_string(&cal).unwrap()).unwrap();
     assert_eq!(cal_json["holder"], "holder_as_built.json");
     assert_eq!(cal_json["holder_refinement"]["applied"], true);
+    // The record names the file relative to calibration.json, so it stays true when the
+    // folder moves (the demo writes in a staging folder that it then renames).
+    assert_eq!(
+        cal_json["holder_refinement"]["holder_as_built"],
+        "holder_as_built.json"
+    );
 
     // robct holder --compare lists every sphere's displacement.
     let o = robct()

@@ -127,6 +127,48 @@ pub fn run(ctx: &Context, args: CalibrateArgs) -> anyhow::Result<ExitCode> {
     pool.install(|| calibrate(ctx, &args))
 }
 
+/// The per-frame and scan-level options the flags ask for.
+fn scan_options(ctx: &Context, args: &CalibrateArgs) -> ScanOptions {
+    let mut frame = FrameOptions {
+        median: args.median,
+        ..FrameOptions::default()
+    };
+    frame.fit.cost = match args.cost {
+        CostArg::Spheres => Cost::Spheres,
+        CostArg::Helix => Cost::Helix,
+    };
+    ScanOptions {
+        frame,
+        refine_holder: !args.no_refine_holder,
+        detector: DetectorChoice {
+            sdd: args.refine.contains(&RefineArg::Sdd),
+            principal: args.refine.contains(&RefineArg::Principal),
+        },
+        quiet: ctx.quiet,
+    }
+}
+
+/// calibration.json's `holder_refinement` and `detector_refinement` records, where the
+/// scan refined them.
+fn refinement_records(
+    calibration: &calib::ScanCalibration,
+) -> anyhow::Result<serde_json::Map<String, serde_json::Value>> {
+    let mut extra = serde_json::Map::new();
+    if let Some(record) = &calibration.holder_record {
+        extra.insert(
+            "holder_refinement".to_string(),
+            serde_json::to_value(record)?,
+        );
+    }
+    if let Some(record) = &calibration.detector_record {
+        extra.insert(
+            "detector_refinement".to_string(),
+            serde_json::to_value(record)?,
+        );
+    }
+    Ok(extra)
+}
+
 fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
     let scan = LoadedScan::load(&args.scan)?;
     let holder_desc = match &args.holder {
@@ -142,26 +184,10 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
     check_outputs(args, &scan)?;
     let nominals = crate::robot::nominal::nominal_poses(&scan, ctx.quiet)?;
     let reader = FrameReader::new(&scan)?;
-    let mut frame = FrameOptions {
-        median: args.median,
-        ..FrameOptions::default()
-    };
-    frame.fit.cost = match args.cost {
-        CostArg::Spheres => Cost::Spheres,
-        CostArg::Helix => Cost::Helix,
-    };
     if let Some(dir) = &args.overlays {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
-    let options = ScanOptions {
-        frame,
-        refine_holder: !args.no_refine_holder,
-        detector: DetectorChoice {
-            sdd: args.refine.contains(&RefineArg::Sdd),
-            principal: args.refine.contains(&RefineArg::Principal),
-        },
-        quiet: ctx.quiet,
-    };
+    let options = scan_options(ctx, args);
     let mut calibration = calib::calibrate_scan(&scan, &reader, &holder, &nominals, &options)?;
     let out_dir = match args.out.parent() {
         Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
@@ -177,7 +203,7 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
         &holder_desc,
         input_holder.as_deref(),
         &mut calibration,
-        &holder_out,
+        (&holder_out, &out_dir),
     )?;
     let setup = calibration.setup.clone();
     let camera = Camera::new(&setup);
@@ -206,19 +232,7 @@ fn calibrate(ctx: &Context, args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
             inline => inline,
         },
     };
-    let mut extra = serde_json::Map::new();
-    if let Some(record) = &calibration.holder_record {
-        extra.insert(
-            "holder_refinement".to_string(),
-            serde_json::to_value(record)?,
-        );
-    }
-    if let Some(record) = &calibration.detector_record {
-        extra.insert(
-            "detector_refinement".to_string(),
-            serde_json::to_value(record)?,
-        );
-    }
+    let extra = refinement_records(&calibration)?;
     let manifest = CalibrationManifest {
         setup: setup.clone(),
         holder: holder_ref,

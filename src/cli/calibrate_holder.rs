@@ -16,15 +16,16 @@ use anyhow::bail;
 use std::path::{Path, PathBuf};
 
 /// Writes the holder as built to `out` when the calibration refined and applied one, and
-/// names it in the `holder_refinement` record; returns its path. Refuses to overwrite the
-/// holder file the calibration read.
+/// names it in the `holder_refinement` record (relative to `calibration_dir`, where
+/// calibration.json goes, so the record stays true when the folder moves); returns its
+/// path. Refuses to overwrite the holder file the calibration read.
 pub(super) fn write_holder_as_built(
     ctx: &Context,
     scan: &LoadedScan,
     cad: &Holder,
     input_holder: Option<&Path>,
     calibration: &mut ScanCalibration,
-    out: &Path,
+    (out, calibration_dir): (&Path, &Path),
 ) -> anyhow::Result<Option<PathBuf>> {
     let HolderOutcome::Refined(built) = &calibration.holder_outcome else {
         return Ok(None);
@@ -55,7 +56,7 @@ pub(super) fn write_holder_as_built(
         format!("wrote the holder as built to {}", out.display()),
     );
     if let Some(record) = &mut calibration.holder_record {
-        record.holder_as_built = Some(out.display().to_string());
+        record.holder_as_built = Some(relative_path(out, calibration_dir));
     }
     Ok(Some(out.to_path_buf()))
 }
