@@ -449,13 +449,15 @@ struct Window {
 #[target_feature(enable = "avx2")]
 #[inline]
 fn window(ia: __m256i, ib: __m256i, t: i32, sd: usize, sb: usize) -> Option<Window> {
-    // Adjacent pixels: an end lane is the minimum (verified below).
-    let last = _mm256_extract_epi32::<7>(ia);
-    let a_min = _mm256_cvtsi256_si32(ia).min(last);
-    let b_min = _mm256_cvtsi256_si32(ib).min(_mm256_extract_epi32::<7>(ib));
-    let base = a_min - 1;
-    let rel = _mm256_sub_epi32(ia, _mm256_set1_epi32(base));
-    let drow = _mm256_sub_epi32(ib, _mm256_set1_epi32(b_min));
+    // Adjacent pixels: an end lane is the minimum (verified below). The minimum of lanes 0
+    // and 7, broadcast, stays in vector registers (no round trip through scalars).
+    let end_min = |v: __m256i| {
+        let m = _mm256_min_epi32(v, _mm256_permutevar8x32_epi32(v, _mm256_set1_epi32(7)));
+        _mm256_broadcastd_epi32(_mm256_castsi256_si128(m))
+    };
+    let (a_min, b_min) = (end_min(ia), end_min(ib));
+    let rel = _mm256_sub_epi32(_mm256_sub_epi32(ia, a_min), _mm256_set1_epi32(-1));
+    let drow = _mm256_sub_epi32(ib, b_min);
     // Unsigned bounds (a lane below the minimum wraps to a huge value): rel <= 14 and
     // drow <= 1 in every lane.
     let rel_ok = _mm256_cmpeq_epi32(
@@ -469,7 +471,8 @@ fn window(ia: __m256i, ib: __m256i, t: i32, sd: usize, sb: usize) -> Option<Wind
     }
     let up = _mm256_castsi256_ps(_mm256_cmpeq_epi32(drow, one));
     Some(Window {
-        start: (t as usize * sd + b_min as usize * sb).wrapping_add(base as isize as usize),
+        start: (t as usize * sd + _mm256_cvtsi256_si32(b_min) as usize * sb)
+            .wrapping_add((_mm256_cvtsi256_si32(a_min) - 1) as isize as usize),
         rel,
         up,
         any_up: _mm256_movemask_ps(up) != 0,
