@@ -550,17 +550,29 @@ pub(super) unsafe fn forward_rays(
 }
 
 /// For each byte m and bit position p: the number of set bits of m below p, i.e. the
-/// source lane of position p when lanes are spread to the set bits of m (an `expand`).
-static RANKS: [[u8; 8]; 256] = ranks();
+/// source lane of position p when lanes are spread to the set bits of m (an `expand`),
+/// and whether bit p is set (all bits of the lane), as whole vectors to load.
+#[repr(C, align(32))]
+struct SpreadTable {
+    ranks: [[i32; 8]; 256],
+    keep: [[i32; 8]; 256],
+}
 
-const fn ranks() -> [[u8; 8]; 256] {
-    let mut table = [[0u8; 8]; 256];
+static SPREAD_TABLE: SpreadTable = spread_table();
+
+const fn spread_table() -> SpreadTable {
+    let mut table = SpreadTable {
+        ranks: [[0; 8]; 256],
+        keep: [[0; 8]; 256],
+    };
     let mut m = 0;
     while m < 256 {
-        let (mut p, mut rank) = (0, 0u8);
+        let (mut p, mut rank) = (0, 0);
         while p < 8 {
-            table[m][p] = rank;
-            rank += (m >> p & 1) as u8;
+            table.ranks[m][p] = rank;
+            let set = (m >> p & 1) as i32;
+            table.keep[m][p] = -set;
+            rank += set;
             p += 1;
         }
         m += 1;
@@ -579,13 +591,17 @@ struct Spread {
 #[target_feature(enable = "avx2")]
 #[inline]
 fn spread(mask: u32) -> Spread {
-    let bits = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
     let half = |byte: u32, offset: i32| {
-        // SAFETY: an unaligned 8-byte load from a table row of eight bytes.
-        let ranks = unsafe { _mm_loadl_epi64(RANKS[byte as usize].as_ptr() as *const __m128i) };
-        let from = _mm256_add_epi32(_mm256_cvtepu8_epi32(ranks), _mm256_set1_epi32(offset));
-        let set = _mm256_and_si256(_mm256_set1_epi32(byte as i32), bits);
-        (from, _mm256_castsi256_ps(_mm256_cmpeq_epi32(set, bits)))
+        let byte = byte as usize;
+        // SAFETY: aligned loads of table rows of eight i32.
+        let (ranks, keep) = unsafe {
+            (
+                _mm256_load_si256(SPREAD_TABLE.ranks[byte].as_ptr() as *const __m256i),
+                _mm256_load_si256(SPREAD_TABLE.keep[byte].as_ptr() as *const __m256i),
+            )
+        };
+        let from = _mm256_add_epi32(ranks, _mm256_set1_epi32(offset));
+        (from, _mm256_castsi256_ps(keep))
     };
     let (lo, hi) = (mask & 0xFF, (mask >> 8) & 0xFF);
     let (from_lo, keep_lo) = half(lo, 0);
