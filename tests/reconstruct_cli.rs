@@ -175,6 +175,11 @@ fn refuses_bad_input_naming_the_culprit() {
     assert_refused(dir.path(), &calibration, "6000", "available");
 }
 
+/// vol.json of a reconstruction written into `dir`.
+fn read_sidecar(dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("vol.json")).unwrap()).unwrap()
+}
+
 fn reconstruct_with(calibration: &Path, out: &Path, extra: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_robct"))
         .args([
@@ -250,9 +255,7 @@ fn counts_scans_are_weighted_by_default_and_the_choice_is_recorded() {
         let result = reconstruct_with(&calibration, &out, extra);
         let stderr = String::from_utf8_lossy(&result.stderr);
         assert!(result.status.success(), "{stderr}");
-        let sidecar: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(dir.path().join("vol.json")).unwrap())
-                .unwrap();
+        let sidecar = read_sidecar(dir.path());
         assert_eq!(sidecar["method"], "tv", "{sidecar}");
         assert_eq!(sidecar["weights"], weights, "{sidecar}");
         assert!(
@@ -294,9 +297,7 @@ fn peak_memory_matches_the_estimate_and_not_the_thread_count() {
             .unwrap();
         let stderr = String::from_utf8_lossy(&result.stderr);
         assert!(result.status.success(), "{stderr}");
-        let sidecar: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(dir.path().join("vol.json")).unwrap())
-                .unwrap();
+        let sidecar = read_sidecar(dir.path());
         assert_eq!(sidecar["method"], "tv", "{sidecar}");
         let estimated = sidecar["memory_mb"]["estimated"].as_f64().unwrap();
         let Some(peak) = sidecar["memory_mb"]["peak_resident"].as_f64() else {

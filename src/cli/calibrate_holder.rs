@@ -8,9 +8,10 @@ use crate::calib::score::{
     interior_grid, quantile, raw_and_aligned_um, similarity_fit, truth_in_cad_gauge,
 };
 use crate::calib::Camera;
-use crate::geometry::Pose;
 use crate::holder::Holder;
-use crate::io::manifest::{load_truth, load_truth_holder, relative_path, CalibFrame, LoadedScan};
+use crate::io::manifest::{
+    load_truth, load_truth_holder, ok_poses_with_truth, relative_path, CalibFrame, LoadedScan,
+};
 use crate::progress;
 use anyhow::bail;
 use std::path::{Path, PathBuf};
@@ -89,16 +90,7 @@ pub(super) fn print_truth_score(
         );
         return;
     };
-    let (calibrated, true_poses): (Vec<Pose>, Vec<Pose>) = frames
-        .iter()
-        .filter(|f| f.is_ok())
-        .filter_map(|f| {
-            Some((
-                Pose::from_json(&f.pose),
-                Pose::from_json(truth.get(&f.file)?),
-            ))
-        })
-        .unzip();
+    let (calibrated, true_poses) = ok_poses_with_truth(frames, &truth);
     if calibrated.is_empty() {
         return;
     }

@@ -7,7 +7,7 @@ use crate::error::Result;
 use crate::eval::{compare, cylinder_mask, Scores};
 use crate::geometry::{Pose, Volume, VolumeGrid};
 use crate::holder::Holder;
-use crate::io::manifest::{LoadedCalibration, Truth};
+use crate::io::manifest::{ok_poses_with_truth, LoadedCalibration, Truth};
 use crate::sim::AnalyticPhantom;
 use nalgebra::Point3;
 use std::path::Path;
@@ -138,18 +138,7 @@ impl Scorer {
     ) -> Result<CalibrationRow> {
         let cal = LoadedCalibration::load(path)?;
         let camera = Camera::new(&cal.manifest.setup);
-        let (calibrated, true_poses): (Vec<Pose>, Vec<Pose>) = cal
-            .manifest
-            .frames
-            .iter()
-            .filter(|f| f.is_ok())
-            .filter_map(|f| {
-                Some((
-                    Pose::from_json(&f.pose),
-                    Pose::from_json(truth.get(&f.file)?),
-                ))
-            })
-            .unzip();
+        let (calibrated, true_poses) = ok_poses_with_truth(&cal.manifest.frames, truth);
         let (raw, aligned) = raw_and_aligned_um(&camera, &self.pose_grid, &calibrated, &true_poses);
         Ok(CalibrationRow {
             holder: label.to_string(),

@@ -357,6 +357,25 @@ pub type Truth = BTreeMap<String, PoseJson>;
 
 /// Reads a `truth.json`: every key whose value is a pose (has `rz_ry_rx_deg`) is a frame;
 /// other keys (a simulated robot's kinematic error, other tools' records) are skipped.
+/// The calibrated and the true pose of every frame calibrated `ok` that `truth` knows, in
+/// frame order (what the pose-error scores compare).
+pub fn ok_poses_with_truth(
+    frames: &[CalibFrame],
+    truth: &Truth,
+) -> (Vec<crate::geometry::Pose>, Vec<crate::geometry::Pose>) {
+    use crate::geometry::Pose;
+    frames
+        .iter()
+        .filter(|f| f.is_ok())
+        .filter_map(|f| {
+            Some((
+                Pose::from_json(&f.pose),
+                Pose::from_json(truth.get(&f.file)?),
+            ))
+        })
+        .unzip()
+}
+
 pub fn load_truth(path: &Path) -> Result<Truth> {
     let all: serde_json::Map<String, serde_json::Value> = super::read_json(path, "truth file")?;
     let mut truth = Truth::new();
