@@ -3,7 +3,7 @@
 //! reconstruction with the calibrated poses.
 //!
 //! Layers: [`geometry`] and `io` at the bottom; `recon`, [`robot`], [`holder`], `sim`,
-//! `calib`, [`scan_import`] on top of them; [`scenes`] (simulated calibration scenes for
+//! `calib`, [`scan_import`], [`projections`] on top of them; [`scenes`] (simulated calibration scenes for
 //! tests and benches) joins `sim` and `calib`; [`bench`] times them; [`cli`] turns
 //! command-line arguments into calls.
 
@@ -18,6 +18,7 @@ pub mod geometry;
 pub mod holder;
 pub mod io;
 pub mod progress;
+pub mod projections;
 pub mod recon;
 pub mod robot;
 pub mod scan_import;

@@ -5,15 +5,13 @@
 //! ([`crate::recon::plan_volume`]) and the choice is printed.
 
 use super::Context;
-use crate::geometry::{BeamKind, Pose, ProjectionGeometry, Setup, VolumeGrid};
-use crate::io::frames::FrameReader;
+use crate::geometry::{BeamKind, Pose, ProjectionGeometry, VolumeGrid};
 use crate::io::manifest::{CalibFrame, LoadedCalibration, LoadedScan, ValuesKind};
-use crate::io::tiff::read_tiff;
+use crate::projections;
 use crate::recon::{
     self, ReconstructOptions, SolverKind, SolverOptions, VolumePlan, VolumeRequest,
 };
 use anyhow::{bail, Context as _};
-use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -141,8 +139,8 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
     }
     check_outputs(&args.out, &calibration, &scan)?;
     let setup = &calibration.manifest.setup;
-    check_frame_size(&calibration, &scan)?;
-    let frames = ok_frames(&calibration)?;
+    projections::check_frame_size(&calibration, &scan)?;
+    let frames = projections::ok_frames(&calibration)?;
     let solver = match args.solver {
         SolverArg::Tv => SolverKind::TotalVariation,
         SolverArg::Cg => SolverKind::ConjugateGradient,
@@ -166,7 +164,7 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
         volume_plan.choice.bin,
     );
     let grid = VolumeGrid::centred(size, voxel_mm, args.center_mm)?;
-    let binned_setup = binned_setup(setup, bin)?;
+    let binned_setup = projections::binned_setup(setup, bin)?;
     let setup = &binned_setup;
     let pixels = setup.detector.cols * setup.detector.rows;
     let rows = setup.detector.rows * frames.len();
@@ -204,7 +202,15 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
     for warning in recon::coverage(&geometries, &grid).check(&grid)? {
         eprintln!("{warning}");
     }
-    let data = read_projections(ctx, &scan, &frames, geometries, pixels, bin, use_weights)?;
+    let data = projections::read_projections(
+        ctx.quiet,
+        &scan,
+        &frames,
+        geometries,
+        pixels,
+        bin,
+        use_weights,
+    )?;
     let options = ReconstructOptions {
         solver,
         solver_options,
@@ -228,50 +234,6 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
     })
 }
 
-/// Refuses a calibration whose detector is not the size of the scan's frames.
-fn check_frame_size(calibration: &LoadedCalibration, scan: &LoadedScan) -> anyhow::Result<()> {
-    let setup = &calibration.manifest.setup;
-    let scan_detector = &scan.manifest.setup.detector;
-    if (setup.detector.cols, setup.detector.rows) != (scan_detector.cols, scan_detector.rows) {
-        bail!(
-            "{}: setup.detector is {} × {} but the scan's frames ({}) are {} × {}",
-            calibration.path.display(),
-            setup.detector.cols,
-            setup.detector.rows,
-            scan.path.display(),
-            scan_detector.cols,
-            scan_detector.rows
-        );
-    }
-    Ok(())
-}
-
-/// The frames calibrated "ok" (the others skipped with a warning that counts them); an
-/// error when there is none.
-fn ok_frames(calibration: &LoadedCalibration) -> anyhow::Result<Vec<&CalibFrame>> {
-    let frames: Vec<_> = calibration
-        .manifest
-        .frames
-        .iter()
-        .filter(|f| f.is_ok())
-        .collect();
-    let skipped = calibration.manifest.frames.len() - frames.len();
-    if skipped > 0 {
-        eprintln!(
-            "warning: skipping {skipped} of {} frames whose status is not \"ok\" ({})",
-            calibration.manifest.frames.len(),
-            calibration.path.display()
-        );
-    }
-    if frames.is_empty() {
-        bail!(
-            "{}: no frame has status \"ok\"; nothing to reconstruct",
-            calibration.path.display()
-        );
-    }
-    Ok(frames)
-}
-
 /// Whether the least squares are weighted by the counts: `--weights`, else whenever the
 /// scan holds counts and the solver takes weights.
 fn use_weights(
@@ -291,88 +253,6 @@ fn use_weights(
         ),
         (None, ValuesKind::Counts) => solver != SolverKind::Fdk,
         (_, _) => false,
-    })
-}
-
-/// The setup with its detector binned `bin` × `bin`; refused when the pixels do not divide.
-fn binned_setup(setup: &Setup, bin: usize) -> anyhow::Result<Setup> {
-    let mut binned_setup = setup.clone();
-    if bin > 1 {
-        let d = &setup.detector;
-        if !d.cols.is_multiple_of(bin) || !d.rows.is_multiple_of(bin) {
-            bail!(
-                "--bin {}: the detector's {} × {} pixels are not a multiple of it",
-                bin,
-                d.cols,
-                d.rows
-            );
-        }
-        binned_setup.detector = d.binned(bin);
-    }
-    Ok(binned_setup)
-}
-
-/// The binned line integrals of the frames that could be read, their geometries and
-/// statistical weights, and why the others could not be used.
-struct Projections {
-    projections: Vec<f32>,
-    geometries: Vec<ProjectionGeometry>,
-    weights: Vec<f32>,
-    unreadable: Vec<String>,
-}
-
-/// Reads every frame's line integrals (binned `bin` × `bin`, `pixels` each) and, with
-/// `use_weights`, its counts weights, in parallel; a frame that cannot be read fails only
-/// itself (warned about and dropped with its geometry).
-fn read_projections(
-    ctx: &Context,
-    scan: &LoadedScan,
-    frames: &[&CalibFrame],
-    mut geometries: Vec<ProjectionGeometry>,
-    pixels: usize,
-    bin: usize,
-    use_weights: bool,
-) -> anyhow::Result<Projections> {
-    let reader = FrameReader::new(scan)?;
-    let dark = match (&scan.manifest.dark, use_weights) {
-        (Some(name), true) => Some(read_tiff(&scan.dir.join(name))?),
-        _ => None,
-    };
-    let reading = crate::progress::bar(frames.len() as u64, "reading", ctx.quiet);
-    let mut projections = vec![0.0f32; pixels * frames.len()];
-    let clamped = crate::io::frames::ClampedTally::default();
-    // Each frame's statistical weights (empty when unweighted), or why it cannot be used.
-    let read: Vec<crate::Result<Vec<f32>>> = projections
-        .par_chunks_mut(pixels)
-        .zip(frames.par_iter())
-        .map(|(out, frame)| {
-            let path = scan.dir.join(&frame.file);
-            let line = reader.read_counted(&path, &clamped)?;
-            let image = crate::sim::binned(&line.image, bin)?;
-            out.copy_from_slice(&image.data);
-            let weights = if use_weights {
-                recon::counts_weights(&read_tiff(&path)?, dark.as_ref(), bin)?
-            } else {
-                Vec::new()
-            };
-            reading.inc(1);
-            Ok(weights)
-        })
-        .collect();
-    reading.finish_and_clear();
-    if let Some(warning) = clamped.warning() {
-        eprintln!("{warning}");
-    }
-    let unreadable = drop_unreadable(&read, &mut projections, pixels, &mut geometries)?;
-    let weights: Vec<f32> = read.into_iter().filter_map(Result::ok).flatten().collect();
-    for problem in &unreadable {
-        eprintln!("warning: skipping a frame that cannot be used: {problem}");
-    }
-    Ok(Projections {
-        projections,
-        geometries,
-        weights,
-        unreadable,
     })
 }
 
@@ -472,34 +352,6 @@ fn check_outputs(
         .collect::<Vec<_>>();
     crate::io::outputs::check_file_outputs(&outputs, &inputs)?;
     Ok(())
-}
-
-/// Removes the frames that could not be read (one failed frame fails only itself) from
-/// the projections and geometries; their reasons, or an error when none is left.
-fn drop_unreadable<T>(
-    read: &[crate::Result<T>],
-    projections: &mut Vec<f32>,
-    pixels: usize,
-    geometries: &mut Vec<ProjectionGeometry>,
-) -> anyhow::Result<Vec<String>> {
-    let mut problems = Vec::new();
-    let mut kept = 0;
-    for (i, result) in read.iter().enumerate() {
-        match result {
-            Ok(_) => {
-                projections.copy_within(i * pixels..(i + 1) * pixels, kept * pixels);
-                geometries[kept] = geometries[i];
-                kept += 1;
-            }
-            Err(e) => problems.push(e.to_string()),
-        }
-    }
-    if kept == 0 {
-        bail!("no frame could be read: {}", problems.join("; "));
-    }
-    projections.truncate(kept * pixels);
-    geometries.truncate(kept);
-    Ok(problems)
 }
 
 /// The volume and binning: the flags given, the rest chosen from the scan and printed.
