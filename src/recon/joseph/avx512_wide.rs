@@ -282,12 +282,7 @@ pub(super) unsafe fn back_rays(
             lane_by_lane(t);
             continue;
         };
-        // Inactive lanes may hold garbage (even NaN): their weights are zeroed.
-        let rb1 = _mm512_maskz_mul_ps(active, r_v, fb);
-        let rb0 = _mm512_sub_ps(_mm512_maskz_mov_ps(active, r_v), rb1);
-        let w10 = _mm512_mul_ps(rb0, fa);
-        let w11 = _mm512_mul_ps(rb1, fa);
-        let mut w = [_mm512_sub_ps(rb0, w10), w10, _mm512_sub_ps(rb1, w11), w11];
+        let mut w = corner_weights(active, r_v, fa, fb);
         // The active lanes packed to the front: n of them.
         let (mut rel, mut drow) = (win.rel, win.drow);
         // (The caller ordered the lanes by increasing position, checked below.)
@@ -303,21 +298,10 @@ pub(super) unsafe fn back_rays(
         } else {
             _mm512_mask_cmpeq_epi32_mask(valid as u16, drow, one)
         };
-        let next = _mm512_permutexvar_epi32(shift1, rel);
-        let pairs = (valid >> 1) as u16;
-        // Lanes l whose position equals lane l + 1's (to be merged into lane l).
-        let mut shared: u16 = 0;
-        if _mm512_mask_cmpgt_epi32_mask(pairs, next, rel) != pairs {
-            let triples = (valid >> 2) as u16;
-            let next2 = _mm512_permutexvar_epi32(shift2, rel);
-            if _mm512_mask_cmpge_epi32_mask(pairs, next, rel) != pairs
-                || _mm512_mask_cmpgt_epi32_mask(triples, next2, rel) != triples
-            {
-                lane_by_lane(t);
-                continue;
-            }
-            shared = _mm512_mask_cmpeq_epi32_mask(pairs, next, rel);
-        }
+        let Some(shared) = shared_lanes(rel, valid, shift1, shift2) else {
+            lane_by_lane(t);
+            continue;
+        };
         let leaders = valid as u16 & !(shared << 1);
         let bits = _mm512_maskz_sllv_epi32(valid as u16, one, rel);
         let m = _mm512_reduce_or_epi32(bits) as u32;
@@ -384,6 +368,40 @@ pub(super) unsafe fn back_rays(
             );
         }
     }
+}
+
+/// The bilinear corner weights (w00, w10, w01, w11) of each lane's value `r_v` at
+/// fractions (fa, fb); inactive lanes may hold garbage (even NaN), so theirs are zeroed.
+#[target_feature(enable = "avx2,avx512f,avx512vl")]
+#[inline]
+fn corner_weights(active: u16, r_v: __m512, fa: __m512, fb: __m512) -> [__m512; 4] {
+    let rb1 = _mm512_maskz_mul_ps(active, r_v, fb);
+    let rb0 = _mm512_sub_ps(_mm512_maskz_mov_ps(active, r_v), rb1);
+    let w10 = _mm512_mul_ps(rb0, fa);
+    let w11 = _mm512_mul_ps(rb1, fa);
+    [_mm512_sub_ps(rb0, w10), w10, _mm512_sub_ps(rb1, w11), w11]
+}
+
+/// Of the `valid` packed lanes at window positions `rel` (non-decreasing in lane order):
+/// the lanes l whose position equals lane l + 1's (to be merged into lane l), or `None`
+/// where the order does not hold or three lanes share a position. `shift1`, `shift2` move
+/// each lane's neighbour one and two lanes on into its place.
+#[target_feature(enable = "avx2,avx512f,avx512vl")]
+#[inline]
+fn shared_lanes(rel: __m512i, valid: u32, shift1: __m512i, shift2: __m512i) -> Option<u16> {
+    let next = _mm512_permutexvar_epi32(shift1, rel);
+    let pairs = (valid >> 1) as u16;
+    if _mm512_mask_cmpgt_epi32_mask(pairs, next, rel) == pairs {
+        return Some(0);
+    }
+    let triples = (valid >> 2) as u16;
+    let next2 = _mm512_permutexvar_epi32(shift2, rel);
+    if _mm512_mask_cmpge_epi32_mask(pairs, next, rel) != pairs
+        || _mm512_mask_cmpgt_epi32_mask(triples, next2, rel) != triples
+    {
+        return None;
+    }
+    Some(_mm512_mask_cmpeq_epi32_mask(pairs, next, rel))
 }
 
 /// Bilinear interpolation of the four corner samples, as the scalar kernel.
