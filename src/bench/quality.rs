@@ -112,17 +112,8 @@ impl QualityScan {
             }
         }
         let truth = walnut.voxelise(&grid, 4).data;
-        let [nx, ny, nz] = grid.size;
-        let mut scored = vec![false; grid.len()];
-        for k in 0..nz {
-            for j in 0..ny {
-                for i in 0..nx {
-                    let p = grid.voxel_centre_mm(i, j, k);
-                    scored[grid.index(i, j, k)] =
-                        p.x * p.x + p.y * p.y <= 17.5 * 17.5 && p.z.abs() <= 18.0;
-                }
-            }
-        }
+        // The bore: the holder's interior cylinder (radius 17.5 mm, 36 mm tall).
+        let scored = crate::eval::cylinder_mask(&grid, 17.5, 36.0);
         Ok(QualityScan {
             geometries,
             grid,

@@ -88,16 +88,8 @@ impl Case {
             .collect();
         let grid = VolumeGrid::centred([N; 3], VOXEL_MM, [0.0; 3]).unwrap();
         let truth = AnalyticPhantom::walnut().voxelise(&grid, 4).data;
-        let mut mask = vec![false; grid.len()];
-        for k in 0..N {
-            for j in 0..N {
-                for i in 0..N {
-                    let p = grid.voxel_centre_mm(i, j, k);
-                    mask[grid.index(i, j, k)] =
-                        p.x * p.x + p.y * p.y <= 17.5 * 17.5 && p.z.abs() <= 18.0;
-                }
-            }
-        }
+        // The bore: the holder's interior cylinder (radius 17.5 mm, 36 mm tall).
+        let mask = crate::eval::cylinder_mask(&grid, 17.5, 36.0);
         Case {
             geometries,
             grid,
