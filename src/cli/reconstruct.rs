@@ -167,11 +167,12 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
     let binned_setup = projections::binned_setup(setup, bin)?;
     let setup = &binned_setup;
     let pixels = setup.detector.cols * setup.detector.rows;
-    let rows = setup.detector.rows * frames.len();
+    // The projector's plan: at most rows plus columns pixel lines per frame.
+    let plan_lines = (setup.detector.rows + setup.detector.cols) * frames.len();
     let needed = recon::memory_needed_bytes(
         &grid,
         pixels * frames.len(),
-        rows,
+        plan_lines,
         solver,
         use_weights,
         solver_options.gamma > 0.0,

@@ -157,7 +157,7 @@ pub fn plan_volume(
             memory_bytes: memory_needed_bytes(
                 &grid,
                 pixels,
-                binned.rows * request.frames,
+                (binned.rows + binned.cols) * request.frames,
                 request.solver,
                 // The counts' weights, which the iterative solvers use by default.
                 true,

@@ -213,7 +213,7 @@ struct Half {
     weight_mm: __m256d,
 }
 
-/// The f64 setup of pixels (col + lane, row), lane 0..4, with the scalar setup's IEEE
+/// The f64 setup of the four pixels (c, r) of the lanes, with the scalar setup's IEEE
 /// operations, or `None` where the scalar code must do it (mixed driving axes, a ray
 /// parallel to a plane of its driving axis, NaNs in the clipping).
 #[target_feature(enable = "avx2")]
@@ -221,14 +221,9 @@ fn half(
     frame: &FrameRays,
     n: [usize; 3],
     voxel_mm: [f64; 3],
-    col: usize,
-    row: usize,
+    c: __m256d,
+    r: __m256d,
 ) -> Option<Half> {
-    let c = _mm256_add_pd(
-        _mm256_set1_pd(col as f64),
-        _mm256_setr_pd(0.0, 1.0, 2.0, 3.0),
-    );
-    let r = row as f64;
     let mut pixel = [_mm256_setzero_pd(); 3];
     for (i, p) in pixel.iter_mut().enumerate() {
         *p = _mm256_add_pd(
@@ -236,7 +231,7 @@ fn half(
                 _mm256_set1_pd(frame.origin[i]),
                 _mm256_mul_pd(c, _mm256_set1_pd(frame.u[i])),
             ),
-            _mm256_set1_pd(r * frame.v[i]),
+            _mm256_mul_pd(r, _mm256_set1_pd(frame.v[i])),
         );
     }
     let mut start = pixel;
@@ -336,7 +331,7 @@ fn inside(t: __m256i, line: [__m256; 4], a_end: __m256, b_end: __m256) -> __m256
     _mm256_castps_si256(ok)
 }
 
-/// The rays of pixels (col + lane, row), lane 0..8, bit for bit as the scalar setup
+/// The rays of pixels (cols[lane], rows[lane]), lane 0..8, bit for bit as the scalar setup
 /// (rounding and end checks in f32 lanes with the scalar code's operations), or `None`
 /// where the scalar code must do it.
 ///
@@ -347,11 +342,15 @@ pub(super) unsafe fn rays(
     frame: &FrameRays,
     n: [usize; 3],
     voxel_mm: [f64; 3],
-    col: usize,
-    row: usize,
+    cols: &[i32; LANES],
+    rows: &[i32; LANES],
 ) -> Option<[Ray; LANES]> {
-    let low = half(frame, n, voxel_mm, col, row)?;
-    let high = half(frame, n, voxel_mm, col + 4, row)?;
+    // SAFETY: unaligned loads of four i32 from arrays of eight.
+    let quad = |v: &[i32; LANES], at: usize| unsafe {
+        _mm256_cvtepi32_pd(_mm_loadu_si128(v.as_ptr().add(at) as *const __m128i))
+    };
+    let low = half(frame, n, voxel_mm, quad(cols, 0), quad(rows, 0))?;
+    let high = half(frame, n, voxel_mm, quad(cols, 4), quad(rows, 4))?;
     if low.axis != high.axis {
         return None;
     }
@@ -449,13 +448,20 @@ struct Window {
 #[target_feature(enable = "avx2")]
 #[inline]
 fn window(ia: __m256i, ib: __m256i, t: i32, sd: usize, sb: usize) -> Option<Window> {
-    // Adjacent pixels: an end lane is the minimum (verified below). The minimum of lanes 0
-    // and 7, broadcast, stays in vector registers (no round trip through scalars).
+    // Along a the lanes are in order (a pixel line's image runs along a), so an end lane
+    // is the minimum (verified below); along b a sheared line's lanes zigzag by the
+    // rounding of its pixels, so b takes the minimum of all lanes. Both stay in vector
+    // registers, broadcast (no round trip through scalars).
     let end_min = |v: __m256i| {
         let m = _mm256_min_epi32(v, _mm256_permutevar8x32_epi32(v, _mm256_set1_epi32(7)));
         _mm256_broadcastd_epi32(_mm256_castsi256_si128(m))
     };
-    let (a_min, b_min) = (end_min(ia), end_min(ib));
+    let all_min = |v: __m256i| {
+        let m = _mm256_min_epi32(v, _mm256_shuffle_epi32::<0x4E>(v));
+        let m = _mm256_min_epi32(m, _mm256_shuffle_epi32::<0xB1>(m));
+        _mm256_min_epi32(m, _mm256_permute2x128_si256::<0x01>(m, m))
+    };
+    let (a_min, b_min) = (end_min(ia), all_min(ib));
     let rel = _mm256_sub_epi32(_mm256_sub_epi32(ia, a_min), _mm256_set1_epi32(-1));
     let drow = _mm256_sub_epi32(ib, b_min);
     // Unsigned bounds (a lane below the minimum wraps to a huge value): rel <= 14 and

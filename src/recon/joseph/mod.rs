@@ -46,12 +46,14 @@ mod avx2;
 mod avx512;
 #[cfg(target_arch = "x86_64")]
 mod avx512_wide;
+mod lines;
 mod rays;
 mod scalar;
 mod simd;
 #[cfg(test)]
 mod tests;
 
+use lines::{Group, PixelLines};
 use scalar::{back_ray, forward_ray, scatter_plane};
 pub use simd::{cpu_features, KernelCounts, SimdPath};
 use simd::{Kernel, Tally};
@@ -64,6 +66,8 @@ use simd::{Kernel, Tally};
 pub struct JosephProjector {
     grid: VolumeGrid,
     frames: Vec<FrameRays>,
+    /// How each frame's pixels run together in the lanes of a ray group.
+    lines: Vec<PixelLines>,
     /// Start of each frame in the projection data, plus the total length at the end.
     offsets: Vec<usize>,
     /// Padded voxel counts (n + 2 per axis).
@@ -72,7 +76,7 @@ pub struct JosephProjector {
     simd: SimdPath,
     /// Rays per kernel since construction (shared by clones).
     tally: Arc<Tally>,
-    /// The detector rows in processing order and where they reach along z, made on the
+    /// The pixel lines in processing order and where they reach along z, made on the
     /// first projection.
     row_plan: OnceLock<RowPlan>,
 }
@@ -145,19 +149,24 @@ struct Layout {
     sb: usize,
 }
 
-/// The detector rows (frame, row) of all frames in processing order, and the footprint
-/// rows along z that each reaches (`(1, 0)` when none). The order is by the middle of
-/// that reach, then frame: rows that cross the same slab of the volume run together,
-/// whatever the trajectory (for a circle about z: row-major over the frames).
+/// The pixel lines (frame, line; see [`lines`]) of all frames in processing order, and
+/// the footprint rows along z that each reaches (`(1, 0)` when none). The order is by the
+/// middle of that reach, then frame: lines that cross the same slab of the volume run
+/// together, whatever the trajectory (for a circle about z: row-major over the frames).
 #[derive(Debug, Clone)]
 struct RowPlan {
-    rows: Vec<(usize, usize)>,
+    lines: Vec<(usize, usize)>,
     z_extents: Vec<(i32, i32)>,
-    /// Position in `rows` of each detector row, indexed frame-major.
-    rank: Vec<u32>,
     /// Whether some ray is x-driven (and needs the transposed volume).
     x_driven: bool,
 }
+
+/// The projection data that the forward tasks write, each its own lines' pixels.
+struct SharedProjections(*mut f32);
+
+// SAFETY: every pixel lies on exactly one line (see `lines`), and each line is written by
+// one task only; the buffer outlives them.
+unsafe impl Sync for SharedProjections {}
 
 /// The padded volumes (native, transposed) that the slab tasks of a back projection write.
 struct SharedVolumes {
@@ -204,13 +213,13 @@ impl JosephProjector {
                 v[2] / grid.voxel_mm[2],
             ]
         };
-        let mut frames = Vec::with_capacity(geometries.len());
+        let mut frames: Vec<FrameRays> = Vec::with_capacity(geometries.len());
         let mut offsets = Vec::with_capacity(geometries.len() + 1);
         let mut total = 0usize;
         for (index, g) in geometries.iter().enumerate() {
-            if g.cols == 0 || g.rows == 0 {
+            if g.cols == 0 || g.rows == 0 || g.cols.max(g.rows) > i32::MAX as usize / 2 {
                 return Err(Error::invalid(format!(
-                    "projector: frame {index} has no pixels ({} × {})",
+                    "projector: frame {index} has no pixels or too many along one side ({} × {})",
                     g.cols, g.rows
                 )));
             }
@@ -246,9 +255,14 @@ impl JosephProjector {
             total += g.cols * g.rows;
         }
         offsets.push(total);
+        let lines = frames
+            .iter()
+            .map(|f| PixelLines::for_frame(f, grid.size))
+            .collect();
         Ok(JosephProjector {
             grid,
             frames,
+            lines,
             offsets,
             padded,
             simd: SimdPath::from_env()?,
@@ -297,32 +311,39 @@ impl JosephProjector {
     }
 
     /// Bytes of scratch memory a projection holds besides its input and output: two
-    /// padded volumes (the two layouts), whatever the thread count, plus the back
-    /// projection's row plan.
-    pub fn scratch_bytes(grid: &VolumeGrid, detector_rows: usize) -> u128 {
+    /// padded volumes (the two layouts), whatever the thread count, plus the plan of its
+    /// `plan_lines` pixel lines (at most a frame's rows plus columns per frame).
+    pub fn scratch_bytes(grid: &VolumeGrid, plan_lines: usize) -> u128 {
         let padded: u128 = grid.size.iter().map(|&n| n as u128 + 2).product::<u128>();
-        let plan_row = std::mem::size_of::<(usize, usize)>() + std::mem::size_of::<(i32, i32)>();
-        2 * (padded + WINDOW_SLACK as u128) * 4 + detector_rows as u128 * plan_row as u128
+        let plan_line = std::mem::size_of::<(usize, usize)>() + std::mem::size_of::<(i32, i32)>();
+        2 * (padded + WINDOW_SLACK as u128) * 4 + plan_lines as u128 * plan_line as u128
+    }
+
+    /// Every (frame, line) of the projector, frame-major.
+    fn all_lines(&self) -> Vec<(usize, usize)> {
+        (0..self.frames.len())
+            .flat_map(|f| (0..self.lines[f].count()).map(move |line| (f, line)))
+            .collect()
     }
 
     /// Counts the rays by driving axis and group, and times one pass of their setup.
     pub fn ray_census(&self) -> RayCensus {
         let start = std::time::Instant::now();
-        let rows: Vec<(usize, usize)> = (0..self.frames.len())
-            .flat_map(|f| (0..self.frames[f].rows).map(move |row| (f, row)))
-            .collect();
-        let mut census = rows
+        let mut census = self
+            .all_lines()
             .par_iter()
-            .map(|&(f, row)| {
+            .map(|&(f, line)| {
                 let frame = &self.frames[f];
                 let mut scratch = [0u64; Kernel::COUNT];
                 let mut c = RayCensus::default();
-                for col in (0..frame.cols).step_by(LANES) {
-                    let count = LANES.min(frame.cols - col);
-                    let rays = self.group_rays(frame, col, row, count, &mut scratch);
+                for group in self.lines[f].groups(line) {
+                    let rays = self.group_rays(frame, &group, &mut scratch);
                     c.groups += 1;
-                    c.mixed_groups += !same_axis(&rays[..count]) as u64;
-                    for ray in &rays[..count] {
+                    c.mixed_groups += !same_axis(&rays[..group.count]) as u64;
+                    for (lane, ray) in rays[..group.count].iter().enumerate() {
+                        if group.fresh >> lane & 1 == 0 {
+                            continue;
+                        }
                         c.rays_per_axis[ray.axis] += 1;
                         if ray.t_lo <= ray.t_hi {
                             c.rays_hitting += 1;
@@ -387,26 +408,22 @@ impl JosephProjector {
         padded
     }
 
-    /// The rays of pixels `col .. col + count` of `row` (count <= LANES; the rest default),
-    /// eight at once in vector lanes where the path allows, bit for bit as the scalar setup.
+    /// The rays of the pixels of `group` (lanes 0..count; the rest default), eight at once
+    /// in vector lanes where the path allows, bit for bit as the scalar setup.
     #[inline]
-    fn group_rays(
-        &self,
-        frame: &FrameRays,
-        col: usize,
-        row: usize,
-        count: usize,
-        tally: &mut [u64],
-    ) -> [Ray; LANES] {
+    fn group_rays(&self, frame: &FrameRays, group: &Group, tally: &mut [u64]) -> [Ray; LANES] {
+        let count = group.count;
         #[cfg(target_arch = "x86_64")]
         if count == LANES && self.simd != SimdPath::Scalar {
             let (n, mm) = (self.grid.size, self.grid.voxel_mm);
-            // SAFETY: the path's CPU features were checked when it was chosen.
+            // SAFETY: the path's CPU features were checked when it was chosen (the AVX-512
+            // path's include AVX2).
             let vector = unsafe {
-                if self.simd == SimdPath::Avx512 {
+                if self.simd == SimdPath::Avx512 && group.plain {
+                    let (col, row) = (group.col[0] as usize, group.row[0] as usize);
                     avx512::rays(frame, n, mm, col, row)
                 } else {
-                    avx2::rays(frame, n, mm, col, row)
+                    avx2::rays(frame, n, mm, &group.col, &group.row)
                 }
             };
             if let Some(rays) = vector {
@@ -417,43 +434,60 @@ impl JosephProjector {
         tally[Kernel::SetupScalar as usize] += count as u64;
         let mut rays = [Ray::default(); LANES];
         for (lane, ray) in rays.iter_mut().enumerate().take(count) {
-            *ray = rays::ray(frame, self.grid.size, self.grid.voxel_mm, col + lane, row);
+            let (col, row) = (group.col[lane], group.row[lane]);
+            *ray = rays::ray(frame, self.grid.size, self.grid.voxel_mm, col, row);
         }
         rays
     }
 
-    /// Forward-projects one detector row from the padded copies (native, transposed).
-    fn forward_row(
+    /// Forward-projects one pixel line of frame `f` from the padded copies (native,
+    /// transposed) into `out` (all frames' data).
+    fn forward_line(
         &self,
         volumes: [&[f32]; 2],
-        frame: &FrameRays,
-        row: usize,
-        out: &mut [f32],
+        (f, line): (usize, usize),
+        out: &SharedProjections,
         tally: &mut [u64],
     ) {
-        let mut col = 0;
-        while col < frame.cols {
-            let count = LANES.min(frame.cols - col);
-            let rays = self.group_rays(frame, col, row, count, tally);
+        let frame = &self.frames[f];
+        let base = self.offsets[f];
+        let write = |group: &Group, values: &[f32]| {
+            for (&index, &value) in group.index[..group.count].iter().zip(values) {
+                // SAFETY: the pixel lies on this line only, which no other task writes (see
+                // `SharedProjections`); `index` is inside the frame.
+                unsafe { *out.0.add(base + index) = value };
+            }
+        };
+        let mut groups = self.lines[f].groups(line).peekable();
+        while let Some(group) = groups.next() {
+            let rays = self.group_rays(frame, &group, tally);
             #[cfg(target_arch = "x86_64")]
-            if self.simd == SimdPath::Avx512 && col + avx512_wide::WIDE <= frame.cols {
-                let more = self.group_rays(frame, col + LANES, row, LANES, tally);
-                if let Some(both) = same_axis_pair(&rays, &more) {
-                    let l = self.layout(both[0].axis);
-                    // SAFETY: AVX-512 was checked when the path was chosen; every ray's
-                    // planes were verified in bounds by the setup; the copies carry
-                    // WINDOW_SLACK (32) floats after the grid.
-                    let values = unsafe {
-                        avx512_wide::forward_rays(volumes[l.transposed as usize], &both, l.sd, l.sb)
-                    };
-                    out[col..col + avx512_wide::WIDE].copy_from_slice(&values);
-                    tally[Kernel::ForwardAvx512 as usize] += avx512_wide::WIDE as u64;
-                    col += avx512_wide::WIDE;
-                    continue;
+            if self.simd == SimdPath::Avx512 && group.count == LANES {
+                if let Some(next) = groups.peek().filter(|g| g.count == LANES).copied() {
+                    let more = self.group_rays(frame, &next, tally);
+                    if let Some(both) = same_axis_pair(&rays, &more) {
+                        let l = self.layout(both[0].axis);
+                        // SAFETY: AVX-512 was checked when the path was chosen; every
+                        // ray's planes were verified in bounds by the setup; the copies
+                        // carry WINDOW_SLACK (32) floats after the grid.
+                        let values = unsafe {
+                            avx512_wide::forward_rays(
+                                volumes[l.transposed as usize],
+                                &both,
+                                l.sd,
+                                l.sb,
+                            )
+                        };
+                        write(&group, &values[..LANES]);
+                        write(&next, &values[LANES..]);
+                        tally[Kernel::ForwardAvx512 as usize] += avx512_wide::WIDE as u64;
+                        groups.next();
+                        continue;
+                    }
                 }
             }
             #[cfg(target_arch = "x86_64")]
-            if self.simd != SimdPath::Scalar && count == LANES && same_axis(&rays) {
+            if self.simd != SimdPath::Scalar && group.count == LANES && same_axis(&rays) {
                 let l = self.layout(rays[0].axis);
                 // SAFETY: AVX2 was checked when the path was chosen; every ray's planes
                 // were verified in bounds by the setup; the copies carry WINDOW_SLACK
@@ -461,34 +495,31 @@ impl JosephProjector {
                 let values = unsafe {
                     avx2::forward_rays(volumes[l.transposed as usize], &rays, l.sd, l.sb)
                 };
-                out[col..col + LANES].copy_from_slice(&values);
+                write(&group, &values);
                 tally[Kernel::ForwardAvx2 as usize] += LANES as u64;
-                col += count;
                 continue;
             }
-            for (lane, ray) in rays.iter().enumerate().take(count) {
+            let mut values = [0.0f32; LANES];
+            for (value, ray) in values.iter_mut().zip(&rays).take(group.count) {
                 let l = self.layout(ray.axis);
-                out[col + lane] = forward_ray(volumes[l.transposed as usize], ray, l.sd, l.sb);
+                *value = forward_ray(volumes[l.transposed as usize], ray, l.sd, l.sb);
             }
-            tally[Kernel::ForwardScalar as usize] += count as u64;
-            col += count;
+            write(&group, &values);
+            tally[Kernel::ForwardScalar as usize] += group.count as u64;
         }
     }
 
     /// The row plan (see [`RowPlan`]), from the rays' own setup.
     fn make_row_plan(&self) -> RowPlan {
-        let rows: Vec<(usize, usize)> = (0..self.frames.len())
-            .flat_map(|f| (0..self.frames[f].rows).map(move |row| (f, row)))
-            .collect();
-        let reach: Vec<((i32, i32), bool)> = rows
+        let lines = self.all_lines();
+        let reach: Vec<((i32, i32), bool)> = lines
             .par_iter()
-            .map(|&(f, row)| {
+            .map(|&(f, line)| {
                 let frame = &self.frames[f];
                 let mut scratch = [0u64; Kernel::COUNT];
                 let (mut lo, mut hi, mut x_driven) = (i32::MAX, i32::MIN, false);
-                for col in (0..frame.cols).step_by(LANES) {
-                    let count = LANES.min(frame.cols - col);
-                    for ray in &self.group_rays(frame, col, row, count, &mut scratch)[..count] {
+                for group in self.lines[f].groups(line) {
+                    for ray in &self.group_rays(frame, &group, &mut scratch)[..group.count] {
                         if let Some((z0, z1)) = rays::z_extent(ray) {
                             (lo, hi) = (lo.min(z0), hi.max(z1));
                             x_driven |= ray.axis == 0;
@@ -498,16 +529,11 @@ impl JosephProjector {
                 (if lo <= hi { (lo, hi) } else { (1, 0) }, x_driven)
             })
             .collect();
-        let mut order: Vec<usize> = (0..rows.len()).collect();
-        order.sort_by_key(|&i| (reach[i].0 .0 + reach[i].0 .1, rows[i].0, rows[i].1));
-        let mut rank = vec![0u32; rows.len()];
-        for (position, &i) in order.iter().enumerate() {
-            rank[i] = position as u32;
-        }
+        let mut order: Vec<usize> = (0..lines.len()).collect();
+        order.sort_by_key(|&i| (reach[i].0 .0 + reach[i].0 .1, lines[i].0, lines[i].1));
         RowPlan {
-            rows: order.iter().map(|&i| rows[i]).collect(),
+            lines: order.iter().map(|&i| lines[i]).collect(),
             z_extents: order.iter().map(|&i| reach[i].0).collect(),
-            rank,
             x_driven: reach.iter().any(|r| r.1),
         }
     }
@@ -552,66 +578,75 @@ impl JosephProjector {
             };
             (p, l.sd, l.sb)
         };
-        for (&(f, row), &(z0, z1)) in plan.rows.iter().zip(&plan.z_extents) {
+        for (&(f, line), &(z0, z1)) in plan.lines.iter().zip(&plan.z_extents) {
             if z1 < k0 || z0 >= k1 {
                 continue;
             }
             let frame = &self.frames[f];
             let data = &proj[self.frame_range(f)];
-            let values = &data[row * frame.cols..(row + 1) * frame.cols];
-            let mut col = 0;
-            while col < frame.cols {
-                let count = LANES.min(frame.cols - col);
-                let group = &values[col..col + count];
-                if group.iter().all(|&v| v == 0.0) {
-                    col += count;
+            // The lane values; lanes already added by an earlier group of the line add 0.
+            let values_of = |group: &Group| {
+                let mut values = [0.0f32; LANES];
+                for (lane, value) in values.iter_mut().enumerate().take(group.count) {
+                    if group.fresh >> lane & 1 == 1 {
+                        *value = data[group.index[lane]];
+                    }
+                }
+                values
+            };
+            let clipped = |group: &Group, tally: &mut [u64]| {
+                let mut rays = self.group_rays(frame, group, tally);
+                for ray in rays.iter_mut().take(group.count) {
+                    rays::clip_to_slab(ray, k0, k1);
+                }
+                rays
+            };
+            let mut groups = self.lines[f].groups(line).peekable();
+            while let Some(group) = groups.next() {
+                let mut values = values_of(&group);
+                if values.iter().all(|&v| v == 0.0) {
                     continue;
                 }
-                let mut rays = self.group_rays(frame, col, row, count, tally);
-                rays.iter_mut()
-                    .take(count)
-                    .for_each(|r| rays::clip_to_slab(r, k0, k1));
+                let mut rays = clipped(&group, tally);
                 #[cfg(target_arch = "x86_64")]
-                if self.simd == SimdPath::Avx512 && col + avx512_wide::WIDE <= frame.cols {
-                    let mut more = self.group_rays(frame, col + LANES, row, LANES, tally);
-                    more.iter_mut().for_each(|r| rays::clip_to_slab(r, k0, k1));
-                    if let Some(mut both) = same_axis_pair(&rays, &more) {
-                        let (p, sd, sb) = target(both[0].axis);
-                        let mut lane_values = [0.0f32; avx512_wide::WIDE];
-                        lane_values.copy_from_slice(&values[col..col + avx512_wide::WIDE]);
-                        let planes = self.grid.size[both[0].axis];
-                        increasing(&mut both, &mut lane_values, planes);
-                        // SAFETY: AVX-512 was checked when the path was chosen; the rays'
-                        // planes were verified in bounds by the setup and clipped to this
-                        // slab, which the caller guarantees no other task writes.
-                        unsafe { avx512_wide::back_rays(p, &both, &lane_values, sd, sb) };
-                        tally[Kernel::BackAvx512 as usize] += avx512_wide::WIDE as u64;
-                        col += avx512_wide::WIDE;
-                        continue;
+                if self.simd == SimdPath::Avx512 && group.count == LANES {
+                    if let Some(next) = groups.peek().filter(|g| g.count == LANES).copied() {
+                        let more = clipped(&next, tally);
+                        if let Some(mut both) = same_axis_pair(&rays, &more) {
+                            let (p, sd, sb) = target(both[0].axis);
+                            let mut lane_values = [0.0f32; avx512_wide::WIDE];
+                            lane_values[..LANES].copy_from_slice(&values);
+                            lane_values[LANES..].copy_from_slice(&values_of(&next));
+                            let planes = self.grid.size[both[0].axis];
+                            increasing(&mut both, &mut lane_values, planes);
+                            // SAFETY: AVX-512 was checked when the path was chosen; the
+                            // rays' planes were verified in bounds by the setup and clipped
+                            // to this slab, which the caller guarantees no other task writes.
+                            unsafe { avx512_wide::back_rays(p, &both, &lane_values, sd, sb) };
+                            tally[Kernel::BackAvx512 as usize] += avx512_wide::WIDE as u64;
+                            groups.next();
+                            continue;
+                        }
                     }
                 }
                 #[cfg(target_arch = "x86_64")]
-                if self.simd != SimdPath::Scalar && count == LANES && same_axis(&rays) {
+                if self.simd != SimdPath::Scalar && group.count == LANES && same_axis(&rays) {
                     let (p, sd, sb) = target(rays[0].axis);
-                    let mut lane_values = [0.0f32; LANES];
-                    lane_values.copy_from_slice(group);
                     let planes = self.grid.size[rays[0].axis];
-                    increasing(&mut rays, &mut lane_values, planes);
+                    increasing(&mut rays, &mut values, planes);
                     // SAFETY: AVX2 was checked when the path was chosen; the rest as above.
-                    unsafe { avx2::back_rays(p, &rays, &lane_values, sd, sb) };
+                    unsafe { avx2::back_rays(p, &rays, &values, sd, sb) };
                     tally[Kernel::BackAvx2 as usize] += LANES as u64;
-                    col += count;
                     continue;
                 }
-                for (ray, &value) in rays.iter().zip(group) {
+                for (ray, &value) in rays.iter().zip(&values).take(group.count) {
                     if value != 0.0 && ray.t_lo <= ray.t_hi {
                         let (p, sd, sb) = target(ray.axis);
                         // SAFETY: as above.
                         unsafe { back_ray(p, ray, value, sd, sb) };
                     }
                 }
-                tally[Kernel::BackScalar as usize] += count as u64;
-                col += count;
+                tally[Kernel::BackScalar as usize] += group.count as u64;
             }
         }
     }
@@ -629,34 +664,20 @@ impl LinearOperator for JosephProjector {
     fn forward(&self, x: &[f32], y: &mut [f32]) {
         assert_eq!(x.len(), self.domain_len(), "forward: volume length");
         assert_eq!(y.len(), self.range_len(), "forward: projection length");
-        let native = self.padded_copy(x, false);
-        let transposed = self.padded_copy(x, true);
-        let mut rows: Vec<(usize, usize, &mut [f32])> = Vec::new();
-        let mut rest = y;
-        for (f, frame) in self.frames.iter().enumerate() {
-            let (this, tail) = rest.split_at_mut(frame.cols * frame.rows);
-            rest = tail;
-            for (row, data) in this.chunks_mut(frame.cols).enumerate() {
-                rows.push((f, row, data));
-            }
-        }
-        // In the plan's order (rows that cross the same slab together, for the caches).
         let plan = self.row_plan.get_or_init(|| self.make_row_plan());
-        let mut rows: Vec<_> = rows.into_iter().enumerate().collect();
-        rows.sort_by_key(|(i, _)| plan.rank[*i]);
-        rows.into_par_iter()
-            .map(|(_, row)| row)
-            .for_each(|(f, row, data)| {
-                let mut tally = [0u64; Kernel::COUNT];
-                self.forward_row(
-                    [&native, &transposed],
-                    &self.frames[f],
-                    row,
-                    data,
-                    &mut tally,
-                );
-                self.tally.add(&tally);
-            });
+        let native = self.padded_copy(x, false);
+        let transposed = if plan.x_driven {
+            self.padded_copy(x, true)
+        } else {
+            Vec::new()
+        };
+        let out = SharedProjections(y.as_mut_ptr());
+        // In the plan's order (lines that cross the same slab together, for the caches).
+        plan.lines.par_iter().for_each(|&line| {
+            let mut tally = [0u64; Kernel::COUNT];
+            self.forward_line([&native, &transposed], line, &out, &mut tally);
+            self.tally.add(&tally);
+        });
     }
 
     fn adjoint(&self, y: &[f32], x: &mut [f32]) {

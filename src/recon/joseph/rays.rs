@@ -15,13 +15,7 @@ pub(super) fn empty_ray(axis: usize) -> Ray {
 }
 
 /// The ray of pixel (col, row) of `frame`, clipped to a grid of `n` voxels of `voxel_mm`.
-pub(super) fn ray(
-    frame: &FrameRays,
-    n: [usize; 3],
-    voxel_mm: [f64; 3],
-    col: usize,
-    row: usize,
-) -> Ray {
+pub(super) fn ray(frame: &FrameRays, n: [usize; 3], voxel_mm: [f64; 3], col: i32, row: i32) -> Ray {
     let (c, r) = (col as f64, row as f64);
     let pixel = [
         frame.origin[0] + c * frame.u[0] + r * frame.v[0],

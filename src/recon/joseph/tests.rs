@@ -229,32 +229,51 @@ fn vector_ray_setup_is_bitwise_scalar() {
         let (mut vector, mut total, mut hits) = (0, 0, 0);
         for grid in grids {
             let projector = JosephProjector::new(&geometries, grid).unwrap();
-            for frame in &projector.frames {
-                for row in 0..frame.rows {
-                    for col in 0..frame.cols - LANES + 1 {
-                        total += 1;
-                        let (n, mm) = (grid.size, grid.voxel_mm);
-                        // SAFETY: the path's CPU features were checked above.
-                        let group = unsafe {
-                            match path {
-                                SimdPath::Avx512 => avx512::rays(frame, n, mm, col, row),
-                                _ => avx2::rays(frame, n, mm, col, row),
+            let (n, mm) = (grid.size, grid.voxel_mm);
+            for (frame, lines) in projector.frames.iter().zip(&projector.lines) {
+                // Every stretch of eight pixels of a row, and (AVX2, which sets up the
+                // sheared lines) the frame's own groups.
+                let mut groups: Vec<([i32; LANES], [i32; LANES])> = (0..frame.rows)
+                    .flat_map(|row| {
+                        (0..frame.cols - LANES + 1).map(move |col| {
+                            let cols = std::array::from_fn(|lane| (col + lane) as i32);
+                            (cols, [row as i32; LANES])
+                        })
+                    })
+                    .collect();
+                if path == SimdPath::Avx2 {
+                    groups.extend(
+                        (0..lines.count())
+                            .flat_map(|line| lines.groups(line))
+                            .filter(|g| g.count == LANES)
+                            .map(|g| (g.col, g.row)),
+                    );
+                }
+                for (cols, rows) in groups {
+                    total += 1;
+                    // SAFETY: the path's CPU features were checked above.
+                    let group = unsafe {
+                        match path {
+                            SimdPath::Avx512 => {
+                                avx512::rays(frame, n, mm, cols[0] as usize, rows[0] as usize)
                             }
-                        };
-                        let Some(group) = group else {
-                            continue;
-                        };
-                        vector += 1;
-                        for (lane, ray) in group.iter().enumerate() {
-                            let scalar = rays::ray(frame, n, mm, col + lane, row);
-                            assert_eq!(
-                                bits(ray),
-                                bits(&scalar),
-                                "{}: col {col} + {lane}, row {row}",
-                                path.name()
-                            );
-                            hits += (scalar.t_lo <= scalar.t_hi) as usize;
+                            _ => avx2::rays(frame, n, mm, &cols, &rows),
                         }
+                    };
+                    let Some(group) = group else {
+                        continue;
+                    };
+                    vector += 1;
+                    for (lane, ray) in group.iter().enumerate() {
+                        let (col, row) = (cols[lane], rows[lane]);
+                        let scalar = rays::ray(frame, n, mm, col, row);
+                        assert_eq!(
+                            bits(ray),
+                            bits(&scalar),
+                            "{}: lane {lane}, pixel ({col}, {row})",
+                            path.name()
+                        );
+                        hits += (scalar.t_lo <= scalar.t_hi) as usize;
                     }
                 }
             }
@@ -367,6 +386,7 @@ fn slabs_partition_every_ray_exactly() {
         for frame in &projector.frames {
             for row in 0..frame.rows {
                 for col in 0..frame.cols {
+                    let (col, row) = (col as i32, row as i32);
                     let ray = rays::ray(frame, grid.size, grid.voxel_mm, col, row);
                     let mut seen = 0;
                     for &(k0, k1) in &slabs {
