@@ -15,13 +15,14 @@
 //!   once and its ends checked with the loop's own f32 arithmetic ([`rays`]), so the
 //!   kernels need no per-step bounds checks;
 //! - axis a always has stride 1: x-driven rays use a copy stored y fastest;
-//! - adjacent rays of a detector row run in SIMD lanes ([`avx2`]: eight; [`avx512_wide`]:
+//! - adjacent rays of a pixel line run in SIMD lanes ([`avx2`]: eight; [`avx512_wide`]:
 //!   sixteen), set up in f64 lanes bit for bit as the scalar setup ([`avx2::rays`],
-//!   [`avx512::rays`]). On each plane the rays' footprints are read or written as one
+//!   [`avx512::rays`]). A line is a detector row, or for poses whose rows land across the
+//!   volume rows a sheared line of pixels whose image runs along them ([`lines`]). On each plane the rays' footprints are read or written as one
 //!   window per volume row; planes where they spread wider take gathers (forward) or go
 //!   ray by ray (back). [`scalar`] runs everywhere else, and is the reference;
-//! - detector rows are processed in the order of where they reach along z (for a circle
-//!   about z: row 0 of every frame, then row 1, …), so consecutive rows cross the same
+//! - pixel lines are processed in the order of where they reach along z (for a circle
+//!   about z: row 0 of every frame, then row 1, …), so consecutive lines cross the same
 //!   slabs of the volume, which then stay in cache, whatever the trajectory;
 //! - back projection writes into one shared padded volume (two layouts), cut into slabs
 //!   along z, the slowest axis of both layouts: each task owns one slab and adds the
@@ -742,7 +743,7 @@ fn same_axis_pair(first: &[Ray; LANES], second: &[Ray; LANES]) -> Option<[Ray; 2
 
 /// Puts the rays (and their values) in order of increasing position along a at the
 /// middle plane, the order the vector back kernels place by `expand` (the rays of a
-/// detector row keep their order along a on all planes); the sum does not depend on it.
+/// pixel line keep their order along a on all planes); the sum does not depend on it.
 fn increasing<const N: usize>(rays: &mut [Ray; N], values: &mut [f32; N], planes: usize) {
     let t = planes.div_ceil(2) as f32;
     let at = |r: &Ray| r.a0 + t * r.da;
