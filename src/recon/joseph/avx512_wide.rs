@@ -121,18 +121,15 @@ fn window(
     sd: usize,
     sb: usize,
 ) -> Option<Window> {
-    let (a_min, b_min) = if active == 0xFFFF {
-        // Adjacent pixels: the end lanes are the extremes (verified below).
-        (
-            _mm512_cvtsi512_si32(ia).min(extract_last(ia)),
-            _mm512_cvtsi512_si32(ib).min(extract_last(ib)),
-        )
+    // Along a the lanes of a pixel line are in order, so with all lanes active an end lane
+    // is the minimum (verified below); along b a sheared line's lanes zigzag by the
+    // rounding of its pixels, so b takes the minimum of all active lanes.
+    let a_min = if active == 0xFFFF {
+        _mm512_cvtsi512_si32(ia).min(extract_last(ia))
     } else {
-        (
-            _mm512_mask_reduce_min_epi32(active, ia),
-            _mm512_mask_reduce_min_epi32(active, ib),
-        )
+        _mm512_mask_reduce_min_epi32(active, ia)
     };
+    let b_min = _mm512_mask_reduce_min_epi32(active, ib);
     let base = a_min - 1;
     let rel = _mm512_sub_epi32(ia, _mm512_set1_epi32(base));
     let drow = _mm512_sub_epi32(ib, _mm512_set1_epi32(b_min));
