@@ -252,6 +252,7 @@ fn plane_point(frame: &FrameRays, c: f64, r: f64, axis: usize, t: f64) -> Option
 
 #[cfg(test)]
 mod tests {
+    use super::super::tests::{assert_adjoint, assert_kernels_agree, on_each_path};
     use super::super::{rays, JosephProjector};
     use super::*;
     use crate::geometry::{BeamKind, Detector, ProjectionGeometry, Setup, VolumeGrid};
@@ -259,7 +260,7 @@ mod tests {
 
     /// A full-sphere scan (every view direction, rolls as planned) of a 48 × 40 detector on
     /// a 40³ grid, one voxel per pixel or so.
-    fn sphere_projector(beam: BeamKind) -> JosephProjector {
+    fn sphere_geometries(beam: BeamKind) -> Vec<ProjectionGeometry> {
         let setup = Setup {
             sdd_mm: 800.0,
             detector: Detector {
@@ -276,13 +277,19 @@ mod tests {
             std::path::Path::new("sphere.json"),
         )
         .unwrap();
-        let geometries: Vec<_> = sphere
+        sphere
             .poses()
             .iter()
             .map(|p| ProjectionGeometry::from_pose(&setup, p, beam))
-            .collect();
-        let grid = VolumeGrid::centred([40; 3], 0.5, [0.0; 3]).unwrap();
-        JosephProjector::new(&geometries, grid).unwrap()
+            .collect()
+    }
+
+    fn sphere_grid() -> VolumeGrid {
+        VolumeGrid::centred([40; 3], 0.5, [0.0; 3]).unwrap()
+    }
+
+    fn sphere_projector(beam: BeamKind) -> JosephProjector {
+        JosephProjector::new(&sphere_geometries(beam), sphere_grid()).unwrap()
     }
 
     #[test]
@@ -372,6 +379,20 @@ mod tests {
         }
         assert!(total > 1000, "{total} groups");
         fit as f64 / total as f64
+    }
+
+    #[test]
+    fn sheared_lines_keep_the_projector_exact_on_every_path() {
+        // The adjoint identity (each pixel added once, the overlapping last groups
+        // included) and every path against the scalar kernels, on 1 and 3 threads.
+        for beam in [BeamKind::Cone, BeamKind::Parallel] {
+            let projector = sphere_projector(beam);
+            for (path, fast) in on_each_path(&projector, "full sphere") {
+                assert_adjoint(&fast, &format!("full sphere, {beam:?}, {}", path.name()));
+            }
+            let what = format!("full sphere, {beam:?}");
+            assert_kernels_agree(&sphere_geometries(beam), sphere_grid(), &what);
+        }
     }
 
     #[test]

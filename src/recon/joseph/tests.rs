@@ -46,7 +46,7 @@ fn dot(a: &[f32], b: &[f32]) -> f64 {
     a.iter().zip(b).map(|(&x, &y)| x as f64 * y as f64).sum()
 }
 
-fn assert_adjoint(projector: &JosephProjector, what: &str) {
+pub(super) fn assert_adjoint(projector: &JosephProjector, what: &str) {
     let x = random_vec(projector.domain_len(), 1);
     let y = random_vec(projector.range_len(), 2);
     let mut ax = vec![0.0; projector.range_len()];
@@ -64,7 +64,10 @@ fn assert_adjoint(projector: &JosephProjector, what: &str) {
 
 /// The projector on each kernel path this CPU runs, with the path; a SKIPPED line for
 /// each path it cannot run, so that no path passes untested without a word.
-fn on_each_path(projector: &JosephProjector, what: &str) -> Vec<(SimdPath, JosephProjector)> {
+pub(super) fn on_each_path(
+    projector: &JosephProjector,
+    what: &str,
+) -> Vec<(SimdPath, JosephProjector)> {
     SimdPath::ALL
         .into_iter()
         .filter_map(|path| {
@@ -290,7 +293,11 @@ fn vector_ray_setup_is_bitwise_scalar() {
 
 /// Forward and back projection of every kernel path this CPU runs against the scalar
 /// kernels, on one thread and on several (other slab partitions).
-fn assert_kernels_agree(geometries: &[ProjectionGeometry], grid: VolumeGrid, what: &str) {
+pub(super) fn assert_kernels_agree(
+    geometries: &[ProjectionGeometry],
+    grid: VolumeGrid,
+    what: &str,
+) {
     let projector = JosephProjector::new(geometries, grid).unwrap();
     let scalar = projector.clone().with_simd(SimdPath::Scalar).unwrap();
     let x = random_vec(projector.domain_len(), 11);
