@@ -77,11 +77,18 @@ pub(super) fn load(rays: &[Ray; LANES]) -> Lanes {
     }
 }
 
-/// (ia, ib, fa, fb) of all lanes at plane t, with the scalar kernel's arithmetic.
+/// The planes before, in and after those every lane visits, in order.
+fn plane_ranges(l: &Lanes) -> [std::ops::Range<i32>; 3] {
+    let end = l.last + 1;
+    let (lo, hi) = (l.common_lo.max(l.first), l.common_hi.min(l.last));
+    [l.first..lo.min(end), lo..hi + 1, (hi + 1).max(lo)..end]
+}
+
+/// (ia, ib, fa, fb) of all lanes at plane `tf` (t as f32 in every lane), with the scalar
+/// kernel's arithmetic.
 #[target_feature(enable = "avx2")]
 #[inline]
-pub(super) fn coords(l: &Lanes, t: i32) -> (__m256i, __m256i, __m256, __m256) {
-    let tf = _mm256_set1_ps(t as f32);
+pub(super) fn coords(l: &Lanes, tf: __m256) -> (__m256i, __m256i, __m256, __m256) {
     let a = _mm256_add_ps(l.a0, _mm256_mul_ps(tf, l.da));
     let b = _mm256_add_ps(l.b0, _mm256_mul_ps(tf, l.db));
     let ia = _mm256_cvttps_epi32(a);
@@ -127,7 +134,7 @@ pub(super) unsafe fn gather_sample(
         _mm256_cmpgt_epi32(tv, l.t_hi),
     );
     let mask = _mm256_castsi256_ps(_mm256_xor_si256(outside, _mm256_set1_epi32(-1)));
-    let (ia, ib, fa, fb) = coords(l, t);
+    let (ia, ib, fa, fb) = coords(l, _mm256_set1_ps(t as f32));
     let idx = _mm256_add_epi32(
         _mm256_add_epi32(ia, _mm256_mullo_epi32(ib, _mm256_set1_epi32(sb as i32))),
         _mm256_set1_epi32(t * sd as i32),
@@ -445,17 +452,30 @@ struct Window {
 /// where they do not fit one (spread over more than 14 voxels along a or 2 rows along b,
 /// or lanes not in order along a). Its start derives from a lane's footprint, which the
 /// ray setup verified in bounds, so the window starts inside the padded grid (at worst on
-/// the last padding voxel of the previous row).
+/// the last padding voxel of the previous row). `ORDERED`: the lanes are in increasing
+/// order along a (the back kernel's), so lane 0 is the minimum along a; a lane below it
+/// fails the bounds check.
 #[target_feature(enable = "avx2")]
 #[inline]
-fn window(ia: __m256i, ib: __m256i, t: i32, sd: usize, sb: usize) -> Option<Window> {
+fn window<const ORDERED: bool>(
+    ia: __m256i,
+    ib: __m256i,
+    t: i32,
+    sd: usize,
+    sb: usize,
+) -> Option<Window> {
     // Adjacent pixels: an end lane is the minimum (verified below). The minimum of lanes 0
     // and 7, broadcast, stays in vector registers (no round trip through scalars).
     let end_min = |v: __m256i| {
         let m = _mm256_min_epi32(v, _mm256_permutevar8x32_epi32(v, _mm256_set1_epi32(7)));
         _mm256_broadcastd_epi32(_mm256_castsi256_si128(m))
     };
-    let (a_min, b_min) = (end_min(ia), end_min(ib));
+    let a_min = if ORDERED {
+        _mm256_broadcastd_epi32(_mm256_castsi256_si128(ia))
+    } else {
+        end_min(ia)
+    };
+    let b_min = end_min(ib);
     let rel = _mm256_sub_epi32(_mm256_sub_epi32(ia, a_min), _mm256_set1_epi32(-1));
     let drow = _mm256_sub_epi32(ib, b_min);
     // Unsigned bounds (a lane below the minimum wraps to a huge value): rel <= 14 and
@@ -491,13 +511,40 @@ fn pick(lo: __m256, hi: __m256, rel: __m256i, high: __m256) -> __m256 {
     )
 }
 
+/// The bilinear sample of eight lanes from their window rows: `row(k)` gives the samples
+/// at each lane's positions `rel` and `rel + 1` of row b + k.
+#[target_feature(enable = "avx2")]
+#[inline]
+fn window_sample(
+    w: &Window,
+    fa: __m256,
+    fb: __m256,
+    row: impl Fn(usize) -> (__m256, __m256),
+) -> __m256 {
+    let (s00, s10) = row(0);
+    let (s01, s11) = row(1);
+    let (v00, v10, v01, v11) = if w.any_up {
+        let (s02, s12) = row(2);
+        (
+            _mm256_blendv_ps(s00, s01, w.up),
+            _mm256_blendv_ps(s10, s11, w.up),
+            _mm256_blendv_ps(s01, s02, w.up),
+            _mm256_blendv_ps(s11, s12, w.up),
+        )
+    } else {
+        (s00, s10, s01, s11)
+    };
+    bilinear(v00, v10, v01, v11, fa, fb)
+}
+
 /// Line integrals of eight rays that share a driving axis. On each plane that every ray
-/// visits and whose footprints fit a [`Window`], the rows are loaded as 16-float windows
-/// and the samples picked by permutes; other planes use masked gathers.
+/// visits and whose footprints fit a [`Window`], the rows are read as 16-float windows
+/// and the samples picked by permutes (one per sample where the footprints fit 8 floats
+/// per row, as for pixels about a voxel apart); other planes use masked gathers.
 ///
 /// # Safety
 /// The CPU must support AVX2; every ray's planes must have their footprint inside
-/// `padded` (as the ray setup guarantees), and `padded` must extend WINDOW_SLACK (>= 16)
+/// `padded` (as the ray setup guarantees), and `padded` must extend WINDOW_SLACK (>= 17)
 /// floats past the grid.
 #[target_feature(enable = "avx2")]
 pub(super) unsafe fn forward_rays(
@@ -511,40 +558,60 @@ pub(super) unsafe fn forward_rays(
     let mut acc = _mm256_setzero_ps();
     let one = _mm256_set1_epi32(1);
     let seven = _mm256_set1_epi32(7);
-    for t in l.first..=l.last {
-        let all = t >= l.common_lo && t <= l.common_hi;
-        let (ia, ib, fa, fb) = coords(&l, t);
-        let Some(w) = all.then(|| window(ia, ib, t, sd, sb)).flatten() else {
-            // SAFETY: the caller's guarantee; lanes outside their planes do not load.
-            acc = _mm256_add_ps(acc, unsafe { gather_sample(p, &l, t, sd, sb) });
+    let eight = _mm256_set1_epi32(8);
+    // SAFETY: the caller's guarantee; lanes outside their planes do not load.
+    let gathered = |t: i32| unsafe { gather_sample(p, &l, t, sd, sb) };
+    let [before, common, after] = plane_ranges(&l);
+    for t in before {
+        acc = _mm256_add_ps(acc, gathered(t));
+    }
+    // Plane numbers are small integers, exact in f32: counting in f32 lanes gives
+    // `t as f32`.
+    let mut tf = _mm256_set1_ps(common.start as f32);
+    for t in common {
+        let (ia, ib, fa, fb) = coords(&l, tf);
+        tf = _mm256_add_ps(tf, _mm256_set1_ps(1.0));
+        let Some(w) = window::<false>(ia, ib, t, sd, sb) else {
+            acc = _mm256_add_ps(acc, gathered(t));
             continue;
         };
-        let rel1 = _mm256_add_epi32(w.rel, one);
-        let high = _mm256_castsi256_ps(_mm256_cmpgt_epi32(w.rel, seven));
-        let high1 = _mm256_castsi256_ps(_mm256_cmpgt_epi32(rel1, seven));
-        // SAFETY: the window starts inside the padded grid (see `window`); rows b and
-        // b + 1 hold a lane's footprint, row b + 2 is read only when some lane's footprint
-        // lies in rows b + 1 and b + 2; each window ends at most WINDOW_SLACK floats past
-        // the grid.
-        let row = |k: usize| unsafe {
-            let at = p.add(w.start + k * sb);
-            let (lo, hi) = (_mm256_loadu_ps(at), _mm256_loadu_ps(at.add(8)));
-            (pick(lo, hi, w.rel, high), pick(lo, hi, rel1, high1))
-        };
-        let (s00, s10) = row(0);
-        let (s01, s11) = row(1);
-        let (v00, v10, v01, v11) = if w.any_up {
-            let (s02, s12) = row(2);
-            (
-                _mm256_blendv_ps(s00, s01, w.up),
-                _mm256_blendv_ps(s10, s11, w.up),
-                _mm256_blendv_ps(s01, s02, w.up),
-                _mm256_blendv_ps(s11, s12, w.up),
-            )
-        } else {
-            (s00, s10, s01, s11)
-        };
-        acc = _mm256_add_ps(acc, bilinear(v00, v10, v01, v11, fa, fb));
+        // SAFETY (both readers): the window starts inside the padded grid (see `window`);
+        // rows b and b + 1 hold a lane's footprint, row b + 2 is read only when some
+        // lane's footprint lies in rows b + 1 and b + 2; a row's reads end at most 17
+        // floats after the window start, so at most WINDOW_SLACK floats past the grid.
+        let sample =
+            if _mm256_movemask_ps(_mm256_castsi256_ps(_mm256_cmpgt_epi32(w.rel, eight))) == 0 {
+                // Positions 1..=8: the 8 floats from position 1 hold every lane's first
+                // sample, the 8 from position 2 its second.
+                let from_one = _mm256_sub_epi32(w.rel, one);
+                window_sample(&w, fa, fb, |k| unsafe {
+                    let at = p.add(w.start + 1 + k * sb);
+                    (
+                        _mm256_permutevar8x32_ps(_mm256_loadu_ps(at), from_one),
+                        _mm256_permutevar8x32_ps(_mm256_loadu_ps(at.add(1)), from_one),
+                    )
+                })
+            } else {
+                // The second samples sit at the same positions of the window one float on.
+                let high = _mm256_castsi256_ps(_mm256_cmpgt_epi32(w.rel, seven));
+                window_sample(&w, fa, fb, |k| unsafe {
+                    let at = p.add(w.start + k * sb);
+                    let next = at.add(1);
+                    (
+                        pick(_mm256_loadu_ps(at), _mm256_loadu_ps(at.add(8)), w.rel, high),
+                        pick(
+                            _mm256_loadu_ps(next),
+                            _mm256_loadu_ps(next.add(8)),
+                            w.rel,
+                            high,
+                        ),
+                    )
+                })
+            };
+        acc = _mm256_add_ps(acc, sample);
+    }
+    for t in after {
+        acc = _mm256_add_ps(acc, gathered(t));
     }
     finish(acc, rays)
 }
@@ -588,7 +655,7 @@ struct Spread {
     keep: [__m256; 2],
 }
 
-#[target_feature(enable = "avx2")]
+#[target_feature(enable = "avx2,popcnt")]
 #[inline]
 fn spread(mask: u32) -> Spread {
     let half = |byte: u32, offset: i32| {
@@ -619,6 +686,86 @@ fn apply(s: &Spread, w: __m256) -> [__m256; 2] {
     [0, 1].map(|h| _mm256_and_ps(_mm256_permutevar8x32_ps(w, s.from[h]), s.keep[h]))
 }
 
+/// A spread of eight lanes to the 16 positions of a window as table rows, per window half
+/// (low, high): the source lanes and the positions kept, for `wa` at the lanes' positions
+/// (rows 0, 1) and `wb` one voxel on (rows 2, 3).
+#[repr(C, align(32))]
+#[derive(Clone, Copy)]
+struct Shape {
+    from: [[i32; 8]; 4],
+    keep: [[i32; 8]; 4],
+}
+
+/// The spreads of the distinct positions within 10 floats (lane 0 at 1, spans of up to 9
+/// voxels: most planes whose lanes are not on consecutive voxels), read from a table rather
+/// than built: lane i at `i + 1 + [i >= 8 - c1] + [i >= 8 - c2]`, at index `c1 * 8 + c2`
+/// (0 <= c2 <= c1 <= 7: the lanes one voxel on, and those two on).
+static SHAPES: [Shape; 64] = shapes();
+
+const fn shapes() -> [Shape; 64] {
+    let mut table = [Shape {
+        from: [[0; 8]; 4],
+        keep: [[0; 8]; 4],
+    }; 64];
+    let mut c1 = 0;
+    while c1 < 8 {
+        let mut c2 = 0;
+        while c2 <= c1 {
+            let mut mask = 0u32;
+            let mut lane = 0;
+            while lane < 8 {
+                let rel = lane + 1 + (lane >= 8 - c1) as usize + (lane >= 8 - c2) as usize;
+                mask |= 1 << rel;
+                lane += 1;
+            }
+            table[c1 * 8 + c2] = shape(mask);
+            c2 += 1;
+        }
+        c1 += 1;
+    }
+    table
+}
+
+/// The rows of position mask `mask` (for `wa`) and `mask << 1` (for `wb`), as [`spread`]
+/// builds them: the source of a position is the number of set bits below it.
+const fn shape(mask: u32) -> Shape {
+    let mut rows = Shape {
+        from: [[0; 8]; 4],
+        keep: [[0; 8]; 4],
+    };
+    let mut k = 0;
+    while k < 2 {
+        let m = mask << k;
+        let (mut p, mut rank) = (0, 0);
+        while p < 16 {
+            rows.from[2 * k + p / 8][p % 8] = rank;
+            let set = (m >> p & 1) as i32;
+            rows.keep[2 * k + p / 8][p % 8] = -set;
+            rank += set;
+            p += 1;
+        }
+        k += 1;
+    }
+    rows
+}
+
+/// The spreads of a table shape.
+#[target_feature(enable = "avx2")]
+#[inline]
+fn shape_spreads(shape: &Shape) -> [Spread; 2] {
+    // SAFETY: aligned loads of table rows of eight i32.
+    let row = |rows: &[[i32; 8]; 4], k: usize| unsafe {
+        _mm256_load_si256(rows[k].as_ptr() as *const __m256i)
+    };
+    [0, 1].map(|s| Spread {
+        from: [row(&shape.from, 2 * s), row(&shape.from, 2 * s + 1)],
+        keep: [
+            _mm256_castsi256_ps(row(&shape.keep, 2 * s)),
+            _mm256_castsi256_ps(row(&shape.keep, 2 * s + 1)),
+        ],
+    })
+}
+
 /// OR of `1 << rel[i]` over the lanes selected by `lanes` (all bits set in a lane).
 #[target_feature(enable = "avx2")]
 #[inline]
@@ -631,24 +778,36 @@ fn position_mask(rel: __m256i, lanes: __m256i) -> u32 {
 
 /// How a plane's lane weights go into the window: lanes in increasing order along a,
 /// either all at distinct positions (one spread of all lanes, and one of the same lanes
-/// one voxel on), or with neighbours sharing a position but no three (the even lanes and
-/// the odd lanes each spread apart).
+/// one voxel on: a table [`Shape`] where there is one, else built), or with neighbours
+/// sharing a position but no three (the even lanes and the odd lanes each spread apart).
 #[allow(clippy::large_enum_variant)] // lives in registers for one plane; boxing would cost
 #[derive(Clone, Copy)]
 enum Placement {
+    Shape(&'static Shape),
     Distinct([Spread; 2]),
     Split([Spread; 2], [Spread; 2]),
 }
 
 /// The placement of window positions `rel` (lanes in increasing order along a), or `None`
 /// where three lanes share a position or the order does not hold.
-#[target_feature(enable = "avx2")]
+#[target_feature(enable = "avx2,popcnt")]
 #[inline]
 fn placement(rel: __m256i) -> Option<Placement> {
     let next = _mm256_permutevar8x32_epi32(rel, _mm256_setr_epi32(1, 2, 3, 4, 5, 6, 7, 7));
     let rising = _mm256_movemask_ps(_mm256_castsi256_ps(_mm256_cmpgt_epi32(next, rel)));
     let pair = |m: u32| [spread(m), spread(m << 1)];
     if rising & 0x7F == 0x7F {
+        // Rising: lane i sits `rel[i] - i - 1` voxels past consecutive, a count that does
+        // not fall; lanes past by more than k are the last ones.
+        let past = _mm256_sub_epi32(rel, _mm256_setr_epi32(1, 2, 3, 4, 5, 6, 7, 8));
+        let beyond = |k: i32| {
+            let over = _mm256_cmpgt_epi32(past, _mm256_set1_epi32(k));
+            _mm256_movemask_ps(_mm256_castsi256_ps(over)) as u32
+        };
+        if beyond(2) == 0 && beyond(0) & 1 == 0 {
+            let (c1, c2) = (beyond(0).count_ones(), beyond(1).count_ones());
+            return Some(Placement::Shape(&SHAPES[(c1 * 8 + c2) as usize & 63]));
+        }
         return Some(Placement::Distinct(pair(position_mask(
             rel,
             _mm256_set1_epi32(-1),
@@ -682,6 +841,7 @@ fn place(placement: &Placement, wa: __m256, wb: __m256) -> [__m256; 2] {
     let add = |x: [__m256; 2], y: [__m256; 2]| [0, 1].map(|h| _mm256_add_ps(x[h], y[h]));
     let both = |s: &[Spread; 2], wa: __m256, wb: __m256| add(apply(&s[0], wa), apply(&s[1], wb));
     match placement {
+        Placement::Shape(shape) => both(&shape_spreads(shape), wa, wb),
         Placement::Distinct(s) => both(s, wa, wb),
         Placement::Split(even, odd) => {
             let evens = _mm256_setr_epi32(0, 2, 4, 6, 0, 0, 0, 0);
@@ -695,17 +855,41 @@ fn place(placement: &Placement, wa: __m256, wb: __m256) -> [__m256; 2] {
     }
 }
 
+/// The corner weights of one plane, added row by row: `put(k, wa, wb)` adds `wa` at the
+/// lanes' positions and `wb` one voxel on into row b + k (rows b and b + 1, and b + 2
+/// where some lanes sit one row higher).
+#[target_feature(enable = "avx2")]
+#[inline]
+fn add_rows(win: &Window, w: [__m256; 4], mut put: impl FnMut(usize, __m256, __m256)) {
+    let [w00, w10, w01, w11] = w;
+    if !win.any_up {
+        put(0, w00, w10);
+        put(1, w01, w11);
+        return;
+    }
+    let up = win.up;
+    put(0, _mm256_andnot_ps(up, w00), _mm256_andnot_ps(up, w10));
+    put(
+        1,
+        _mm256_blendv_ps(w01, w00, up),
+        _mm256_blendv_ps(w11, w10, up),
+    );
+    put(2, _mm256_and_ps(up, w01), _mm256_and_ps(up, w11));
+}
+
 /// Adds `values` times the weights of eight rays that share a driving axis, in increasing
 /// order along a (see `super::increasing`), into the padded volume at `p` (the transpose
 /// of [`forward_rays`]). On each plane that every ray visits and whose footprints fit a
-/// [`Window`] at a [`Placement`], each row's weights are spread into a 16-float window and
-/// added to memory once; other planes go ray by ray.
+/// [`Window`]: where the lanes sit on consecutive voxels (pixels about a voxel apart),
+/// each row's weights are added as 8 floats and one; else, at a [`Placement`], each row's
+/// weights are spread into a 16-float window and added to memory once; other planes go
+/// ray by ray. Each voxel receives its lane sums with the same operations either way.
 ///
 /// # Safety
 /// As [`forward_rays`], for the volume at `p`, which is written (the windows are stored
 /// back whole); no other thread may write the planes the rays touch (nor one plane on
-/// either side, which the window stores may reach).
-#[target_feature(enable = "avx2")]
+/// either side, which the window stores may reach). The CPU must support POPCNT too.
+#[target_feature(enable = "avx2,popcnt")]
 pub(super) unsafe fn back_rays(
     p: *mut f32,
     rays: &[Ray; LANES],
@@ -728,26 +912,23 @@ pub(super) unsafe fn back_rays(
     };
     // SAFETY: unaligned load from a local array of eight elements.
     let r_v = unsafe { _mm256_loadu_ps(r.as_ptr()) };
+    let consecutive = _mm256_setr_epi32(1, 2, 3, 4, 5, 6, 7, 8);
+    // Lane i - 1 into lane i (lane 7 into lane 0), and lane 0 cleared.
+    let back_one = _mm256_setr_epi32(7, 0, 1, 2, 3, 4, 5, 6);
+    let not_first = _mm256_castsi256_ps(_mm256_setr_epi32(0, -1, -1, -1, -1, -1, -1, -1));
     // The placement depends on the window positions alone, which neighbouring planes
     // mostly share: it is rebuilt only where they change.
     // (Lanes never sit at position -1, so the first plane always builds one.)
     let mut cached_rel = _mm256_set1_epi32(-1);
     let mut cached: Option<Placement> = None;
-    for t in l.first..=l.last {
-        if t < l.common_lo || t > l.common_hi {
-            ray_by_ray(t);
-            continue;
-        }
-        let (ia, ib, fa, fb) = coords(&l, t);
-        let Some(win) = window(ia, ib, t, sd, sb) else {
-            ray_by_ray(t);
-            continue;
-        };
-        if !same_lanes(cached_rel, win.rel) {
-            cached_rel = win.rel;
-            cached = placement(win.rel);
-        }
-        let Some(placement) = cached.as_ref() else {
+    let [before, common, after] = plane_ranges(&l);
+    before.for_each(ray_by_ray);
+    // As in `forward_rays`: plane numbers counted in f32 lanes.
+    let mut tf = _mm256_set1_ps(common.start as f32);
+    for t in common {
+        let (ia, ib, fa, fb) = coords(&l, tf);
+        tf = _mm256_add_ps(tf, _mm256_set1_ps(1.0));
+        let Some(win) = window::<true>(ia, ib, t, sd, sb) else {
             ray_by_ray(t);
             continue;
         };
@@ -756,40 +937,39 @@ pub(super) unsafe fn back_rays(
         let w10 = _mm256_mul_ps(rb0, fa);
         let w11 = _mm256_mul_ps(rb1, fa);
         let (w00, w01) = (_mm256_sub_ps(rb0, w10), _mm256_sub_ps(rb1, w11));
-        // SAFETY: as in `forward_rays`, the window starts inside the padded grid and ends
-        // at most WINDOW_SLACK floats past it; row b + 2 is touched only where some lane's
-        // footprint lies in it; the caller guarantees no other thread writes here.
-        let add_row = |k: usize, v: [__m256; 2]| unsafe {
+        let weights = [w00, w10, w01, w11];
+        // SAFETY (both writers): as in `forward_rays`, the window starts inside the padded
+        // grid and ends at most WINDOW_SLACK floats past it; row b + 2 is touched only
+        // where some lane's footprint lies in it; the caller guarantees no other thread
+        // writes here.
+        if same_lanes(win.rel, consecutive) {
+            // Position i + 1 gets wa[i] + wb[i - 1] (wa[0] + 0 at position 1), position 9
+            // gets 0 + wb[7]: the sums the spread windows hold there.
+            add_rows(&win, weights, |k, wa, wb| unsafe {
+                let at = p.add(win.start + 1 + k * sb);
+                let wb_on = _mm256_permutevar8x32_ps(wb, back_one);
+                let v = _mm256_add_ps(wa, _mm256_and_ps(wb_on, not_first));
+                _mm256_storeu_ps(at, _mm256_add_ps(_mm256_loadu_ps(at), v));
+                let last = _mm_add_ss(_mm_setzero_ps(), _mm256_castps256_ps128(wb_on));
+                *at.add(8) += _mm_cvtss_f32(last);
+            });
+            continue;
+        }
+        if !same_lanes(cached_rel, win.rel) {
+            cached_rel = win.rel;
+            cached = placement(win.rel);
+        }
+        let Some(placement) = cached.as_ref() else {
+            ray_by_ray(t);
+            continue;
+        };
+        add_rows(&win, weights, |k, wa, wb| unsafe {
+            let v = place(placement, wa, wb);
             let at = p.add(win.start + k * sb);
             _mm256_storeu_ps(at, _mm256_add_ps(_mm256_loadu_ps(at), v[0]));
             let at = at.add(8);
             _mm256_storeu_ps(at, _mm256_add_ps(_mm256_loadu_ps(at), v[1]));
-        };
-        if !win.any_up {
-            add_row(0, place(placement, w00, w10));
-            add_row(1, place(placement, w01, w11));
-            continue;
-        }
-        let up = win.up;
-        add_row(
-            0,
-            place(
-                placement,
-                _mm256_andnot_ps(up, w00),
-                _mm256_andnot_ps(up, w10),
-            ),
-        );
-        add_row(
-            1,
-            place(
-                placement,
-                _mm256_blendv_ps(w01, w00, up),
-                _mm256_blendv_ps(w11, w10, up),
-            ),
-        );
-        add_row(
-            2,
-            place(placement, _mm256_and_ps(up, w01), _mm256_and_ps(up, w11)),
-        );
+        });
     }
+    after.for_each(ray_by_ray);
 }

@@ -51,7 +51,10 @@ impl SimdPath {
         match self {
             SimdPath::Scalar => true,
             #[cfg(target_arch = "x86_64")]
-            SimdPath::Avx2 => std::arch::is_x86_feature_detected!("avx2"),
+            SimdPath::Avx2 => {
+                std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("popcnt")
+            }
             #[cfg(target_arch = "x86_64")]
             SimdPath::Avx512 => {
                 std::arch::is_x86_feature_detected!("avx512f")
