@@ -544,7 +544,7 @@ fn window_sample(
 ///
 /// # Safety
 /// The CPU must support AVX2; every ray's planes must have their footprint inside
-/// `padded` (as the ray setup guarantees), and `padded` must extend WINDOW_SLACK (>= 17)
+/// `padded` (as the ray setup guarantees), and `padded` must extend WINDOW_SLACK (>= 16)
 /// floats past the grid.
 #[target_feature(enable = "avx2")]
 pub(super) unsafe fn forward_rays(
@@ -558,9 +558,36 @@ pub(super) unsafe fn forward_rays(
     let mut acc = _mm256_setzero_ps();
     let one = _mm256_set1_epi32(1);
     let seven = _mm256_set1_epi32(7);
-    let eight = _mm256_set1_epi32(8);
     // SAFETY: the caller's guarantee; lanes outside their planes do not load.
     let gathered = |t: i32| unsafe { gather_sample(p, &l, t, sd, sb) };
+    // SAFETY (both readers): the window starts inside the padded grid (see `window`);
+    // rows b and b + 1 hold a lane's footprint, row b + 2 is read only when some lane's
+    // footprint lies in rows b + 1 and b + 2; a row's reads end within 16 floats of the
+    // window start, so at most WINDOW_SLACK floats past the grid.
+    let windowed = |w: &Window, fa: __m256, fb: __m256| {
+        let from_one = _mm256_sub_epi32(w.rel, one);
+        if same_lanes(_mm256_min_epu32(from_one, seven), from_one) {
+            // Positions 1..=8 (a lane below the end lanes may sit at 0): the 8 floats
+            // from position 1 hold every lane's first sample, the 8 from position 2 its
+            // second.
+            window_sample(w, fa, fb, |k| unsafe {
+                let at = p.add(w.start + 1 + k * sb);
+                (
+                    _mm256_permutevar8x32_ps(_mm256_loadu_ps(at), from_one),
+                    _mm256_permutevar8x32_ps(_mm256_loadu_ps(at.add(1)), from_one),
+                )
+            })
+        } else {
+            let rel1 = _mm256_add_epi32(w.rel, one);
+            let high = _mm256_castsi256_ps(_mm256_cmpgt_epi32(w.rel, seven));
+            let high1 = _mm256_castsi256_ps(_mm256_cmpgt_epi32(rel1, seven));
+            window_sample(w, fa, fb, |k| unsafe {
+                let at = p.add(w.start + k * sb);
+                let (lo, hi) = (_mm256_loadu_ps(at), _mm256_loadu_ps(at.add(8)));
+                (pick(lo, hi, w.rel, high), pick(lo, hi, rel1, high1))
+            })
+        }
+    };
     let [before, common, after] = plane_ranges(&l);
     for t in before {
         acc = _mm256_add_ps(acc, gathered(t));
@@ -571,43 +598,10 @@ pub(super) unsafe fn forward_rays(
     for t in common {
         let (ia, ib, fa, fb) = coords(&l, tf);
         tf = _mm256_add_ps(tf, _mm256_set1_ps(1.0));
-        let Some(w) = window::<false>(ia, ib, t, sd, sb) else {
-            acc = _mm256_add_ps(acc, gathered(t));
-            continue;
+        let sample = match window::<false>(ia, ib, t, sd, sb) {
+            Some(w) => windowed(&w, fa, fb),
+            None => gathered(t),
         };
-        // SAFETY (both readers): the window starts inside the padded grid (see `window`);
-        // rows b and b + 1 hold a lane's footprint, row b + 2 is read only when some
-        // lane's footprint lies in rows b + 1 and b + 2; a row's reads end at most 17
-        // floats after the window start, so at most WINDOW_SLACK floats past the grid.
-        let sample =
-            if _mm256_movemask_ps(_mm256_castsi256_ps(_mm256_cmpgt_epi32(w.rel, eight))) == 0 {
-                // Positions 1..=8: the 8 floats from position 1 hold every lane's first
-                // sample, the 8 from position 2 its second.
-                let from_one = _mm256_sub_epi32(w.rel, one);
-                window_sample(&w, fa, fb, |k| unsafe {
-                    let at = p.add(w.start + 1 + k * sb);
-                    (
-                        _mm256_permutevar8x32_ps(_mm256_loadu_ps(at), from_one),
-                        _mm256_permutevar8x32_ps(_mm256_loadu_ps(at.add(1)), from_one),
-                    )
-                })
-            } else {
-                // The second samples sit at the same positions of the window one float on.
-                let high = _mm256_castsi256_ps(_mm256_cmpgt_epi32(w.rel, seven));
-                window_sample(&w, fa, fb, |k| unsafe {
-                    let at = p.add(w.start + k * sb);
-                    let next = at.add(1);
-                    (
-                        pick(_mm256_loadu_ps(at), _mm256_loadu_ps(at.add(8)), w.rel, high),
-                        pick(
-                            _mm256_loadu_ps(next),
-                            _mm256_loadu_ps(next.add(8)),
-                            w.rel,
-                            high,
-                        ),
-                    )
-                })
-            };
         acc = _mm256_add_ps(acc, sample);
     }
     for t in after {

@@ -476,3 +476,114 @@ fn ball_projection_matches_analytic_chords() {
         }
     }
 }
+
+/// Eight hand-placed rays through a random padded volume, through each path of the AVX2
+/// window kernels: lanes on consecutive voxels, table shapes (one and two gaps), a built
+/// spread, lanes out of order (decreasing, one below both end lanes), a shared voxel,
+/// lanes one row up, and planes that only some lanes visit. With at most two planes per
+/// ray and, but for the shared voxel, at most two weights per voxel, the vector kernels do
+/// the scalar kernels' operations: the results must be bitwise equal.
+#[cfg(target_arch = "x86_64")]
+#[test]
+fn avx2_window_paths_match_scalar_bitwise() {
+    if !SimdPath::Avx2.is_available() {
+        eprintln!(
+            "SKIPPED: the AVX2 window kernels, which this CPU cannot run (it has: {})",
+            cpu_features().join(" ")
+        );
+        return;
+    }
+    let (sb, sd) = (40usize, 480usize);
+    let volume = random_vec(sd * 8 + WINDOW_SLACK, 31);
+    let layouts: [(&str, [i32; LANES], bool); 7] = [
+        ("consecutive", [0, 1, 2, 3, 4, 5, 6, 7], true),
+        ("one gap", [0, 1, 2, 4, 5, 6, 7, 8], true),
+        ("two gaps", [0, 1, 3, 4, 5, 7, 8, 9], true),
+        ("spread", [0, 2, 4, 6, 8, 10, 12, 13], true),
+        ("decreasing", [7, 6, 5, 4, 3, 2, 1, 0], true),
+        ("below the ends", [1, 0, 2, 3, 4, 5, 6, 7], true),
+        ("shared voxel", [0, 1, 1, 2, 3, 4, 5, 6], false),
+    ];
+    let rows: [[i32; LANES]; 3] = [
+        [0; LANES],
+        [0, 0, 0, 0, 1, 1, 1, 1],
+        [0, 1, 0, 1, 0, 1, 0, 1],
+    ];
+    // (t_lo, t_hi) per lane: all on planes 3 and 4; lanes 0 and 1 a plane earlier; the
+    // last lanes a plane later.
+    let planes: [[(i32, i32); LANES]; 3] = [
+        [(3, 4); LANES],
+        [
+            (2, 3),
+            (2, 3),
+            (3, 4),
+            (3, 4),
+            (3, 4),
+            (3, 4),
+            (3, 4),
+            (3, 4),
+        ],
+        [
+            (3, 3),
+            (3, 3),
+            (3, 3),
+            (3, 3),
+            (3, 3),
+            (3, 4),
+            (4, 4),
+            (4, 4),
+        ],
+    ];
+    let mut rng = rand::rngs::StdRng::seed_from_u64(32);
+    for (name, at, bitwise) in layouts {
+        for (r, row) in rows.iter().enumerate() {
+            for (k, span) in planes.iter().enumerate() {
+                let what = format!("{name}, rows {r}, planes {k}");
+                let mut rays = [Ray::default(); LANES];
+                for (lane, ray) in rays.iter_mut().enumerate() {
+                    // Fractions away from the voxel edges over planes 2..=4.
+                    *ray = Ray {
+                        axis: 2,
+                        t_lo: span[lane].0,
+                        t_hi: span[lane].1,
+                        a0: 3.0 + at[lane] as f32 + rng.random_range(0.1..0.85),
+                        da: 0.01,
+                        b0: 4.0 + row[lane] as f32 + rng.random_range(0.15..0.9),
+                        db: -0.01,
+                        weight_mm: rng.random_range(0.5..1.5),
+                    };
+                }
+                let values: [f32; LANES] = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
+                // SAFETY: AVX2 was checked above; every footprint lies well inside the
+                // volume, which has WINDOW_SLACK floats after the planes.
+                let forward = unsafe { avx2::forward_rays(&volume, &rays, sd, sb) };
+                for (lane, ray) in rays.iter().enumerate() {
+                    let scalar = forward_ray(&volume, ray, sd, sb);
+                    assert_eq!(
+                        forward[lane].to_bits(),
+                        scalar.to_bits(),
+                        "{what}, forward, lane {lane}: {} vs {scalar}",
+                        forward[lane]
+                    );
+                }
+                let mut vector = vec![0.0f32; volume.len()];
+                let mut plain = vec![0.0f32; volume.len()];
+                // SAFETY: as above; nothing else writes these volumes.
+                unsafe {
+                    avx2::back_rays(vector.as_mut_ptr(), &rays, &values, sd, sb);
+                    for (ray, &v) in rays.iter().zip(&values) {
+                        back_ray(plain.as_mut_ptr(), ray, v, sd, sb);
+                    }
+                }
+                for (i, (&v, &p)) in vector.iter().zip(&plain).enumerate() {
+                    let same = if bitwise {
+                        v.to_bits() == p.to_bits()
+                    } else {
+                        (v - p).abs() <= 1e-6 * p.abs().max(1.0)
+                    };
+                    assert!(same, "{what}, back, voxel {i}: {v} vs {p}");
+                }
+            }
+        }
+    }
+}
