@@ -5,12 +5,13 @@
 //!   scalar rays bit for bit.
 //! - Forward: on each plane that all eight rays visit and whose footprints fit a window
 //!   of 16 floats per volume row (rows b, b + 1 and, where some rays crossed into the next
-//!   row, b + 2), the rows are loaded whole and the samples picked by permutes; other
-//!   planes use masked gathers.
-//! - Back: on such planes the weights are spread to their window positions (an `expand`
-//!   built from a rank table and permutes, even and odd lanes apart where neighbours
-//!   share a voxel) and each row window is added to memory once; other planes go ray by
-//!   ray.
+//!   row, b + 2), the rows are loaded whole and the samples picked by permutes (one per
+//!   sample where the footprints fit 9 floats); other planes use masked gathers.
+//! - Back: on such planes, where the rays sit on consecutive voxels, each row's weights
+//!   are added as 8 floats and one; else they are spread to their window positions (an
+//!   `expand`: from a table of the common shapes, or built from a rank table and
+//!   permutes, even and odd lanes apart where neighbours share a voxel) and each row
+//!   window is added to memory once; other planes go ray by ray.
 
 use super::{FrameRays, Ray, LANES, OTHER_AXES};
 use std::arch::x86_64::*;
