@@ -454,10 +454,12 @@ struct Window {
 /// ray setup verified in bounds, so the window starts inside the padded grid (at worst on
 /// the last padding voxel of the previous row). `ORDERED`: the lanes are in increasing
 /// order along a (the back kernel's), so lane 0 is the minimum along a; a lane below it
-/// fails the bounds check.
+/// fails the bounds check. `ROW`: the lanes are a stretch of one detector row, whose image
+/// is straight, so an end lane is the minimum along b too; a sheared pixel line zigzags
+/// along b by the rounding of its pixels and takes the minimum of all lanes.
 #[target_feature(enable = "avx2")]
 #[inline]
-fn window<const ORDERED: bool>(
+fn window<const ORDERED: bool, const ROW: bool>(
     ia: __m256i,
     ib: __m256i,
     t: i32,
@@ -465,9 +467,8 @@ fn window<const ORDERED: bool>(
     sb: usize,
 ) -> Option<Window> {
     // Along a the lanes are in order (a pixel line's image runs along a), so an end lane
-    // is the minimum (verified below); along b a sheared line's lanes zigzag by the
-    // rounding of its pixels, so b takes the minimum of all lanes. Both stay in vector
-    // registers, broadcast (no round trip through scalars).
+    // is the minimum (verified below). Both minima stay in vector registers, broadcast
+    // (no round trip through scalars).
     let end_min = |v: __m256i| {
         let m = _mm256_min_epi32(v, _mm256_permutevar8x32_epi32(v, _mm256_set1_epi32(7)));
         _mm256_broadcastd_epi32(_mm256_castsi256_si128(m))
@@ -482,7 +483,7 @@ fn window<const ORDERED: bool>(
     } else {
         end_min(ia)
     };
-    let b_min = all_min(ib);
+    let b_min = if ROW { end_min(ib) } else { all_min(ib) };
     let rel = _mm256_sub_epi32(_mm256_sub_epi32(ia, a_min), _mm256_set1_epi32(-1));
     let drow = _mm256_sub_epi32(ib, b_min);
     // Unsigned bounds (a lane below the minimum wraps to a huge value): rel <= 14 and
@@ -554,7 +555,7 @@ fn window_sample(
 /// `padded` (as the ray setup guarantees), and `padded` must extend WINDOW_SLACK (>= 16)
 /// floats past the grid.
 #[target_feature(enable = "avx2")]
-pub(super) unsafe fn forward_rays(
+pub(super) unsafe fn forward_rays<const ROW: bool>(
     padded: &[f32],
     rays: &[Ray; LANES],
     sd: usize,
@@ -605,7 +606,7 @@ pub(super) unsafe fn forward_rays(
     for t in common {
         let (ia, ib, fa, fb) = coords(&l, tf);
         tf = _mm256_add_ps(tf, _mm256_set1_ps(1.0));
-        let sample = match window::<false>(ia, ib, t, sd, sb) {
+        let sample = match window::<false, ROW>(ia, ib, t, sd, sb) {
             Some(w) => windowed(&w, fa, fb),
             None => gathered(t),
         };
@@ -891,7 +892,7 @@ fn add_rows(win: &Window, w: [__m256; 4], mut put: impl FnMut(usize, __m256, __m
 /// back whole); no other thread may write the planes the rays touch (nor one plane on
 /// either side, which the window stores may reach). The CPU must support POPCNT too.
 #[target_feature(enable = "avx2,popcnt")]
-pub(super) unsafe fn back_rays(
+pub(super) unsafe fn back_rays<const ROW: bool>(
     p: *mut f32,
     rays: &[Ray; LANES],
     values: &[f32; LANES],
@@ -929,7 +930,7 @@ pub(super) unsafe fn back_rays(
     for t in common {
         let (ia, ib, fa, fb) = coords(&l, tf);
         tf = _mm256_add_ps(tf, _mm256_set1_ps(1.0));
-        let Some(win) = window::<true>(ia, ib, t, sd, sb) else {
+        let Some(win) = window::<true, ROW>(ia, ib, t, sd, sb) else {
             ray_by_ray(t);
             continue;
         };

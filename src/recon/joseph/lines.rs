@@ -127,7 +127,11 @@ impl PixelLines {
         if self.slope == 0.0 {
             return 0;
         }
-        ((i as f64 - (self.len as f64 - 1.0) / 2.0) * self.slope).round() as i64
+        // floor(x + 1/2) in integer arithmetic (monotone in i, steps of at most one for
+        // |slope| <= 1; `f64::round` would be a libm call on baseline x86_64).
+        let x = (i as f64 - (self.len as f64 - 1.0) / 2.0) * self.slope + 0.5;
+        let t = x as i64;
+        t - ((t as f64) > x) as i64
     }
 
     /// The lane-axis pixels `lo..hi` of line `line` that lie on the detector.

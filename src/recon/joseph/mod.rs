@@ -493,8 +493,13 @@ impl JosephProjector {
                 // SAFETY: AVX2 was checked when the path was chosen; every ray's planes
                 // were verified in bounds by the setup; the copies carry WINDOW_SLACK
                 // floats after the grid.
+                let volume = volumes[l.transposed as usize];
                 let values = unsafe {
-                    avx2::forward_rays(volumes[l.transposed as usize], &rays, l.sd, l.sb)
+                    if group.plain {
+                        avx2::forward_rays::<true>(volume, &rays, l.sd, l.sb)
+                    } else {
+                        avx2::forward_rays::<false>(volume, &rays, l.sd, l.sb)
+                    }
                 };
                 write(&group, &values);
                 tally[Kernel::ForwardAvx2 as usize] += LANES as u64;
@@ -636,7 +641,13 @@ impl JosephProjector {
                     let planes = self.grid.size[rays[0].axis];
                     increasing(&mut rays, &mut values, planes);
                     // SAFETY: AVX2 was checked when the path was chosen; the rest as above.
-                    unsafe { avx2::back_rays(p, &rays, &values, sd, sb) };
+                    unsafe {
+                        if group.plain {
+                            avx2::back_rays::<true>(p, &rays, &values, sd, sb);
+                        } else {
+                            avx2::back_rays::<false>(p, &rays, &values, sd, sb);
+                        }
+                    }
                     tally[Kernel::BackAvx2 as usize] += LANES as u64;
                     continue;
                 }

@@ -181,9 +181,13 @@ pub(super) fn clip_to_slab(ray: &mut Ray, k0: i32, k1: i32) {
     // The first plane in lo..=hi where `past(t)` holds (hi + 1 if none), for a predicate
     // that holds from some plane on, starting the search at the planes where b = `z`.
     let first = |z: i32, past: &dyn Fn(i32) -> bool| {
-        let estimate = ((z as f32 - ray.b0) / ray.db).ceil();
+        // The ceiling of the estimate, in integer arithmetic (`f32::ceil` is a libm call on
+        // baseline x86_64); the steps below make it exact.
+        let estimate = (z as f32 - ray.b0) / ray.db;
         let mut t = if estimate.is_finite() {
-            (estimate as i64).clamp(lo as i64, hi as i64 + 1) as i32
+            let trunc = estimate as i64;
+            let ceil = trunc + ((trunc as f32) < estimate) as i64;
+            ceil.clamp(lo as i64, hi as i64 + 1) as i32
         } else {
             lo
         };

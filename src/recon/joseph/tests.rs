@@ -531,10 +531,13 @@ fn avx2_window_paths_match_scalar_bitwise() {
         ("below the ends", [1, 0, 2, 3, 4, 5, 6, 7], true),
         ("shared voxel", [0, 1, 1, 2, 3, 4, 5, 6], false),
     ];
-    let rows: [[i32; LANES]; 3] = [
+    // The last two: an end lane is not the minimum along b (a sheared line's zigzag).
+    let rows: [[i32; LANES]; 5] = [
         [0; LANES],
         [0, 0, 0, 0, 1, 1, 1, 1],
         [0, 1, 0, 1, 0, 1, 0, 1],
+        [1, 0, 1, 0, 1, 0, 1, 1],
+        [1, 1, 0, 0, 0, 1, 1, 1],
     ];
     // (t_lo, t_hi) per lane: all on planes 3 and 4; lanes 0 and 1 a plane earlier; the
     // last lanes a plane later.
@@ -583,32 +586,46 @@ fn avx2_window_paths_match_scalar_bitwise() {
                 let values: [f32; LANES] = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
                 // SAFETY: AVX2 was checked above; every footprint lies well inside the
                 // volume, which has WINDOW_SLACK floats after the planes.
-                let forward = unsafe { avx2::forward_rays(&volume, &rays, sd, sb) };
+                // Both kinds of window: for any pixel line, and for a detector row.
+                let forward = unsafe {
+                    [
+                        avx2::forward_rays::<false>(&volume, &rays, sd, sb),
+                        avx2::forward_rays::<true>(&volume, &rays, sd, sb),
+                    ]
+                };
                 for (lane, ray) in rays.iter().enumerate() {
                     let scalar = forward_ray(&volume, ray, sd, sb);
-                    assert_eq!(
-                        forward[lane].to_bits(),
-                        scalar.to_bits(),
-                        "{what}, forward, lane {lane}: {} vs {scalar}",
-                        forward[lane]
-                    );
+                    for (kind, forward) in forward.iter().enumerate() {
+                        assert_eq!(
+                            forward[lane].to_bits(),
+                            scalar.to_bits(),
+                            "{what}, forward (row {kind}), lane {lane}: {} vs {scalar}",
+                            forward[lane]
+                        );
+                    }
                 }
                 let mut vector = vec![0.0f32; volume.len()];
+                let mut vector_row = vec![0.0f32; volume.len()];
                 let mut plain = vec![0.0f32; volume.len()];
                 // SAFETY: as above; nothing else writes these volumes.
                 unsafe {
-                    avx2::back_rays(vector.as_mut_ptr(), &rays, &values, sd, sb);
+                    avx2::back_rays::<false>(vector.as_mut_ptr(), &rays, &values, sd, sb);
+                    avx2::back_rays::<true>(vector_row.as_mut_ptr(), &rays, &values, sd, sb);
                     for (ray, &v) in rays.iter().zip(&values) {
                         back_ray(plain.as_mut_ptr(), ray, v, sd, sb);
                     }
                 }
-                for (i, (&v, &p)) in vector.iter().zip(&plain).enumerate() {
-                    let same = if bitwise {
-                        v.to_bits() == p.to_bits()
-                    } else {
-                        (v - p).abs() <= 1e-6 * p.abs().max(1.0)
-                    };
-                    assert!(same, "{what}, back, voxel {i}: {v} vs {p}");
+                for (i, (&p, (&v, &w))) in
+                    plain.iter().zip(vector.iter().zip(&vector_row)).enumerate()
+                {
+                    for (kind, v) in [v, w].into_iter().enumerate() {
+                        let same = if bitwise {
+                            v.to_bits() == p.to_bits()
+                        } else {
+                            (v - p).abs() <= 1e-6 * p.abs().max(1.0)
+                        };
+                        assert!(same, "{what}, back (row {kind}), voxel {i}: {v} vs {p}");
+                    }
                 }
             }
         }
