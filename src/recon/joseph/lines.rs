@@ -256,26 +256,16 @@ fn plane_point(frame: &FrameRays, c: f64, r: f64, axis: usize, t: f64) -> Option
 
 #[cfg(test)]
 mod tests {
-    use super::super::tests::{assert_adjoint, assert_kernels_agree, on_each_path};
+    use super::super::tests::{assert_adjoint, assert_kernels_agree, on_each_path, small_setup};
     use super::super::{rays, JosephProjector};
     use super::*;
-    use crate::geometry::{BeamKind, Detector, ProjectionGeometry, Setup, VolumeGrid};
+    use crate::geometry::{BeamKind, ProjectionGeometry, VolumeGrid};
     use crate::robot::trajectory::Trajectory;
 
     /// A full-sphere scan (every view direction, rolls as planned) of a 48 × 40 detector on
     /// a 40³ grid, one voxel per pixel or so.
     fn sphere_geometries(beam: BeamKind) -> Vec<ProjectionGeometry> {
-        let setup = Setup {
-            sdd_mm: 800.0,
-            detector: Detector {
-                cols: 48,
-                rows: 40,
-                pixel_mm: [1.0, 1.0],
-                principal_px: [23.5, 19.5],
-            },
-            robot: None,
-            obstacles: Vec::new(),
-        };
+        let setup = small_setup(48, 40, 2.0, [23.5, 19.5]);
         let sphere = Trajectory::from_json_str(
             r#"{"kind": "sphere", "count": 60}"#,
             std::path::Path::new("sphere.json"),

@@ -4,7 +4,12 @@ use crate::recon::circular_pose;
 use nalgebra::{Point3, Vector3};
 use rand::{RngExt, SeedableRng};
 
-fn small_setup(cols: usize, rows: usize, pixel_mm: f64, principal_px: [f64; 2]) -> Setup {
+pub(super) fn small_setup(
+    cols: usize,
+    rows: usize,
+    pixel_mm: f64,
+    principal_px: [f64; 2],
+) -> Setup {
     Setup {
         sdd_mm: 2160.0,
         detector: Detector {
