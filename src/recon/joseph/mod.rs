@@ -18,9 +18,10 @@
 //! - adjacent rays of a pixel line run in SIMD lanes ([`avx2`]: eight; [`avx512_wide`]:
 //!   sixteen), set up in f64 lanes bit for bit as the scalar setup ([`avx2::rays`],
 //!   [`avx512::rays`]). A line is a detector row, or for poses whose rows land across the
-//!   volume rows a sheared line of pixels whose image runs along them ([`lines`]). On each plane the rays' footprints are read or written as one
-//!   window per volume row; planes where they spread wider take gathers (forward) or go
-//!   ray by ray (back). [`scalar`] runs everywhere else, and is the reference;
+//!   volume rows a sheared line of pixels whose image runs along them ([`lines`]). On each
+//!   plane the rays' footprints are read or written as one window per volume row; planes
+//!   where they spread wider take gathers (forward) or go ray by ray (back). [`scalar`]
+//!   runs everywhere else, and is the reference;
 //! - pixel lines are processed in the order of where they reach along z (for a circle
 //!   about z: row 0 of every frame, then row 1, …), so consecutive lines cross the same
 //!   slabs of the volume, which then stay in cache, whatever the trajectory;
@@ -79,7 +80,7 @@ pub struct JosephProjector {
     tally: Arc<Tally>,
     /// The pixel lines in processing order and where they reach along z, made on the
     /// first projection.
-    row_plan: OnceLock<RowPlan>,
+    line_plan: OnceLock<LinePlan>,
 }
 
 /// How the rays of a projector fall, to see where its time goes.
@@ -155,7 +156,7 @@ struct Layout {
 /// middle of that reach, then frame: lines that cross the same slab of the volume run
 /// together, whatever the trajectory (for a circle about z: row-major over the frames).
 #[derive(Debug, Clone)]
-struct RowPlan {
+struct LinePlan {
     lines: Vec<(usize, usize)>,
     z_extents: Vec<(i32, i32)>,
     /// Whether some ray is x-driven (and needs the transposed volume).
@@ -268,7 +269,7 @@ impl JosephProjector {
             padded,
             simd: SimdPath::from_env()?,
             tally: Arc::default(),
-            row_plan: OnceLock::new(),
+            line_plan: OnceLock::new(),
         })
     }
 
@@ -515,8 +516,8 @@ impl JosephProjector {
         }
     }
 
-    /// The row plan (see [`RowPlan`]), from the rays' own setup.
-    fn make_row_plan(&self) -> RowPlan {
+    /// The line plan (see [`LinePlan`]), from the rays' own setup.
+    fn make_line_plan(&self) -> LinePlan {
         let lines = self.all_lines();
         let reach: Vec<((i32, i32), bool)> = lines
             .par_iter()
@@ -537,7 +538,7 @@ impl JosephProjector {
             .collect();
         let mut order: Vec<usize> = (0..lines.len()).collect();
         order.sort_by_key(|&i| (reach[i].0 .0 + reach[i].0 .1, lines[i].0, lines[i].1));
-        RowPlan {
+        LinePlan {
             lines: order.iter().map(|&i| lines[i]).collect(),
             z_extents: order.iter().map(|&i| reach[i].0).collect(),
             x_driven: reach.iter().any(|r| r.1),
@@ -570,7 +571,7 @@ impl JosephProjector {
     unsafe fn back_slab(
         &self,
         proj: &[f32],
-        plan: &RowPlan,
+        plan: &LinePlan,
         (k0, k1): (i32, i32),
         volumes: &SharedVolumes,
         tally: &mut [u64],
@@ -676,7 +677,7 @@ impl LinearOperator for JosephProjector {
     fn forward(&self, x: &[f32], y: &mut [f32]) {
         assert_eq!(x.len(), self.domain_len(), "forward: volume length");
         assert_eq!(y.len(), self.range_len(), "forward: projection length");
-        let plan = self.row_plan.get_or_init(|| self.make_row_plan());
+        let plan = self.line_plan.get_or_init(|| self.make_line_plan());
         let native = self.padded_copy(x, false);
         let transposed = if plan.x_driven {
             self.padded_copy(x, true)
@@ -695,7 +696,7 @@ impl LinearOperator for JosephProjector {
     fn adjoint(&self, y: &[f32], x: &mut [f32]) {
         assert_eq!(y.len(), self.range_len(), "adjoint: projection length");
         assert_eq!(x.len(), self.domain_len(), "adjoint: volume length");
-        let plan = self.row_plan.get_or_init(|| self.make_row_plan());
+        let plan = self.line_plan.get_or_init(|| self.make_line_plan());
         let mut native = vec![0.0f32; self.padded_len() + WINDOW_SLACK];
         let mut transposed = if plan.x_driven {
             vec![0.0f32; self.padded_len() + WINDOW_SLACK]
