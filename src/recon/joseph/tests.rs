@@ -67,6 +67,13 @@ pub(super) fn assert_adjoint(projector: &JosephProjector, what: &str) {
     );
 }
 
+/// Says on the test process's own stderr that a path was skipped: libtest captures the
+/// `eprintln!` output of passing tests, so a plain `cargo test` would not show it.
+pub(super) fn say_skipped(message: std::fmt::Arguments) {
+    use std::io::Write;
+    let _ = writeln!(std::io::stderr(), "SKIPPED: {message}");
+}
+
 /// The projector on each kernel path this CPU runs, with the path; a SKIPPED line for
 /// each path it cannot run, so that no path passes untested without a word.
 pub(super) fn on_each_path(
@@ -79,11 +86,11 @@ pub(super) fn on_each_path(
             if path.is_available() {
                 Some((path, projector.clone().with_simd(path).unwrap()))
             } else {
-                eprintln!(
-                    "SKIPPED: {what}: the {} kernels, which this CPU cannot run (it has: {})",
+                say_skipped(format_args!(
+                    "{what}: the {} kernels, which this CPU cannot run (it has: {})",
                     path.name(),
                     cpu_features().join(" ")
-                );
+                ));
                 None
             }
         })
@@ -227,11 +234,11 @@ fn vector_ray_setup_is_bitwise_scalar() {
     ];
     for path in [SimdPath::Avx2, SimdPath::Avx512] {
         if !path.is_available() {
-            eprintln!(
-                "SKIPPED: bitwise ray setup of the {} path, which this CPU cannot run (it has: {})",
+            say_skipped(format_args!(
+                "bitwise ray setup of the {} path, which this CPU cannot run (it has: {})",
                 path.name(),
                 cpu_features().join(" ")
-            );
+            ));
             continue;
         }
         let (mut vector, mut total, mut hits) = (0, 0, 0);
@@ -519,10 +526,10 @@ fn ball_projection_matches_analytic_chords() {
 #[test]
 fn avx2_window_paths_match_scalar_bitwise() {
     if !SimdPath::Avx2.is_available() {
-        eprintln!(
-            "SKIPPED: the AVX2 window kernels, which this CPU cannot run (it has: {})",
+        say_skipped(format_args!(
+            "the AVX2 window kernels, which this CPU cannot run (it has: {})",
             cpu_features().join(" ")
-        );
+        ));
         return;
     }
     let (sb, sd) = (40usize, 480usize);
