@@ -2,7 +2,7 @@
 //! (and, for back projection, to a slab of it), with every plane it visits proven in
 //! bounds.
 
-use super::{FrameRays, Ray, OTHER_AXES};
+use super::{FrameRays, Ray, LANES, OTHER_AXES};
 
 /// The ray that visits no plane (`t_lo > t_hi`), all else zero.
 pub(super) fn empty_ray(axis: usize) -> Ray {
@@ -114,6 +114,26 @@ pub(super) fn finish(
         ray.t_hi -= 1;
     }
     ray
+}
+
+/// The rays of a vector setup's lanes: per lane the plane range `ends` (t_lo, t_hi) and
+/// the line and step length `lanes` (a0, da, b0, db, weight_mm), all along `axis`.
+#[cfg(target_arch = "x86_64")]
+pub(super) fn from_lanes(
+    axis: usize,
+    ends: &[[i32; LANES]; 2],
+    lanes: &[[f32; LANES]; 5],
+) -> [Ray; LANES] {
+    std::array::from_fn(|lane| Ray {
+        axis,
+        t_lo: ends[0][lane],
+        t_hi: ends[1][lane],
+        a0: lanes[0][lane],
+        da: lanes[1][lane],
+        b0: lanes[2][lane],
+        db: lanes[3][lane],
+        weight_mm: lanes[4][lane],
+    })
 }
 
 /// Narrows `lo..=hi` (in t) to where `0 <= c0 + t * dc <= upper`.

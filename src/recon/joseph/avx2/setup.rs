@@ -261,18 +261,5 @@ pub(in crate::recon::joseph) unsafe fn rays(
         _mm256_storeu_si256(ends[0].as_mut_ptr() as *mut __m256i, t_lo);
         _mm256_storeu_si256(ends[1].as_mut_ptr() as *mut __m256i, t_hi);
     }
-    let mut rays = [Ray::default(); LANES];
-    for (lane, ray) in rays.iter_mut().enumerate() {
-        *ray = Ray {
-            axis,
-            t_lo: ends[0][lane],
-            t_hi: ends[1][lane],
-            a0: floats[0][lane],
-            da: floats[1][lane],
-            b0: floats[2][lane],
-            db: floats[3][lane],
-            weight_mm: floats[4][lane],
-        };
-    }
-    Some(rays)
+    Some(super::super::rays::from_lanes(axis, &ends, &floats))
 }
