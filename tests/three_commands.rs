@@ -79,12 +79,7 @@ fn the_three_documented_commands_run_as_written() {
     // The documented choice: voxel = pixel · source–object / source–detector · bin, the
     // holder's tube (40 mm across, 56 mm tall) plus 2 voxels each side.
     let calibration = LoadedCalibration::load(&folder.join("calibration.json")).unwrap();
-    let ok: Vec<_> = calibration
-        .manifest
-        .frames
-        .iter()
-        .filter(|f| f.is_ok())
-        .collect();
+    let ok = robct::projections::ok_frames(&calibration).unwrap();
     assert_eq!(ok.len(), 12, "every simulated frame calibrates");
     let mut sod: Vec<f64> = ok
         .iter()

@@ -363,7 +363,7 @@ pub fn paper_estimate(measured_frames: usize, simd: Option<SimdPath>) -> Result<
         peak_memory_bytes: memory_needed_bytes(
             &grid,
             pixels * FRAMES,
-            (setup.detector.rows + setup.detector.cols) * FRAMES,
+            JosephProjector::plan_lines_bound(setup.detector.cols, setup.detector.rows, FRAMES),
             SolverKind::ConjugateGradient,
             false,
             false,
@@ -371,7 +371,7 @@ pub fn paper_estimate(measured_frames: usize, simd: Option<SimdPath>) -> Result<
         peak_memory_default_bytes: memory_needed_bytes(
             &grid,
             pixels * FRAMES,
-            (setup.detector.rows + setup.detector.cols) * FRAMES,
+            JosephProjector::plan_lines_bound(setup.detector.cols, setup.detector.rows, FRAMES),
             SolverKind::default(),
             true,
             false,

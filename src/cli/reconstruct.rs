@@ -167,8 +167,11 @@ fn reconstruct(ctx: &Context, args: &ReconstructArgs, threads: usize) -> anyhow:
     let binned_setup = projections::binned_setup(setup, bin)?;
     let setup = &binned_setup;
     let pixels = setup.detector.cols * setup.detector.rows;
-    // The projector's plan: at most rows plus columns pixel lines per frame.
-    let plan_lines = (setup.detector.rows + setup.detector.cols) * frames.len();
+    let plan_lines = recon::JosephProjector::plan_lines_bound(
+        setup.detector.cols,
+        setup.detector.rows,
+        frames.len(),
+    );
     let needed = recon::memory_needed_bytes(
         &grid,
         pixels * frames.len(),

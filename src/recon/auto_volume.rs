@@ -3,7 +3,7 @@
 //! (pixel · source–object / source–detector · binning), with the frames binned just enough
 //! that the reconstruction fits a memory and a time budget.
 
-use super::{memory_needed_bytes, SolverKind};
+use super::{memory_needed_bytes, JosephProjector, SolverKind};
 use crate::error::{Error, Result};
 use crate::geometry::{Detector, VolumeGrid};
 use crate::holder::Cylinder;
@@ -157,7 +157,7 @@ pub fn plan_volume(
             memory_bytes: memory_needed_bytes(
                 &grid,
                 pixels,
-                (binned.rows + binned.cols) * request.frames,
+                JosephProjector::plan_lines_bound(binned.cols, binned.rows, request.frames),
                 request.solver,
                 // The counts' weights, which the iterative solvers use by default.
                 true,

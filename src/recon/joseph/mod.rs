@@ -321,6 +321,12 @@ impl JosephProjector {
         2 * (padded + WINDOW_SLACK as u128) * 4 + plan_lines as u128 * plan_line as u128
     }
 
+    /// The most pixel lines `frames` frames of `cols` × `rows` pixels can have (a frame has
+    /// at most rows plus columns; see [`lines`]), for sizing the plan before there is one.
+    pub fn plan_lines_bound(cols: usize, rows: usize, frames: usize) -> usize {
+        (rows + cols) * frames
+    }
+
     /// Every (frame, line) of the projector, frame-major.
     fn all_lines(&self) -> Vec<(usize, usize)> {
         (0..self.frames.len())
