@@ -405,4 +405,55 @@ mod tests {
             "plain rows: {rows:.3} (the case the lines are for)"
         );
     }
+
+    #[test]
+    fn slabs_hold_equal_work_on_a_full_sphere() {
+        // With slabs of equal thickness, the outer ones hold fewer ray planes (cone rays
+        // near the top and bottom leave the grid sooner); the plan cuts them by its work,
+        // to within one row's planes (a slab boundary falls between rows).
+        let projector = sphere_projector(BeamKind::Cone);
+        let grid = projector.grid;
+        let rows = grid.size[2] + 1;
+        // Planes per footprint row along z, counted plane by plane.
+        let mut per_row = vec![0u64; rows];
+        for frame in &projector.frames {
+            for row in 0..frame.rows as i32 {
+                for col in 0..frame.cols as i32 {
+                    let ray = rays::ray(frame, grid.size, grid.voxel_mm, col, row);
+                    for t in ray.t_lo..=ray.t_hi {
+                        let z = if ray.axis == 2 {
+                            t
+                        } else {
+                            (ray.b0 + t as f32 * ray.db) as i32
+                        };
+                        per_row[z as usize] += 1;
+                    }
+                }
+            }
+        }
+        let in_slabs = |slabs: &[(i32, i32)]| -> Vec<u64> {
+            let slab = |&(k0, k1): &(i32, i32)| per_row[k0 as usize..k1 as usize].iter().sum();
+            slabs.iter().map(slab).collect()
+        };
+        let widest = *per_row.iter().max().unwrap() as f64;
+        for threads in [2, 4] {
+            let balanced = projector.slabs(threads, projector.plan());
+            let count = balanced.len();
+            let even: Vec<(i32, i32)> = (0..count)
+                .map(|s| ((s * rows / count) as i32, ((s + 1) * rows / count) as i32))
+                .collect();
+            let (work, work_even) = (in_slabs(&balanced), in_slabs(&even));
+            let mean = work.iter().sum::<u64>() as f64 / count as f64;
+            let off = |w: &[u64]| {
+                w.iter()
+                    .map(|&x| (x as f64 - mean).abs())
+                    .fold(0.0, f64::max)
+            };
+            assert!(
+                off(&work) <= widest && off(&work) < off(&work_even),
+                "{threads} threads: planes per slab {work:?} (cut {balanced:?}), mean {mean:.0}, \
+                 a row holds up to {widest}; of equal thickness {work_even:?}"
+            );
+        }
+    }
 }
