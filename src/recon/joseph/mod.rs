@@ -26,11 +26,12 @@
 //!   circle about z: row 0 of every frame, then row 1, …), so consecutive lines cross the
 //!   same slabs of the volume, which then stay in cache, whatever the trajectory;
 //! - back projection writes into one shared padded volume (two layouts), cut into slabs
-//!   along z, the slowest axis of both layouts: each task owns one slab and adds, frame
-//!   by frame, the planes of every ray whose footprint lies in it. Slabs at least three
-//!   planes thick, cut to hold equal work and run in two phases (even, then odd), never
-//!   write the same memory at once, so the memory does not grow with the thread count and
-//!   the result depends on it only through the slab boundaries.
+//!   along z, the slowest axis of both layouts: each task owns one slab and adds the
+//!   planes of every ray whose footprint lies in it, band of rows by band and in a band
+//!   frame by frame (see [`LinePlan`]). Slabs at least three planes thick, run in two
+//!   phases (even, then odd), never write the same memory at once, so the memory does not
+//!   grow with the thread count and the result depends on it only through the slab
+//!   boundaries.
 //!
 //! The kernel path is the best the CPU runs, or the one `ROBCT_SIMD` (`scalar`, `avx2`,
 //! `avx512`) forces; [`JosephProjector::kernel_counts`] says which kernels ran.
@@ -135,6 +136,10 @@ struct Ray {
     weight_mm: f32,
 }
 
+/// The volume held by a band of rows of the back order (see [`LinePlan`]): well within
+/// the last-level cache of a workstation.
+const BACK_BAND_BYTES: usize = 4 << 20;
+
 /// Rays per group of the setup and of the AVX2 kernels.
 const LANES: usize = 8;
 
@@ -151,26 +156,25 @@ struct Layout {
     sb: usize,
 }
 
-/// The pixel lines (frame, line; see [`lines`]) of all frames, frame-major, with the
-/// footprint rows along z that each reaches (`(1, 0)` when none), and the orders in which
-/// the projections take them.
+/// The pixel lines (frame, line; see [`lines`]) of all frames in the back order, with the
+/// footprint rows along z that each reaches (`(1, 0)` when none), and the forward order.
 ///
 /// - Forward: by the middle of the reach, then frame (for a circle about z: row-major over
-///   the frames), so that lines crossing the same slab of the volume run together and the
-///   slab stays in cache across frames, whatever the trajectory.
-/// - Back: each slab task takes its lines frame-major, so that each frame's lines sweep its
-///   slab once and neighbouring lines share what they write. (On a full sphere the frames
-///   that reach the same rows point in different directions and share little; measured
-///   8 % faster there than the forward order, and the same on a circle.)
+///   the frames), so that lines crossing the same rows of the volume run together and
+///   those rows stay in cache across frames, whatever the trajectory.
+/// - Back: by bands of rows along z that hold about [`BACK_BAND_BYTES`] of the volume(s),
+///   then frame, so that each frame's lines sweep a band once and neighbouring lines share
+///   what they write. On a full sphere the frames that reach the same rows look different
+///   ways and share little, and the forward order evicted what neighbouring lines of one
+///   frame share: measured 6 % faster on B1S at 2 threads, and the same on a circle. (One
+///   band for the whole volume, frame-major, was 60 % slower on a circle at one thread: a
+///   frame then sweeps more than the caches hold.)
 #[derive(Debug, Clone)]
 struct LinePlan {
     lines: Vec<(usize, usize)>,
     z_extents: Vec<(i32, i32)>,
     /// Indices into `lines` in the forward order.
     forward_order: Vec<usize>,
-    /// `row_work[k]`: the ray planes with footprint row along z below k (rows 0 ..= n_z,
-    /// each line's planes spread evenly over its reach), to cut slabs of equal work.
-    row_work: Vec<f64>,
     /// Whether some ray is x-driven (and needs the transposed volume).
     x_driven: bool,
 }
@@ -544,112 +548,59 @@ impl JosephProjector {
     /// The line plan (see [`LinePlan`]), from the rays' own setup.
     fn make_line_plan(&self) -> LinePlan {
         let lines = self.all_lines();
-        let rows = self.grid.size[2] + 1;
-        // Per line its reach along z and whether it has x-driven rays; over all rays, the
-        // planes per footprint row (each ray's spread evenly over the rows it reaches, as
-        // a difference array).
-        type Reach = ((i32, i32), bool);
-        let (indexed, density) = lines
+        // Per line its reach along z and whether it has x-driven rays.
+        let reach: Vec<((i32, i32), bool)> = lines
             .par_iter()
-            .enumerate()
-            .fold(
-                || (Vec::<(usize, Reach)>::new(), vec![0.0f64; rows + 1]),
-                |(mut indexed, mut density), (i, &(f, line))| {
-                    let frame = &self.frames[f];
-                    let mut scratch = [0u64; Kernel::COUNT];
-                    let (mut lo, mut hi, mut x_driven) = (i32::MAX, i32::MIN, false);
-                    for group in self.lines[f].groups(line) {
-                        let rays = self.group_rays(frame, &group, &mut scratch);
-                        for (lane, ray) in rays[..group.count].iter().enumerate() {
-                            let Some((z0, z1)) = rays::z_extent(ray) else {
-                                continue;
-                            };
+            .map(|&(f, line)| {
+                let frame = &self.frames[f];
+                let mut scratch = [0u64; Kernel::COUNT];
+                let (mut lo, mut hi, mut x_driven) = (i32::MAX, i32::MIN, false);
+                for group in self.lines[f].groups(line) {
+                    for ray in &self.group_rays(frame, &group, &mut scratch)[..group.count] {
+                        if let Some((z0, z1)) = rays::z_extent(ray) {
                             (lo, hi) = (lo.min(z0), hi.max(z1));
                             x_driven |= ray.axis == 0;
-                            if group.fresh >> lane & 1 == 1 {
-                                let last = rows as i32 - 1;
-                                let (z0, z1) = (z0.clamp(0, last), z1.clamp(0, last));
-                                let planes = (ray.t_hi - ray.t_lo + 1) as f64;
-                                let per_row = planes / (z1 - z0 + 1) as f64;
-                                density[z0 as usize] += per_row;
-                                density[z1 as usize + 1] -= per_row;
-                            }
                         }
                     }
-                    let reach = if lo <= hi { (lo, hi) } else { (1, 0) };
-                    indexed.push((i, (reach, x_driven)));
-                    (indexed, density)
-                },
-            )
-            .reduce(
-                || (Vec::new(), vec![0.0f64; rows + 1]),
-                |(mut a, mut da), (b, db)| {
-                    a.extend(b);
-                    da.iter_mut().zip(&db).for_each(|(x, y)| *x += y);
-                    (a, da)
-                },
-            );
-        let mut reach = vec![((1, 0), false); lines.len()];
-        for (i, r) in indexed {
-            reach[i] = r;
-        }
+                }
+                (if lo <= hi { (lo, hi) } else { (1, 0) }, x_driven)
+            })
+            .collect();
+        // The back order (that of `lines`): by band of `band` rows, then frame (see
+        // `LinePlan`).
+        let x_driven = reach.iter().any(|r| r.1);
+        let row_bytes = self.padded[0] * self.padded[1] * 4 * (1 + x_driven as usize);
+        let band = (BACK_BAND_BYTES / row_bytes).max(1) as i32;
+        let mut back: Vec<usize> = (0..lines.len()).collect();
+        back.sort_by_key(|&i| ((reach[i].0 .0 + reach[i].0 .1) / (2 * band), lines[i]));
+        let lines: Vec<(usize, usize)> = back.iter().map(|&i| lines[i]).collect();
+        let reach: Vec<((i32, i32), bool)> = back.iter().map(|&i| reach[i]).collect();
         let mut forward_order: Vec<usize> = (0..lines.len()).collect();
         forward_order.sort_by_key(|&i| (reach[i].0 .0 + reach[i].0 .1, lines[i].0, lines[i].1));
-        let mut row_work = Vec::with_capacity(rows + 1);
-        let (mut rate, mut total) = (0.0, 0.0);
-        row_work.push(0.0);
-        for d in &density[..rows] {
-            rate += d;
-            total += rate;
-            row_work.push(total);
-        }
         LinePlan {
             lines,
             z_extents: reach.iter().map(|r| r.0).collect(),
             forward_order,
-            row_work,
-            x_driven: reach.iter().any(|r| r.1),
+            x_driven,
         }
     }
 
     /// The slabs of a back projection on `threads` threads: a partition of the footprint
     /// rows along z (0 ..= n_z) into ranges at least three rows thick, two per thread (one
-    /// per thread and phase; more would set up rays crossing them more often), cut where
-    /// they hold equal shares of the planes of `plan` (`row_work`; on a full sphere the
-    /// outer slabs of equal thickness hold 10–20 % less); one slab where the planes are too
-    /// small for the window stores' reach (under 64 floats) or there is one thread.
-    fn slabs(&self, threads: usize, plan: &LinePlan) -> Vec<(i32, i32)> {
+    /// per thread and phase; more would set up rays crossing them more often); one slab
+    /// where the planes are too small for the window stores' reach (under 64 floats) or
+    /// there is one thread. (Slabs cut to hold equal numbers of ray planes were measured:
+    /// 2 % faster on a full sphere, whose outer slabs hold fewer, but 3 % slower on a
+    /// circle, whose outer slabs cost more per plane.)
+    fn slabs(&self, threads: usize) -> Vec<(i32, i32)> {
         let total = self.grid.size[2] + 1;
         let count = if threads <= 1 || self.padded[0] * self.padded[1] < 64 {
             1
         } else {
             (2 * threads).min(total / 3).max(1)
         };
-        let work = &plan.row_work;
-        let all = work.last().copied().unwrap_or(0.0);
-        let mut cuts = vec![0usize];
-        for s in 1..count {
-            let previous = *cuts.last().unwrap_or(&0);
-            // Rows left for this slab: at least 3, and 3 for each slab after it.
-            let (lo, hi) = (previous + 3, total - 3 * (count - s));
-            let even = s * total / count;
-            let at = if all > 0.0 && work.len() == total + 1 {
-                // The row boundary nearest the share.
-                let share = all * s as f64 / count as f64;
-                let k = work.partition_point(|&w| w < share).min(total);
-                if k > 0 && share - work[k - 1] < work[k] - share {
-                    k - 1
-                } else {
-                    k
-                }
-            } else {
-                even
-            };
-            cuts.push(at.clamp(lo, hi.max(lo)));
-        }
-        cuts.push(total);
-        cuts.windows(2)
-            .map(|w| (w[0] as i32, w[1] as i32))
+        (0..count)
+            .map(|s| ((s * total / count) as i32, ((s + 1) * total / count) as i32))
             .collect()
     }
 
@@ -799,7 +750,7 @@ impl LinearOperator for JosephProjector {
             native: native.as_mut_ptr(),
             transposed: transposed.as_mut_ptr(),
         };
-        let slabs = self.slabs(rayon::current_num_threads(), plan);
+        let slabs = self.slabs(rayon::current_num_threads());
         // Slab s writes rows k0 - 1 (its last float) to k1 + 1 at most; slabs of one
         // phase are two apart, with a slab of at least three rows between them.
         for phase in 0..2 {

@@ -395,7 +395,7 @@ fn slabs_partition_every_ray_exactly() {
     let grid = VolumeGrid::centred([26, 22, 31], 0.5, [0.3, -0.2, 0.1]).unwrap();
     let projector = JosephProjector::new(&random_geometries(5, 30), grid).unwrap();
     for threads in [2, 3, 8] {
-        let slabs = projector.slabs(threads, projector.plan());
+        let slabs = projector.slabs(threads);
         assert!(slabs.len() > 1, "{threads} threads: one slab");
         assert_eq!(slabs[0].0, 0);
         assert_eq!(slabs.last().unwrap().1, grid.size[2] as i32 + 1);
