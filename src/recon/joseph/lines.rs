@@ -405,4 +405,50 @@ mod tests {
             "plain rows: {rows:.3} (the case the lines are for)"
         );
     }
+
+    #[test]
+    fn line_orders_take_every_line_once_and_tilted_views_frame_by_frame() {
+        let check = |projector: &JosephProjector, what: &str| {
+            let plan = projector.plan();
+            let mut all = projector.all_lines();
+            let mut back = plan.lines.clone();
+            all.sort();
+            back.sort();
+            assert_eq!(back, all, "{what}: the back order takes every line once");
+            let mut forward = plan.forward_order.clone();
+            forward.sort();
+            assert!(
+                forward.iter().enumerate().all(|(i, &j)| i == j),
+                "{what}: the forward order is a permutation"
+            );
+            // The wide lines come last, frame-major; the others by the middle of their reach.
+            let narrow = (projector.grid.size[2] as i32 / 8).max(8);
+            let wide = |i: usize| plan.z_extents[i].1 - plan.z_extents[i].0 > narrow;
+            let keys: Vec<_> = plan
+                .forward_order
+                .iter()
+                .map(|&i| {
+                    let (z0, z1) = plan.z_extents[i];
+                    (wide(i), if wide(i) { 0 } else { z0 + z1 }, plan.lines[i])
+                })
+                .collect();
+            assert!(
+                keys.windows(2).all(|k| k[0] <= k[1]),
+                "{what}: forward order"
+            );
+            plan.forward_order.iter().filter(|&&i| wide(i)).count()
+        };
+        let sphere = sphere_projector(BeamKind::Cone);
+        let wide = check(&sphere, "full sphere");
+        let lines = sphere.plan().lines.len();
+        assert!(
+            wide > lines / 2,
+            "full sphere: {wide} of {lines} lines wide"
+        );
+        // A circle about z, source 360 mm from the axis: every line narrow.
+        let setup = small_setup(48, 40, 2.0, [23.5, 19.5]);
+        let circle = crate::recon::circular_geometries(&setup, 36, 360.0, BeamKind::Cone);
+        let circle = JosephProjector::new(&circle, sphere_grid()).unwrap();
+        assert_eq!(check(&circle, "circle"), 0, "circle: no wide line");
+    }
 }

@@ -167,12 +167,12 @@ struct Layout {
 ///   views) frame by frame: frames whose lines cross the same rows steeply look different
 ///   ways and share little, but neighbouring lines of one frame share half of what they
 ///   read. On the full sphere (B1S) that halves the simulated misses of a 512 kB cache in
-///   the forward kernel (51 M to 30 M per pass) and was measured 10 % faster.
+///   the forward kernel (51 M to 30 M per pass) and was measured 10–20 % faster.
 /// - Back: by bands of rows along z that hold about [`BACK_BAND_BYTES`] of the volume(s),
 ///   then frame, so that each frame's lines sweep a band once and neighbouring lines share
 ///   what they write. On a full sphere the frames that reach the same rows look different
 ///   ways and share little, and the forward order evicted what neighbouring lines of one
-///   frame share: measured 6 % faster on B1S at 2 threads, and the same on a circle. (One
+///   frame share: measured 3–8 % faster on B1S at 2 threads, and the same on a circle. (One
 ///   band for the whole volume, frame-major, was 60 % slower on a circle at one thread: a
 ///   frame then sweeps more than the caches hold.)
 #[derive(Debug, Clone)]
