@@ -1,10 +1,11 @@
 //! `robct reconstruct` end to end on a small simulated scan of a ball (exact line
 //! integrals written as f32 TIFF frames), and its refusals of bad input.
 
+mod common;
+
 use robct::geometry::Image;
 use robct::geometry::{BeamKind, ProjectionGeometry, Setup};
 use serde_json::json;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -302,11 +303,7 @@ fn peak_memory_matches_the_estimate_and_not_the_thread_count() {
         assert_eq!(sidecar["method"], "tv", "{sidecar}");
         let estimated = sidecar["memory_mb"]["estimated"].as_f64().unwrap();
         let Some(peak) = sidecar["memory_mb"]["peak_resident"].as_f64() else {
-            // Straight to stderr: libtest captures eprintln! of passing tests.
-            let _ = writeln!(
-                std::io::stderr(),
-                "SKIPPED: this system does not report peak resident memory"
-            );
+            common::say_skipped("this system does not report peak resident memory");
             return;
         };
         eprintln!("threads {threads}: estimated {estimated:.1} MB, peak {peak:.1} MB");

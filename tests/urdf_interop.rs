@@ -1,7 +1,8 @@
 //! assets/panda.urdf as ROS tools read it: urdfdom (`check_urdf`, Debian's
 //! liburdfdom-tools, which .ci/run installs) accepts only `version="1.0"`.
 
-use std::io::Write;
+mod common;
+
 use std::process::Command;
 
 const URDF: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/panda.urdf");
@@ -24,10 +25,8 @@ fn the_robot_element_declares_urdf_version_1_0() {
 #[test]
 fn urdfdom_parses_the_built_in_robot() {
     let Ok(out) = Command::new("check_urdf").arg(URDF).output() else {
-        // Straight to stderr: libtest captures eprintln! of passing tests.
-        let _ = writeln!(
-            std::io::stderr(),
-            "SKIPPED: check_urdf not found (install Debian's liburdfdom-tools; .ci/run does)"
+        common::say_skipped(
+            "check_urdf not found (install Debian's liburdfdom-tools; .ci/run does)",
         );
         return;
     };

@@ -20,3 +20,10 @@ pub fn assert_success(out: &Output) {
         String::from_utf8_lossy(&out.stderr)
     );
 }
+
+/// Says on the test process's own stderr that a check was skipped: libtest captures the
+/// `eprintln!` output of passing tests, so a plain `cargo test` would not show it.
+pub fn say_skipped(message: &str) {
+    use std::io::Write;
+    let _ = writeln!(std::io::stderr(), "SKIPPED: {message}");
+}

@@ -257,7 +257,7 @@ fn plane_point(frame: &FrameRays, c: f64, r: f64, axis: usize, t: f64) -> Option
 #[cfg(test)]
 mod tests {
     use super::super::tests::{assert_adjoint, assert_kernels_agree, on_each_path, small_setup};
-    use super::super::{rays, JosephProjector};
+    use super::super::{forward_key, rays, JosephProjector};
     use super::*;
     use crate::geometry::{BeamKind, ProjectionGeometry, VolumeGrid};
     use crate::robot::trajectory::Trajectory;
@@ -422,15 +422,12 @@ mod tests {
                 "{what}: the forward order is a permutation"
             );
             // The wide lines come last, frame-major; the others by the middle of their reach.
-            let narrow = (projector.grid.size[2] as i32 / 8).max(8);
+            let narrow = projector.narrow_rows();
             let wide = |i: usize| plan.z_extents[i].1 - plan.z_extents[i].0 > narrow;
             let keys: Vec<_> = plan
                 .forward_order
                 .iter()
-                .map(|&i| {
-                    let (z0, z1) = plan.z_extents[i];
-                    (wide(i), if wide(i) { 0 } else { z0 + z1 }, plan.lines[i])
-                })
+                .map(|&i| forward_key(plan.z_extents[i], plan.lines[i], narrow))
                 .collect();
             assert!(
                 keys.windows(2).all(|k| k[0] <= k[1]),

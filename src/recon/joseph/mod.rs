@@ -577,25 +577,25 @@ impl JosephProjector {
         let x_driven = reach.iter().any(|r| r.1);
         let row_bytes = self.padded[0] * self.padded[1] * 4 * (1 + x_driven as usize);
         let band = (BACK_BAND_BYTES / row_bytes).max(1) as i32;
-        let mut back: Vec<usize> = (0..lines.len()).collect();
-        back.sort_by_key(|&i| ((reach[i].0 .0 + reach[i].0 .1) / (2 * band), lines[i]));
-        let lines: Vec<(usize, usize)> = back.iter().map(|&i| lines[i]).collect();
-        let reach: Vec<((i32, i32), bool)> = back.iter().map(|&i| reach[i]).collect();
-        // The forward order: lines that reach at most `narrow` rows by the middle of their
-        // reach, then the wider ones frame by frame (see `LinePlan`).
-        let narrow = (self.grid.size[2] as i32 / 8).max(8);
+        let mut by_band: Vec<((usize, usize), (i32, i32))> =
+            lines.into_iter().zip(reach.iter().map(|r| r.0)).collect();
+        by_band.sort_by_key(|&(line, (z0, z1))| ((z0 + z1) / (2 * band), line));
+        let (lines, z_extents): (Vec<_>, Vec<_>) = by_band.into_iter().unzip();
+        let narrow = self.narrow_rows();
         let mut forward_order: Vec<usize> = (0..lines.len()).collect();
-        forward_order.sort_by_key(|&i| {
-            let (z0, z1) = reach[i].0;
-            let wide = z1 - z0 > narrow;
-            (wide, if wide { 0 } else { z0 + z1 }, lines[i])
-        });
+        forward_order.sort_by_key(|&i| forward_key(z_extents[i], lines[i], narrow));
         LinePlan {
             lines,
-            z_extents: reach.iter().map(|r| r.0).collect(),
+            z_extents,
             forward_order,
             x_driven,
         }
+    }
+
+    /// The most rows along z a line may reach and still take the forward z order (see
+    /// [`LinePlan`]): an eighth of the grid, and at least 8.
+    fn narrow_rows(&self) -> i32 {
+        (self.grid.size[2] as i32 / 8).max(8)
     }
 
     /// The slabs of a back projection on `threads` threads: a partition of the footprint
@@ -793,6 +793,18 @@ impl LinearOperator for JosephProjector {
             }
         });
     }
+}
+
+/// Where a line with footprint rows `(z0, z1)` goes in the forward order (see
+/// [`LinePlan`]): the lines reaching at most `narrow` rows by the middle of their reach,
+/// then the wide ones; frame and line after that.
+fn forward_key(
+    (z0, z1): (i32, i32),
+    line: (usize, usize),
+    narrow: i32,
+) -> (bool, i32, (usize, usize)) {
+    let wide = z1 - z0 > narrow;
+    (wide, if wide { 0 } else { z0 + z1 }, line)
 }
 
 /// Whether all rays of a group share the driving axis.
