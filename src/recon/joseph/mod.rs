@@ -426,13 +426,11 @@ impl JosephProjector {
             .filter(|(kp, _)| (1..=nz).contains(kp))
             .for_each(|(kp, slab)| {
                 let k = kp - 1;
-                for j in 0..ny {
-                    let src = &x[(k * ny + j) * nx..(k * ny + j + 1) * nx];
-                    if transposed {
-                        for (i, &v) in src.iter().enumerate() {
-                            slab[(i + 1) * py + j + 1] = v;
-                        }
-                    } else {
+                let plane = &x[k * ny * nx..(k + 1) * ny * nx];
+                if transposed {
+                    transpose_into(plane, [nx, ny], py, &mut slab[py..]);
+                } else {
+                    for (j, src) in plane.chunks_exact(nx).enumerate() {
                         slab[(j + 1) * px + 1..(j + 1) * px + 1 + nx].copy_from_slice(src);
                     }
                 }
@@ -779,19 +777,52 @@ impl LinearOperator for JosephProjector {
         let [nx, ny, _] = self.grid.size;
         let [px, py, _] = self.padded;
         x.par_chunks_mut(nx * ny).enumerate().for_each(|(k, slab)| {
-            for j in 0..ny {
+            for (j, out) in slab.chunks_exact_mut(nx).enumerate() {
                 let start = ((k + 1) * py + j + 1) * px + 1;
-                let out = &mut slab[j * nx..(j + 1) * nx];
                 out.copy_from_slice(&native[start..start + nx]);
-                // The transposed volume holds voxel (i, j, k) at
-                // ((k + 1) * px + i + 1) * py + j + 1.
-                if !transposed.is_empty() {
-                    for (i, o) in out.iter_mut().enumerate() {
-                        *o += transposed[((k + 1) * px + i + 1) * py + j + 1];
-                    }
-                }
+            }
+            // The transposed volume holds voxel (i, j, k) at
+            // ((k + 1) * px + i + 1) * py + j + 1.
+            if !transposed.is_empty() {
+                let rows = &transposed[((k + 1) * px + 1) * py..((k + 1) * px + 1 + nx) * py];
+                transpose_from(rows, [nx, ny], py, slab);
             }
         });
+    }
+}
+
+/// Voxels along j per tile of the transpositions: a tile's rows along j are one cache
+/// line of floats, and the other side's 16 rows stream along i.
+const TILE: usize = 16;
+
+/// Writes plane `plane` (n_i × n_j floats, i fastest) transposed into `rows`, whose row i
+/// (of stride `stride`) takes the plane's column i from float 1 on. By tiles of [`TILE`]
+/// values of j, so that both sides run along cache lines (element by element, one side
+/// steps a row per value).
+fn transpose_into(plane: &[f32], [ni, nj]: [usize; 2], stride: usize, rows: &mut [f32]) {
+    for j0 in (0..nj).step_by(TILE) {
+        let j1 = (j0 + TILE).min(nj);
+        for i in 0..ni {
+            let row = &mut rows[i * stride + 1 + j0..i * stride + 1 + j1];
+            for (j, o) in (j0..j1).zip(row) {
+                *o = plane[j * ni + i];
+            }
+        }
+    }
+}
+
+/// Adds the transpose of `rows` (row i, of stride `stride`, holds column i of the plane
+/// from float 1 on) into `plane` (n_i × n_j floats, i fastest), by tiles as
+/// [`transpose_into`].
+fn transpose_from(rows: &[f32], [ni, nj]: [usize; 2], stride: usize, plane: &mut [f32]) {
+    for j0 in (0..nj).step_by(TILE) {
+        let j1 = (j0 + TILE).min(nj);
+        for i in 0..ni {
+            let row = &rows[i * stride + 1 + j0..i * stride + 1 + j1];
+            for (j, &v) in (j0..j1).zip(row) {
+                plane[j * ni + i] += v;
+            }
+        }
     }
 }
 

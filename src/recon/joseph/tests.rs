@@ -643,3 +643,30 @@ fn avx2_window_paths_match_scalar_bitwise() {
         }
     }
 }
+
+/// The tiled transpositions between the grid's order and the transposed copy: on a plane
+/// whose sides are not multiples of the tile, every value lands at its transposed place
+/// (row i, float j + 1), nothing else in the rows is written, and adding the transpose
+/// back gives the plane plus itself.
+#[test]
+fn tiled_transpositions_put_every_voxel_in_its_place() {
+    let (ni, nj, stride) = (13usize, 37usize, 40usize);
+    let plane = random_vec(ni * nj, 41);
+    let mut rows = vec![f32::NAN; ni * stride];
+    transpose_into(&plane, [ni, nj], stride, &mut rows);
+    for i in 0..ni {
+        for k in 0..stride {
+            let v = rows[i * stride + k];
+            if (1..=nj).contains(&k) {
+                assert_eq!(v, plane[(k - 1) * ni + i], "row {i}, float {k}");
+            } else {
+                assert!(v.is_nan(), "row {i}, float {k} was written");
+            }
+        }
+    }
+    let mut back = plane.clone();
+    transpose_from(&rows, [ni, nj], stride, &mut back);
+    for (b, p) in back.iter().zip(&plane) {
+        assert_eq!(*b, 2.0 * p);
+    }
+}
