@@ -519,9 +519,10 @@ fn ball_projection_matches_analytic_chords() {
 /// Eight hand-placed rays through a random padded volume, through each path of the AVX2
 /// window kernels: lanes on consecutive voxels, table shapes (one and two gaps), a built
 /// spread, lanes out of order (decreasing, one below both end lanes), a shared voxel,
-/// lanes one row up, and planes that only some lanes visit. With at most two planes per
-/// ray and, but for the shared voxel, at most two weights per voxel, the vector kernels do
-/// the scalar kernels' operations: the results must be bitwise equal.
+/// lanes one row up (and on three or four rows, which fall back), and planes that only
+/// some lanes visit. With at most two planes per ray and, but for the shared voxel, at
+/// most two weights per voxel, the vector kernels do the scalar kernels' operations: the
+/// results must be bitwise equal.
 #[cfg(target_arch = "x86_64")]
 #[test]
 fn avx2_window_paths_match_scalar_bitwise() {
@@ -543,13 +544,20 @@ fn avx2_window_paths_match_scalar_bitwise() {
         ("below the ends", [1, 0, 2, 3, 4, 5, 6, 7], true),
         ("shared voxel", [0, 1, 1, 2, 3, 4, 5, 6], false),
     ];
-    // The last two: an end lane is not the minimum along b (a sheared line's zigzag).
-    let rows: [[i32; LANES]; 5] = [
+    // Rows 3 and 4: an end lane is not the minimum along b (a sheared line's zigzag);
+    // rows 5 to 8: lanes on three and four rows (rising, falling, zigzag), which no
+    // window holds, so that the fallbacks (gathers, ray by ray) meet the scalar kernels
+    // bit for bit too.
+    let rows: [[i32; LANES]; 9] = [
         [0; LANES],
         [0, 0, 0, 0, 1, 1, 1, 1],
         [0, 1, 0, 1, 0, 1, 0, 1],
         [1, 0, 1, 0, 1, 0, 1, 1],
         [1, 1, 0, 0, 0, 1, 1, 1],
+        [0, 0, 1, 1, 1, 2, 2, 2],
+        [2, 2, 2, 1, 1, 0, 0, 0],
+        [0, 1, 2, 0, 1, 2, 0, 1],
+        [0, 0, 1, 1, 2, 2, 3, 3],
     ];
     // (t_lo, t_hi) per lane: all on planes 3 and 4; lanes 0 and 1 a plane earlier; the
     // last lanes a plane later.

@@ -190,6 +190,11 @@ struct Window {
 /// fails the bounds check. `ROW`: the lanes are a stretch of one detector row, whose image
 /// is straight, so an end lane is the minimum along b too; a sheared pixel line zigzags
 /// along b by the rounding of its pixels and takes the minimum of all lanes.
+///
+/// (Windows of four rows, for lanes on three rows, were built and measured: on the full
+/// sphere (B1S) 2–3 % of planes need them, and they took 1.8 % of the back kernel's
+/// instructions there but added 1.2 % on a circle (B1), and 3–7 % to the forward kernel's
+/// from register pressure, with no gain in time; not kept.)
 #[target_feature(enable = "avx2")]
 #[inline]
 fn window<const ORDERED: bool, const ROW: bool>(
