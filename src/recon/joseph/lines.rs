@@ -37,8 +37,8 @@ pub(super) struct PixelLines {
 pub(super) struct Group {
     pub col: [i32; LANES],
     pub row: [i32; LANES],
-    /// Each lane's pixel in the frame's data (row-major).
-    pub index: [usize; LANES],
+    /// The frame's columns, for [`Group::index`].
+    pub cols: usize,
     /// Lanes in use (0..count).
     pub count: usize,
     /// Lanes not in an earlier group of the line (the last group of a line ends at its last
@@ -46,6 +46,15 @@ pub(super) struct Group {
     pub fresh: u32,
     /// The pixels are (col[0] + lane, row[0]): a stretch of one detector row.
     pub plain: bool,
+}
+
+impl Group {
+    /// Lane `lane`'s pixel in the frame's data (row-major). (Computed, not stored: the
+    /// groups are moved through the line loops by value, and a smaller one copies less.)
+    #[inline]
+    pub fn index(&self, lane: usize) -> usize {
+        self.row[lane] as usize * self.cols + self.col[lane] as usize
+    }
 }
 
 impl PixelLines {
@@ -175,7 +184,7 @@ impl PixelLines {
             let mut group = Group {
                 col: [0; LANES],
                 row: [0; LANES],
-                index: [0; LANES],
+                cols: self.cols,
                 count,
                 fresh,
                 plain: self.is_plain(),
@@ -186,7 +195,6 @@ impl PixelLines {
                 let (col, row) = if self.along_columns { (o, i) } else { (i, o) };
                 group.col[lane] = col as i32;
                 group.row[lane] = row as i32;
-                group.index[lane] = row * self.cols + col;
             }
             group
         })
@@ -310,8 +318,8 @@ mod tests {
                                 col < frame.cols && row < frame.rows,
                                 "frame {f}: ({col}, {row})"
                             );
-                            assert_eq!(g.index[lane], row * frame.cols + col);
-                            seen[g.index[lane]] += g.fresh >> lane & 1;
+                            assert_eq!(g.index(lane), row * frame.cols + col);
+                            seen[g.index(lane)] += g.fresh >> lane & 1;
                         }
                         assert!(
                             g.fresh >> g.count == 0,

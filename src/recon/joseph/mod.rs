@@ -482,7 +482,8 @@ impl JosephProjector {
         let frame = &self.frames[f];
         let base = self.offsets[f];
         let write = |group: &Group, values: &[f32]| {
-            for (&index, &value) in group.index[..group.count].iter().zip(values) {
+            for (lane, &value) in values.iter().enumerate().take(group.count) {
+                let index = group.index(lane);
                 // SAFETY: the pixel lies on this line only, which no other task writes (see
                 // `SharedProjections`); `index` is inside the frame.
                 unsafe { *out.0.add(base + index) = value };
@@ -650,7 +651,7 @@ impl JosephProjector {
                 let mut values = [0.0f32; LANES];
                 for (lane, value) in values.iter_mut().enumerate().take(group.count) {
                     if group.fresh >> lane & 1 == 1 {
-                        *value = data[group.index[lane]];
+                        *value = data[group.index(lane)];
                     }
                 }
                 values
