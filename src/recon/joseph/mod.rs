@@ -520,17 +520,24 @@ impl JosephProjector {
             #[cfg(target_arch = "x86_64")]
             if self.simd != SimdPath::Scalar && group.count == LANES && same_axis(&rays) {
                 let l = self.layout(rays[0].axis);
+                // In increasing order along a, as the kernel's windows expect.
+                let mut rays = rays;
+                let planes = self.grid.size[rays[0].axis];
+                let reversed = reversed_if_decreasing(&mut rays, planes);
                 // SAFETY: AVX2 was checked when the path was chosen; every ray's planes
                 // were verified in bounds by the setup; the copies carry WINDOW_SLACK
                 // floats after the grid.
                 let volume = volumes[l.transposed as usize];
-                let values = unsafe {
+                let mut values = unsafe {
                     if group.plain {
                         avx2::forward_rays::<true>(volume, &rays, l.sd, l.sb)
                     } else {
                         avx2::forward_rays::<false>(volume, &rays, l.sd, l.sb)
                     }
                 };
+                if reversed {
+                    values.reverse();
+                }
                 write(&group, &values);
                 tally[Kernel::ForwardAvx2 as usize] += LANES as u64;
                 continue;
@@ -854,13 +861,23 @@ fn same_axis_pair(first: &[Ray; LANES], second: &[Ray; LANES]) -> Option<[Ray; 2
 }
 
 /// Puts the rays (and their values) in order of increasing position along a at the
-/// middle plane, the order the vector back kernels place by `expand` (the rays of a
-/// pixel line keep their order along a on all planes); the sum does not depend on it.
+/// middle plane, the order the AVX2 windows take (lane 0 the minimum) and the vector back
+/// kernels place by `expand` (the rays of a pixel line keep their order along a on all
+/// planes); the sum does not depend on it.
 fn increasing<const N: usize>(rays: &mut [Ray; N], values: &mut [f32; N], planes: usize) {
-    let t = planes.div_ceil(2) as f32;
-    let at = |r: &Ray| r.a0 + t * r.da;
-    if at(&rays[N - 1]) < at(&rays[0]) {
-        rays.reverse();
+    if reversed_if_decreasing(rays, planes) {
         values.reverse();
     }
+}
+
+/// Reverses rays that lie in decreasing order along a at the middle plane (a pixel line
+/// runs one way or the other), and says whether it did.
+fn reversed_if_decreasing<const N: usize>(rays: &mut [Ray; N], planes: usize) -> bool {
+    let t = planes.div_ceil(2) as f32;
+    let at = |r: &Ray| r.a0 + t * r.da;
+    let decreasing = at(&rays[N - 1]) < at(&rays[0]);
+    if decreasing {
+        rays.reverse();
+    }
+    decreasing
 }

@@ -310,7 +310,7 @@ pub(in crate::recon::joseph) unsafe fn back_rays<const ROW: bool>(
     for t in common {
         let (ia, ib, fa, fb) = coords(&l, tf);
         tf = _mm256_add_ps(tf, _mm256_set1_ps(1.0));
-        let Some(win) = window::<true, ROW>(ia, ib, t, sd, sb) else {
+        let Some(win) = window::<ROW>(ia, ib, t, sd, sb) else {
             ray_by_ray(t);
             continue;
         };

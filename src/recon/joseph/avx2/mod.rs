@@ -185,11 +185,12 @@ struct Window {
 /// where they do not fit one (spread over more than 14 voxels along a or 2 rows along b,
 /// or lanes not in order along a). Its start derives from a lane's footprint, which the
 /// ray setup verified in bounds, so the window starts inside the padded grid (at worst on
-/// the last padding voxel of the previous row). `ORDERED`: the lanes are in increasing
-/// order along a (the back kernel's), so lane 0 is the minimum along a; a lane below it
-/// fails the bounds check. `ROW`: the lanes are a stretch of one detector row, whose image
-/// is straight, so an end lane is the minimum along b too; a sheared pixel line zigzags
-/// along b by the rounding of its pixels and takes the minimum of all lanes.
+/// the last padding voxel of the previous row). Both kernels put their lanes in
+/// increasing order along a (see `super::increasing`), so lane 0 is the minimum along a;
+/// a lane below it fails the bounds check. `ROW`: the lanes are a stretch of one detector
+/// row, whose image is straight, so an end lane is the minimum along b too; a sheared
+/// pixel line zigzags along b by the rounding of its pixels and takes the minimum of all
+/// lanes.
 ///
 /// (Windows of four rows, for lanes on three rows, were built and measured: on the full
 /// sphere (B1S) 2–3 % of planes need them, and they took 1.8 % of the back kernel's
@@ -197,16 +198,15 @@ struct Window {
 /// from register pressure, with no gain in time; not kept.)
 #[target_feature(enable = "avx2")]
 #[inline]
-fn window<const ORDERED: bool, const ROW: bool>(
+fn window<const ROW: bool>(
     ia: __m256i,
     ib: __m256i,
     t: i32,
     sd: usize,
     sb: usize,
 ) -> Option<Window> {
-    // Along a the lanes are in order (a pixel line's image runs along a), so an end lane
-    // is the minimum (verified below). Both minima stay in vector registers, broadcast
-    // (no round trip through scalars).
+    // Along b an end lane of a detector row is the minimum (verified below). The minima
+    // stay in vector registers, broadcast (no round trip through scalars).
     let end_min = |v: __m256i| {
         let m = _mm256_min_epi32(v, _mm256_permutevar8x32_epi32(v, _mm256_set1_epi32(7)));
         _mm256_broadcastd_epi32(_mm256_castsi256_si128(m))
@@ -216,11 +216,7 @@ fn window<const ORDERED: bool, const ROW: bool>(
         let m = _mm256_min_epi32(m, _mm256_shuffle_epi32::<0xB1>(m));
         _mm256_min_epi32(m, _mm256_permute2x128_si256::<0x01>(m, m))
     };
-    let a_min = if ORDERED {
-        _mm256_broadcastd_epi32(_mm256_castsi256_si128(ia))
-    } else {
-        end_min(ia)
-    };
+    let a_min = _mm256_broadcastd_epi32(_mm256_castsi256_si128(ia));
     let b_min = if ROW { end_min(ib) } else { all_min(ib) };
     let rel = _mm256_sub_epi32(_mm256_sub_epi32(ia, a_min), _mm256_set1_epi32(-1));
     let drow = _mm256_sub_epi32(ib, b_min);
@@ -286,7 +282,9 @@ fn window_sample(
 /// Line integrals of eight rays that share a driving axis. On each plane that every ray
 /// visits and whose footprints fit a [`Window`], the rows are read as 16-float windows
 /// and the samples picked by permutes (one per sample where the footprints fit 8 floats
-/// per row, as for pixels about a voxel apart); other planes use masked gathers.
+/// per row, as for pixels about a voxel apart); other planes use masked gathers. The rays
+/// should be in increasing order along a (see `super::increasing`): a window takes lane 0
+/// as the lanes' minimum, and planes where it is not fall back to gathers.
 ///
 /// # Safety
 /// The CPU must support AVX2; every ray's planes must have their footprint inside
@@ -344,7 +342,7 @@ pub(super) unsafe fn forward_rays<const ROW: bool>(
     for t in common {
         let (ia, ib, fa, fb) = coords(&l, tf);
         tf = _mm256_add_ps(tf, _mm256_set1_ps(1.0));
-        let sample = match window::<false, ROW>(ia, ib, t, sd, sb) {
+        let sample = match window::<ROW>(ia, ib, t, sd, sb) {
             Some(w) => windowed(&w, fa, fb),
             None => gathered(t),
         };
