@@ -431,6 +431,84 @@ fn slabs_partition_every_ray_exactly() {
     }
 }
 
+/// The AVX2 slab clipping of eight rays gives the scalar clipping's planes in every lane,
+/// on the rays of random views (groups of eight pixels along a row, of one driving axis
+/// other than z) and on every slab of partitions for 2, 3 and 8 threads and of random
+/// ranges of rows; and it settles by itself on nearly every group it is given.
+#[cfg(target_arch = "x86_64")]
+#[test]
+fn avx2_slab_clipping_is_the_scalar_clipping() {
+    if !SimdPath::Avx2.is_available() {
+        say_skipped(format_args!(
+            "the AVX2 slab clipping, which this CPU cannot run (it has: {})",
+            cpu_features().join(" ")
+        ));
+        return;
+    }
+    let grid = VolumeGrid::centred([26, 22, 31], 0.5, [0.3, -0.2, 0.1]).unwrap();
+    let projector = JosephProjector::new(&random_geometries(5, 30), grid).unwrap();
+    let mut rng = rand::rngs::StdRng::seed_from_u64(43);
+    let mut slabs: Vec<(i32, i32)> = [2, 3, 8].iter().flat_map(|&t| projector.slabs(t)).collect();
+    let rows = grid.size[2] as i32 + 1;
+    slabs.extend((0..20).map(|_| {
+        let k0 = rng.random_range(0..rows);
+        (k0, rng.random_range(k0 + 1..=rows))
+    }));
+    let (mut groups, mut settled, mut cut) = (0, 0, 0);
+    for frame in &projector.frames {
+        for row in 0..frame.rows as i32 {
+            for col0 in (0..frame.cols as i32 - LANES as i32).step_by(3) {
+                let rays: [Ray; LANES] = std::array::from_fn(|lane| {
+                    rays::ray(frame, grid.size, grid.voxel_mm, col0 + lane as i32, row)
+                });
+                if rays[0].axis == 2 || !same_axis(&rays) {
+                    continue;
+                }
+                for &(k0, k1) in &slabs {
+                    let mut scalar = rays;
+                    for ray in &mut scalar {
+                        rays::clip_to_slab(ray, k0, k1);
+                    }
+                    let mut vector = rays;
+                    groups += 1;
+                    // SAFETY: AVX2 was checked above.
+                    if !unsafe { avx2::clip_lanes(&mut vector, k0, k1) } {
+                        assert!(
+                            vector
+                                .iter()
+                                .zip(&rays)
+                                .all(|(v, r)| (v.t_lo, v.t_hi) == (r.t_lo, r.t_hi)),
+                            "an unsettled group was changed"
+                        );
+                        continue;
+                    }
+                    settled += 1;
+                    for (lane, (v, s)) in vector.iter().zip(&scalar).enumerate() {
+                        assert_eq!(
+                            (v.t_lo, v.t_hi),
+                            (s.t_lo, s.t_hi),
+                            "frame row {row}, col {}, slab {k0}..{k1}: planes of {:?}",
+                            col0 + lane as i32,
+                            rays[lane]
+                        );
+                    }
+                    cut += scalar
+                        .iter()
+                        .zip(&rays)
+                        .filter(|(s, r)| s.t_lo <= s.t_hi && (s.t_lo, s.t_hi) != (r.t_lo, r.t_hi))
+                        .count();
+                }
+            }
+        }
+    }
+    assert!(groups > 1000, "{groups} groups");
+    assert!(
+        settled * 100 >= groups * 99,
+        "{settled} of {groups} groups settled"
+    );
+    assert!(cut > 1000, "only {cut} rays were cut by a slab");
+}
+
 #[test]
 fn simd_paths_are_named_and_refused_where_missing() {
     assert_eq!(SimdPath::from_name("AVX2").unwrap(), SimdPath::Avx2);

@@ -14,9 +14,11 @@
 //!   window is added to memory once; other planes go ray by ray.
 
 mod back;
+mod clip;
 mod setup;
 
 pub(super) use back::back_rays;
+pub(super) use clip::clip_lanes;
 pub(super) use setup::rays;
 
 use super::{Ray, LANES};
