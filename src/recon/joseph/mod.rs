@@ -666,11 +666,7 @@ impl JosephProjector {
             let clipped = |group: &Group, tally: &mut [u64]| {
                 let mut rays = self.group_rays(frame, group, tally);
                 #[cfg(target_arch = "x86_64")]
-                if self.simd != SimdPath::Scalar
-                    && group.count == LANES
-                    && rays[0].axis != 2
-                    && same_axis(&rays)
-                {
+                if self.simd != SimdPath::Scalar && group.count == LANES && same_axis(&rays) {
                     // SAFETY: AVX2 was checked when the path was chosen (the AVX-512 path's
                     // features include it).
                     if unsafe { avx2::clip_lanes(&mut rays, k0, k1) } {

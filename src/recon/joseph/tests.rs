@@ -432,8 +432,8 @@ fn slabs_partition_every_ray_exactly() {
 }
 
 /// The AVX2 slab clipping of eight rays gives the scalar clipping's planes in every lane,
-/// on the rays of random views (groups of eight pixels along a row, of one driving axis
-/// other than z) and on every slab of partitions for 2, 3 and 8 threads and of random
+/// on the rays of random views (groups of eight pixels along a row, of one driving axis)
+/// and on every slab of partitions for 2, 3 and 8 threads and of random
 /// ranges of rows; and it settles by itself on nearly every group it is given.
 #[cfg(target_arch = "x86_64")]
 #[test]
@@ -454,16 +454,17 @@ fn avx2_slab_clipping_is_the_scalar_clipping() {
         let k0 = rng.random_range(0..rows);
         (k0, rng.random_range(k0 + 1..=rows))
     }));
-    let (mut groups, mut settled, mut cut) = (0, 0, 0);
+    let (mut groups, mut settled, mut cut, mut z_driven) = (0, 0, 0, 0);
     for frame in &projector.frames {
         for row in 0..frame.rows as i32 {
             for col0 in (0..frame.cols as i32 - LANES as i32).step_by(3) {
                 let rays: [Ray; LANES] = std::array::from_fn(|lane| {
                     rays::ray(frame, grid.size, grid.voxel_mm, col0 + lane as i32, row)
                 });
-                if rays[0].axis == 2 || !same_axis(&rays) {
+                if !same_axis(&rays) {
                     continue;
                 }
+                z_driven += (rays[0].axis == 2) as usize;
                 for &(k0, k1) in &slabs {
                     let mut scalar = rays;
                     for ray in &mut scalar {
@@ -507,6 +508,7 @@ fn avx2_slab_clipping_is_the_scalar_clipping() {
         "{settled} of {groups} groups settled"
     );
     assert!(cut > 1000, "only {cut} rays were cut by a slab");
+    assert!(z_driven > 20, "only {z_driven} z-driven groups");
 }
 
 #[test]

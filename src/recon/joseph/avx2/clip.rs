@@ -1,6 +1,7 @@
-//! Slab clipping of eight x- or y-driven rays at once: the planes of each ray whose
-//! footprint row along z (axis b) lies in a slab's rows, exactly as
-//! [`super::super::rays::clip_to_slab`] finds them ray by ray.
+//! Slab clipping of eight rays of one driving axis at once: the planes of each ray whose
+//! footprint row along z (axis b of x- and y-driven rays, the planes of z-driven ones)
+//! lies in a slab's rows, exactly as [`super::super::rays::clip_to_slab`] finds them ray
+//! by ray.
 
 use super::super::{Ray, LANES};
 use std::arch::x86_64::*;
@@ -10,13 +11,14 @@ use std::arch::x86_64::*;
 /// along a row).
 const SEARCH_STEPS: usize = 4;
 
-/// Narrows eight rays of one driving axis (x or y: b is z) to the planes whose footprint
-/// row along z is in `k0..k1`, with the scalar clipping's result in every lane: rays
+/// Narrows eight rays of one driving axis to the planes whose footprint row along z is in
+/// `k0..k1`, with the scalar clipping's result in every lane: rays
 /// outside the slab become `(1, 0)`, rays inside it or empty are kept. Returns `false`,
 /// having changed nothing, where some lane's search from its estimate did not settle
 /// within a few planes (the caller then clips ray by ray).
 ///
-/// The row of plane t is `(b0 + t · db) as i32` as the kernels compute it; it is
+/// Where x or y drives, the row of plane t is `(b0 + t · db) as i32` as the kernels
+/// compute it; it is
 /// monotone in t, so the planes in the slab are one interval, whose ends are the first
 /// plane where the row reaches the slab and the first where it leaves it.
 #[target_feature(enable = "avx2")]
@@ -31,8 +33,13 @@ pub(in crate::recon::joseph) fn clip_lanes(rays: &mut [Ray; LANES], k0: i32, k1:
         // SAFETY: an unaligned load from a local array of eight i32.
         unsafe { _mm256_loadu_si256(v.as_ptr() as *const __m256i) }
     };
-    let (b0, db) = (lanes_f(|r| r.b0), lanes_f(|r| r.db));
     let (lo, hi) = (lanes_i(|r| r.t_lo), lanes_i(|r| r.t_hi));
+    if rays[0].axis == 2 {
+        // z drives: the rows are the planes.
+        clip_planes(rays, lo, hi, k0, k1);
+        return true;
+    }
+    let (b0, db) = (lanes_f(|r| r.b0), lanes_f(|r| r.db));
     let row = |t: __m256i| {
         _mm256_cvttps_epi32(_mm256_add_ps(b0, _mm256_mul_ps(_mm256_cvtepi32_ps(t), db)))
     };
@@ -101,6 +108,31 @@ pub(in crate::recon::joseph) fn clip_lanes(rays: &mut [Ray; LANES], k0: i32, k1:
     }
     t_lo = _mm256_blendv_epi8(t_lo, _mm256_set1_epi32(1), outside);
     t_hi = _mm256_blendv_epi8(t_hi, _mm256_setzero_si256(), outside);
+    store(rays, t_lo, t_hi);
+    true
+}
+
+/// The clipping of z-driven rays (planes `lo..=hi`, rows along z the planes themselves)
+/// to `k0..k1`: the planes in the slab, and `(1, 0)` for rays outside it (empty ones
+/// kept), as the scalar clipping.
+#[target_feature(enable = "avx2")]
+fn clip_planes(rays: &mut [Ray; LANES], lo: __m256i, hi: __m256i, k0: i32, k1: i32) {
+    let (kv0, kv1) = (_mm256_set1_epi32(k0), _mm256_set1_epi32(k1));
+    let empty = _mm256_cmpgt_epi32(lo, hi);
+    let t_lo = _mm256_max_epi32(lo, kv0);
+    let t_hi = _mm256_min_epi32(hi, _mm256_sub_epi32(kv1, _mm256_set1_epi32(1)));
+    // Non-empty rays clamped to nothing lie outside the slab.
+    let outside = _mm256_andnot_si256(empty, _mm256_cmpgt_epi32(t_lo, t_hi));
+    let keep = |clamped: __m256i, original: __m256i, emptied: i32| {
+        let v = _mm256_blendv_epi8(clamped, original, empty);
+        _mm256_blendv_epi8(v, _mm256_set1_epi32(emptied), outside)
+    };
+    store(rays, keep(t_lo, lo, 1), keep(t_hi, hi, 0));
+}
+
+/// Writes the lanes' plane ranges back into the rays.
+#[target_feature(enable = "avx2")]
+fn store(rays: &mut [Ray; LANES], t_lo: __m256i, t_hi: __m256i) {
     let (mut out_lo, mut out_hi) = ([0i32; LANES], [0i32; LANES]);
     // SAFETY: unaligned stores into local arrays of eight i32.
     unsafe {
@@ -110,7 +142,6 @@ pub(in crate::recon::joseph) fn clip_lanes(rays: &mut [Ray; LANES], k0: i32, k1:
     for ((ray, &l), &h) in rays.iter_mut().zip(&out_lo).zip(&out_hi) {
         (ray.t_lo, ray.t_hi) = (l, h);
     }
-    true
 }
 
 /// All bits set.
