@@ -141,6 +141,11 @@ struct Ray {
 /// the last-level cache of a workstation.
 const BACK_BAND_BYTES: usize = 4 << 20;
 
+/// Rows of the seams between the thick slabs of a back projection (see
+/// `JosephProjector::slabs`): a slab writes at most one row (and a float) beyond its own
+/// on either side, so slabs three rows apart never touch.
+const SEAM_ROWS: usize = 3;
+
 /// Rays per group of the setup and of the AVX2 kernels.
 const LANES: usize = 8;
 
@@ -605,24 +610,40 @@ impl JosephProjector {
     }
 
     /// The slabs of a back projection on `threads` threads: a partition of the footprint
-    /// rows along z (0 ..= n_z) into ranges at least three rows thick, two per thread (one
-    /// per thread and phase; more would set up rays crossing them more often); one slab
+    /// rows along z (0 ..= n_z), in order, of one thick slab per thread with a seam of
+    /// [`SEAM_ROWS`] rows between each two. The thick slabs run first, side by side
+    /// (seams keep their writes apart), then the seams: a ray crossing the whole volume is
+    /// set up once per slab, 2T − 1 times on T threads, and most rays of a circle stay in
+    /// one thick slab. Fewer thick slabs where they would be thinner than a seam; one slab
     /// where the planes are too small for the window stores' reach (under 64 floats) or
-    /// there is one thread. (Slabs cut to hold equal numbers of ray planes were measured:
-    /// 2 % faster on a full sphere, whose outer slabs hold fewer, but 3 % slower on a
-    /// circle, whose outer slabs cost more per plane.)
+    /// there is one thread.
+    ///
+    /// (Two slabs of equal thickness per thread, which a ray crossing them all is set up in
+    /// 2T times, took 4 % more instructions on the z-driven views of B1S at two threads;
+    /// in time the seams gained under 1 %, the idle thread of the seam phase taking back
+    /// part of it. Slabs cut to hold equal
+    /// numbers of ray planes were 2 % faster on a full sphere, whose outer slabs hold
+    /// fewer, but 3 % slower on a circle, whose outer slabs cost more per plane.)
     fn slabs(&self, threads: usize) -> Vec<(i32, i32)> {
         let total = self.grid.size[2] + 1;
-        let count = if threads <= 1 || self.padded[0] * self.padded[1] < 64 {
+        let thick = if threads <= 1 || self.padded[0] * self.padded[1] < 64 {
             1
         } else {
-            (2 * threads).min(total / 3).max(1)
+            // t thick slabs of at least SEAM_ROWS rows and t - 1 seams.
+            threads.min((total + SEAM_ROWS) / (2 * SEAM_ROWS)).max(1)
         };
-        (0..count)
-            .map(|s| ((s * total / count) as i32, ((s + 1) * total / count) as i32))
-            .collect()
+        let rows = total - SEAM_ROWS * (thick - 1);
+        let mut slabs = Vec::with_capacity(2 * thick - 1);
+        for s in 0..thick {
+            let start = s * SEAM_ROWS + s * rows / thick;
+            let end = s * SEAM_ROWS + (s + 1) * rows / thick;
+            slabs.push((start as i32, end as i32));
+            if s + 1 < thick {
+                slabs.push((end as i32, (end + SEAM_ROWS) as i32));
+            }
+        }
+        slabs
     }
-
     /// Adds the planes of the rays of `proj` whose footprint rows along z lie in
     /// `k0..k1` into the shared volumes.
     ///
