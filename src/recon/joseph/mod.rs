@@ -29,10 +29,10 @@
 //! - back projection writes into one shared padded volume (two layouts), cut into slabs
 //!   along z, the slowest axis of both layouts: each task owns one slab and adds the
 //!   planes of every ray whose footprint lies in it, band of rows by band and in a band
-//!   frame by frame (see [`LinePlan`]). Slabs at least three planes thick, run in two
-//!   phases (even, then odd), never write the same memory at once, so the memory does not
-//!   grow with the thread count and the result depends on it only through the slab
-//!   boundaries.
+//!   frame by frame (see [`LinePlan`]). One thick slab per thread runs first, then the
+//!   three-row seams between them (see `slabs`): no two tasks write the same memory at
+//!   once, so the memory does not grow with the thread count and the result depends on
+//!   it only through the slab boundaries.
 //!
 //! The kernel path is the best the CPU runs, or the one `ROBCT_SIMD` (`scalar`, `avx2`,
 //! `avx512`) forces; [`JosephProjector::kernel_counts`] says which kernels ran.
