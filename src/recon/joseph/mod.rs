@@ -621,9 +621,9 @@ impl JosephProjector {
     /// (Two slabs of equal thickness per thread, which a ray crossing them all is set up in
     /// 2T times, took 4 % more instructions on the z-driven views of B1S at two threads;
     /// in time the seams gained under 1 %, the idle thread of the seam phase taking back
-    /// part of it. Slabs cut to hold equal
-    /// numbers of ray planes were 2 % faster on a full sphere, whose outer slabs hold
-    /// fewer, but 3 % slower on a circle, whose outer slabs cost more per plane.)
+    /// part of it. Slabs cut to hold equal numbers of ray planes were 2 % faster on a
+    /// full sphere, whose outer slabs hold fewer, but 3 % slower on a circle, whose outer
+    /// slabs cost more per plane.)
     fn slabs(&self, threads: usize) -> Vec<(i32, i32)> {
         let total = self.grid.size[2] + 1;
         let thick = if threads <= 1 || self.padded[0] * self.padded[1] < 64 {
@@ -644,6 +644,7 @@ impl JosephProjector {
         }
         slabs
     }
+
     /// Adds the planes of the rays of `proj` whose footprint rows along z lie in
     /// `k0..k1` into the shared volumes.
     ///

@@ -433,8 +433,8 @@ fn slabs_partition_every_ray_exactly() {
 
 /// The AVX2 slab clipping of eight rays gives the scalar clipping's planes in every lane,
 /// on the rays of random views (groups of eight pixels along a row, of one driving axis)
-/// and on every slab of partitions for 2, 3 and 8 threads and of random
-/// ranges of rows; and it settles by itself on nearly every group it is given.
+/// and on every slab of the partitions for 2, 3 and 8 threads and of random ranges of
+/// rows; and it settles by itself on nearly every group it is given.
 #[cfg(target_arch = "x86_64")]
 #[test]
 fn avx2_slab_clipping_is_the_scalar_clipping() {

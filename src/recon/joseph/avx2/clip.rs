@@ -12,15 +12,15 @@ use std::arch::x86_64::*;
 const SEARCH_STEPS: usize = 4;
 
 /// Narrows eight rays of one driving axis to the planes whose footprint row along z is in
-/// `k0..k1`, with the scalar clipping's result in every lane: rays
-/// outside the slab become `(1, 0)`, rays inside it or empty are kept. Returns `false`,
-/// having changed nothing, where some lane's search from its estimate did not settle
-/// within a few planes (the caller then clips ray by ray).
+/// `k0..k1`, with the scalar clipping's result in every lane: rays outside the slab
+/// become `(1, 0)`, rays inside it or empty are kept. Returns `false`, having changed
+/// nothing, where some lane's search from its estimate did not settle within a few
+/// planes (the caller then clips ray by ray).
 ///
 /// Where x or y drives, the row of plane t is `(b0 + t · db) as i32` as the kernels
-/// compute it; it is
-/// monotone in t, so the planes in the slab are one interval, whose ends are the first
-/// plane where the row reaches the slab and the first where it leaves it.
+/// compute it; it is monotone in t, so the planes in the slab are one interval, whose
+/// ends are the first plane where the row reaches the slab and the first where it
+/// leaves it.
 #[target_feature(enable = "avx2")]
 pub(in crate::recon::joseph) fn clip_lanes(rays: &mut [Ray; LANES], k0: i32, k1: i32) -> bool {
     let lanes_f = |f: fn(&Ray) -> f32| {
