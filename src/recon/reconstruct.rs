@@ -417,10 +417,11 @@ fn tv_solve(
 
 /// Bytes a reconstruction holds at its peak, whatever the thread count and trajectory:
 /// the solver's `v` volume-sized vectors, the projector's scratch
-/// ([`JosephProjector::scratch_bytes`]: two padded volumes and the plan of its
+/// ([`JosephProjector::scratch_bytes`]: two padded volumes, six padded planes of each
+/// for a split seam, and the plan of its
 /// `plan_lines` pixel lines, at most rows plus columns per frame), and `k` projection-sized vectors (the data plus
 /// the solver's own, and with `weighted` the weights and their square roots):
-/// `4 · (v n_x n_y n_z + 2 (n_x + 2)(n_y + 2)(n_z + 2) + k · pixels) + 32 · plan_lines` bytes,
+/// `4 · (v n_x n_y n_z + 2 (n_x + 2)(n_y + 2)(n_z + 8) + k · pixels) + 32 · plan_lines` bytes,
 /// (v, k) = (3, 3) for CG (x, s, p; the data, r, q), (5, 3) with the gradient term γ
 /// (`gradient_term`: DᵀDp and DᵀDx besides), (3, 4) projected gradient (x, d, trial; the
 /// data, r, q, scratch), (14, 4) TV (x, AᵀWb, AᵀWAx, rhs, r, p, AᵀWAp; z and u of three

@@ -334,9 +334,9 @@ pub(super) unsafe fn back_rays(
         // end at most 32 floats past it; row b + 2 is touched only where some active
         // lane's footprint lies in it; this thread owns the volume.
         let add_row = |k: usize, (lo, hi): (__m512, __m512)| unsafe {
-            let at = p.add(win.start + k * sb);
+            let at = p.wrapping_add(win.start + k * sb);
             _mm512_storeu_ps(at, _mm512_add_ps(_mm512_loadu_ps(at), lo));
-            let at = at.add(16);
+            let at = at.wrapping_add(16);
             _mm512_storeu_ps(at, _mm512_add_ps(_mm512_loadu_ps(at), hi));
         };
         let [w00, w10, w01, w11] = w;

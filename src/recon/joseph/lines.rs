@@ -386,7 +386,7 @@ mod tests {
     #[test]
     fn sheared_lines_keep_the_projector_exact_on_every_path() {
         // The adjoint identity (each pixel added once, the overlapping last groups
-        // included) and every path against the scalar kernels, on 1 and 3 threads.
+        // included) and every path against the scalar kernels, on 1, 2 and 3 threads.
         for beam in [BeamKind::Cone, BeamKind::Parallel] {
             let projector = sphere_projector(beam);
             for (path, fast) in on_each_path(&projector, "full sphere") {

@@ -30,9 +30,10 @@
 //!   along z, the slowest axis of both layouts: each task owns one slab and adds the
 //!   planes of every ray whose footprint lies in it, band of rows by band and in a band
 //!   frame by frame (see [`LinePlan`]). One thick slab per thread runs first, then the
-//!   three-row seams between them (see `slabs`): no two tasks write the same memory at
-//!   once, so the memory does not grow with the thread count and the result depends on
-//!   it only through the slab boundaries.
+//!   three-row seams between them (see `slabs`), one of them split in two where a thread
+//!   would idle, half written through a halo of its planes (see `Halo`): no two tasks
+//!   write the same memory at once, so the memory does not grow with the thread count and
+//!   the result depends on it only through the slab boundaries and that split.
 //!
 //! The kernel path is the best the CPU runs, or the one `ROBCT_SIMD` (`scalar`, `avx2`,
 //! `avx512`) forces; [`JosephProjector::kernel_counts`] says which kernels ran.
@@ -207,6 +208,53 @@ struct SharedVolumes {
 // `JosephProjector::adjoint`), and the buffers outlive them.
 unsafe impl Sync for SharedVolumes {}
 
+/// A copy of the planes that half of a split seam writes (see `JosephProjector::adjoint`),
+/// of each padded volume the plan uses: planes `first ..= first + planes - 1` (the seam's
+/// rows with one on either side, which its window stores may reach), and the slack after
+/// them. Its size does not depend on the thread count: one seam at most is split.
+struct Halo {
+    /// Floats before the first plane in a padded volume.
+    offset: usize,
+    native: Vec<f32>,
+    transposed: Vec<f32>,
+}
+
+impl Halo {
+    /// The halo of seam `(k0, k1)` (k0 >= 1: seams lie between thick slabs).
+    fn new((k0, k1): (i32, i32), padded: [usize; 3], x_driven: bool) -> Self {
+        let plane = padded[0] * padded[1];
+        let planes = (k1 - k0) as usize + 3;
+        let len = planes * plane + WINDOW_SLACK;
+        Halo {
+            offset: (k0 as usize - 1) * plane,
+            native: vec![0.0; len],
+            transposed: if x_driven { vec![0.0; len] } else { Vec::new() },
+        }
+    }
+
+    /// Pointers at which the halo's floats sit where the padded volumes' do: the base
+    /// shifted back by `offset`, by wrapping arithmetic (the back kernels offset it the
+    /// same way, and write only the halo's planes).
+    fn volumes(&mut self) -> SharedVolumes {
+        SharedVolumes {
+            native: self.native.as_mut_ptr().wrapping_sub(self.offset),
+            transposed: self.transposed.as_mut_ptr().wrapping_sub(self.offset),
+        }
+    }
+
+    /// Adds the halo into the padded volumes.
+    fn add_into(self, native: &mut [f32], transposed: &mut [f32]) {
+        for (volume, halo) in [(native, &self.native), (transposed, &self.transposed)] {
+            if halo.is_empty() {
+                continue;
+            }
+            for (v, &h) in volume[self.offset..].iter_mut().zip(halo) {
+                *v += h;
+            }
+        }
+    }
+}
+
 impl JosephProjector {
     /// A projector for `geometries` (one per frame, in projection-data order) on `grid`.
     ///
@@ -340,14 +388,17 @@ impl JosephProjector {
     }
 
     /// Bytes of scratch memory a projection holds besides its input and output: two
-    /// padded volumes (the two layouts), whatever the thread count, plus the plan of its
+    /// padded volumes (the two layouts) and the halo of a split seam (`SEAM_ROWS` + 3
+    /// padded planes of each), whatever the thread count, plus the plan of its
     /// `plan_lines` pixel lines (at most a frame's rows plus columns per frame).
     pub fn scratch_bytes(grid: &VolumeGrid, plan_lines: usize) -> u128 {
-        let padded: u128 = grid.size.iter().map(|&n| n as u128 + 2).product::<u128>();
+        let plane = (grid.size[0] as u128 + 2) * (grid.size[1] as u128 + 2);
+        let padded = plane * (grid.size[2] as u128 + 2);
+        let halo = (SEAM_ROWS as u128 + 3) * plane;
         let plan_line = std::mem::size_of::<(usize, usize)>()
             + std::mem::size_of::<(i32, i32)>()
             + std::mem::size_of::<usize>();
-        2 * (padded + WINDOW_SLACK as u128) * 4 + plan_lines as u128 * plan_line as u128
+        2 * (padded + halo + 2 * WINDOW_SLACK as u128) * 4 + plan_lines as u128 * plan_line as u128
     }
 
     /// The most pixel lines `frames` frames of `cols` × `rows` pixels can have (a frame has
@@ -657,6 +708,7 @@ impl JosephProjector {
         proj: &[f32],
         plan: &LinePlan,
         (k0, k1): (i32, i32),
+        (part, parts): (usize, usize),
         volumes: &SharedVolumes,
         tally: &mut [u64],
     ) {
@@ -669,7 +721,13 @@ impl JosephProjector {
             };
             (p, l.sd, l.sb)
         };
-        for (&(f, line), &(z0, z1)) in plan.lines.iter().zip(&plan.z_extents) {
+        let mine = plan
+            .lines
+            .iter()
+            .zip(&plan.z_extents)
+            .skip(part)
+            .step_by(parts);
+        for (&(f, line), &(z0, z1)) in mine {
             if z1 < k0 || z0 >= k1 {
                 continue;
             }
@@ -799,18 +857,42 @@ impl LinearOperator for JosephProjector {
             native: native.as_mut_ptr(),
             transposed: transposed.as_mut_ptr(),
         };
-        let slabs = self.slabs(rayon::current_num_threads());
+        let threads = rayon::current_num_threads();
+        let slabs = self.slabs(threads);
         // Slab s writes rows k0 - 1 (its last float) to k1 + 1 at most; slabs of one
-        // phase are two apart, with a slab of at least three rows between them.
-        for phase in 0..2 {
-            slabs.par_iter().skip(phase).step_by(2).for_each(|&slab| {
-                let mut tally = [0u64; Kernel::COUNT];
-                // SAFETY: the volumes are this projector's padded volumes, the transposed
-                // one allocated where the plan needs it; tasks of one phase write rows at
-                // least one apart (see above).
-                unsafe { self.back_slab(y, plan, slab, &volumes, &mut tally) };
-                self.tally.add(&tally);
-            });
+        // phase are two apart, with a slab of at least three rows between them. The thick
+        // slabs run first, then the seams; where that leaves a thread idle (fewer seams
+        // than threads), the first seam is split by lines in two tasks, the second writing
+        // into a halo copy of the planes it reaches, which is added in after them.
+        let seams: Vec<(i32, i32)> = slabs.iter().skip(1).step_by(2).copied().collect();
+        let mut halo = (!seams.is_empty() && seams.len() < threads)
+            .then(|| Halo::new(seams[0], self.padded, plan.x_driven));
+        let halo_volumes = halo.as_mut().map(|h| h.volumes());
+        let run = |&(slab, part, volumes): &((i32, i32), (usize, usize), &SharedVolumes)| {
+            let mut tally = [0u64; Kernel::COUNT];
+            // SAFETY: the volumes are this projector's padded volumes (the transposed one
+            // allocated where the plan needs it), or a halo holding every plane the seam
+            // writes; tasks of one phase write rows at least one apart, or different
+            // buffers (see above).
+            unsafe { self.back_slab(y, plan, slab, part, volumes, &mut tally) };
+            self.tally.add(&tally);
+        };
+        let thick: Vec<_> = slabs
+            .iter()
+            .step_by(2)
+            .map(|&slab| (slab, (0, 1), &volumes))
+            .collect();
+        thick.par_iter().for_each(run);
+        let mut seam_tasks: Vec<_> = seams.iter().map(|&s| (s, (0, 1), &volumes)).collect();
+        if let Some(halo_volumes) = &halo_volumes {
+            seam_tasks[0].1 = (0, 2);
+            seam_tasks.push((seams[0], (1, 2), halo_volumes));
+        }
+        seam_tasks.par_iter().for_each(run);
+        drop(seam_tasks);
+        drop(thick);
+        if let Some(halo) = halo {
+            halo.add_into(&mut native, &mut transposed);
         }
         let [nx, ny, _] = self.grid.size;
         let [px, py, _] = self.padded;

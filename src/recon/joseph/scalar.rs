@@ -77,11 +77,12 @@ pub(super) unsafe fn scatter_plane(p: *mut f32, ray: &Ray, r: f32, t: i32, sd: u
     let rb0 = r - rb1;
     let w10 = rb0 * fa;
     let w11 = rb1 * fa;
-    // SAFETY: the caller guarantees the footprint is in bounds.
+    // SAFETY: the caller guarantees the footprint is in bounds. (Wrapping offsets: `p` may
+    // be a halo buffer's base shifted back to the volume's origin, see `Halo`.)
     unsafe {
-        *p.add(base) += rb0 - w10;
-        *p.add(base + 1) += w10;
-        *p.add(base + sb) += rb1 - w11;
-        *p.add(base + 1 + sb) += w11;
+        *p.wrapping_add(base) += rb0 - w10;
+        *p.wrapping_add(base + 1) += w10;
+        *p.wrapping_add(base + sb) += rb1 - w11;
+        *p.wrapping_add(base + 1 + sb) += w11;
     }
 }

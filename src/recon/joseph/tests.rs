@@ -304,7 +304,8 @@ fn vector_ray_setup_is_bitwise_scalar() {
 }
 
 /// Forward and back projection of every kernel path this CPU runs against the scalar
-/// kernels, on one thread and on several (other slab partitions).
+/// kernels, on one thread and on two and three (other slab partitions, each with a seam
+/// split in two halves, one of them written through a halo).
 pub(super) fn assert_kernels_agree(
     geometries: &[ProjectionGeometry],
     grid: VolumeGrid,
@@ -324,7 +325,7 @@ pub(super) fn assert_kernels_agree(
     one_thread.install(|| scalar.adjoint(&y, &mut back_plain));
     assert!(plain.iter().filter(|&&v| v > 0.0).count() > plain.len() / 10);
     let close = |f: f32, p: f32| (f - p).abs() <= 1e-5 * p.abs().max(1.0);
-    let pools = [1, 3].map(|n| {
+    let pools = [1, 2, 3].map(|n| {
         rayon::ThreadPoolBuilder::new()
             .num_threads(n)
             .build()

@@ -328,12 +328,12 @@ pub(in crate::recon::joseph) unsafe fn back_rays<const ROW: bool>(
             // Position i + 1 gets wa[i] + wb[i - 1] (wa[0] + 0 at position 1), position 9
             // gets 0 + wb[7]: the sums the spread windows hold there.
             add_rows(&win, weights, |k, wa, wb| unsafe {
-                let at = p.add(win.start + 1 + k * sb);
+                let at = p.wrapping_add(win.start + 1 + k * sb);
                 let wb_on = _mm256_permutevar8x32_ps(wb, back_one);
                 let v = _mm256_add_ps(wa, _mm256_and_ps(wb_on, not_first));
                 _mm256_storeu_ps(at, _mm256_add_ps(_mm256_loadu_ps(at), v));
                 let last = _mm_add_ss(_mm_setzero_ps(), _mm256_castps256_ps128(wb_on));
-                *at.add(8) += _mm_cvtss_f32(last);
+                *at.wrapping_add(8) += _mm_cvtss_f32(last);
             });
             continue;
         }
@@ -347,9 +347,9 @@ pub(in crate::recon::joseph) unsafe fn back_rays<const ROW: bool>(
         };
         add_rows(&win, weights, |k, wa, wb| unsafe {
             let v = place(placement, wa, wb);
-            let at = p.add(win.start + k * sb);
+            let at = p.wrapping_add(win.start + k * sb);
             _mm256_storeu_ps(at, _mm256_add_ps(_mm256_loadu_ps(at), v[0]));
-            let at = at.add(8);
+            let at = at.wrapping_add(8);
             _mm256_storeu_ps(at, _mm256_add_ps(_mm256_loadu_ps(at), v[1]));
         });
     }
