@@ -209,9 +209,10 @@ struct SharedVolumes {
 unsafe impl Sync for SharedVolumes {}
 
 /// A copy of the planes that half of a split seam writes (see `JosephProjector::adjoint`),
-/// of each padded volume the plan uses: planes `first ..= first + planes - 1` (the seam's
-/// rows with one on either side, which its window stores may reach), and the slack after
-/// them. Its size does not depend on the thread count: one seam at most is split.
+/// of each padded volume the plan uses: for seam (k0, k1), padded planes k0 − 1 ..= k1 + 1
+/// (its footprint rows, the one above that they reach, and one on either side for the
+/// window stores' last and first floats), and the slack after them. Its size does not
+/// depend on the thread count: one seam at most is split.
 struct Halo {
     /// Floats before the first plane in a padded volume.
     offset: usize,
