@@ -147,6 +147,10 @@ const BACK_BAND_BYTES: usize = 4 << 20;
 /// on either side, so slabs three rows apart never touch.
 const SEAM_ROWS: usize = 3;
 
+/// Padded planes of a seam's halo (see `Halo`): the seam's rows, the one above that its
+/// footprints reach, and one on either side for the window stores' last and first floats.
+const HALO_PLANES: usize = SEAM_ROWS + 3;
+
 /// Rays per group of the setup and of the AVX2 kernels.
 const LANES: usize = 8;
 
@@ -209,10 +213,9 @@ struct SharedVolumes {
 unsafe impl Sync for SharedVolumes {}
 
 /// A copy of the planes that half of a split seam writes (see `JosephProjector::adjoint`),
-/// of each padded volume the plan uses: for seam (k0, k1), padded planes k0 − 1 ..= k1 + 1
-/// (its footprint rows, the one above that they reach, and one on either side for the
-/// window stores' last and first floats), and the slack after them. Its size does not
-/// depend on the thread count: one seam at most is split.
+/// of each padded volume the plan uses: for seam (k0, k1), the [`HALO_PLANES`] padded
+/// planes k0 − 1 ..= k1 + 1, and the slack after them. Its size does not depend on the
+/// thread count: one seam at most is split.
 struct Halo {
     /// Floats before the first plane in a padded volume.
     offset: usize,
@@ -223,9 +226,9 @@ struct Halo {
 impl Halo {
     /// The halo of seam `(k0, k1)` (k0 >= 1: seams lie between thick slabs).
     fn new((k0, k1): (i32, i32), padded: [usize; 3], x_driven: bool) -> Self {
+        debug_assert_eq!((k1 - k0) as usize, SEAM_ROWS, "a seam's rows");
         let plane = padded[0] * padded[1];
-        let planes = (k1 - k0) as usize + 3;
-        let len = planes * plane + WINDOW_SLACK;
+        let len = HALO_PLANES * plane + WINDOW_SLACK;
         Halo {
             offset: (k0 as usize - 1) * plane,
             native: vec![0.0; len],
@@ -389,13 +392,13 @@ impl JosephProjector {
     }
 
     /// Bytes of scratch memory a projection holds besides its input and output: two
-    /// padded volumes (the two layouts) and the halo of a split seam (`SEAM_ROWS` + 3
+    /// padded volumes (the two layouts) and the halo of a split seam ([`HALO_PLANES`]
     /// padded planes of each), whatever the thread count, plus the plan of its
     /// `plan_lines` pixel lines (at most a frame's rows plus columns per frame).
     pub fn scratch_bytes(grid: &VolumeGrid, plan_lines: usize) -> u128 {
         let plane = (grid.size[0] as u128 + 2) * (grid.size[1] as u128 + 2);
         let padded = plane * (grid.size[2] as u128 + 2);
-        let halo = (SEAM_ROWS as u128 + 3) * plane;
+        let halo = HALO_PLANES as u128 * plane;
         let plan_line = std::mem::size_of::<(usize, usize)>()
             + std::mem::size_of::<(i32, i32)>()
             + std::mem::size_of::<usize>();
@@ -862,14 +865,15 @@ impl LinearOperator for JosephProjector {
         let slabs = self.slabs(threads);
         // Slab s writes rows k0 - 1 (its last float) to k1 + 1 at most; slabs of one
         // phase are two apart, with a slab of at least three rows between them. The thick
-        // slabs run first, then the seams; where that leaves a thread idle (fewer seams
-        // than threads), the first seam is split by lines in two tasks, the second writing
-        // into a halo copy of the planes it reaches, which is added in after them.
+        // slabs run first, then the seams, one fewer than the threads: so that no thread
+        // idles, the first seam is split by lines in two tasks, the second writing into a
+        // halo copy of the planes it reaches, which is added in after them.
         let seams: Vec<(i32, i32)> = slabs.iter().skip(1).step_by(2).copied().collect();
-        let mut halo = (!seams.is_empty() && seams.len() < threads)
-            .then(|| Halo::new(seams[0], self.padded, plan.x_driven));
+        let mut halo = seams
+            .first()
+            .map(|&seam| Halo::new(seam, self.padded, plan.x_driven));
         let halo_volumes = halo.as_mut().map(|h| h.volumes());
-        let run = |&(slab, part, volumes): &((i32, i32), (usize, usize), &SharedVolumes)| {
+        let run = |(slab, part, volumes): ((i32, i32), (usize, usize), &SharedVolumes)| {
             let mut tally = [0u64; Kernel::COUNT];
             // SAFETY: the volumes are this projector's padded volumes (the transposed one
             // allocated where the plan needs it), or a halo holding every plane the seam
@@ -878,20 +882,16 @@ impl LinearOperator for JosephProjector {
             unsafe { self.back_slab(y, plan, slab, part, volumes, &mut tally) };
             self.tally.add(&tally);
         };
-        let thick: Vec<_> = slabs
-            .iter()
+        slabs
+            .par_iter()
             .step_by(2)
-            .map(|&slab| (slab, (0, 1), &volumes))
-            .collect();
-        thick.par_iter().for_each(run);
+            .for_each(|&slab| run((slab, (0, 1), &volumes)));
         let mut seam_tasks: Vec<_> = seams.iter().map(|&s| (s, (0, 1), &volumes)).collect();
         if let Some(halo_volumes) = &halo_volumes {
             seam_tasks[0].1 = (0, 2);
             seam_tasks.push((seams[0], (1, 2), halo_volumes));
         }
-        seam_tasks.par_iter().for_each(run);
-        drop(seam_tasks);
-        drop(thick);
+        seam_tasks.into_par_iter().for_each(run);
         if let Some(halo) = halo {
             halo.add_into(&mut native, &mut transposed);
         }
